@@ -1,0 +1,127 @@
+"""The ``fittsctl`` command line: thin Typer wrappers over the importable stage functions.
+
+Exit codes: 0 success, 2 bad input (one line on stderr naming file, key and value), 3 a solver or
+trial failure (the run folder is still written). ``--json`` puts exactly one JSON document on
+stdout; everything else, IPOPT's own output included, goes to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager, redirect_stdout
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+
+from fittsctl import __version__
+from fittsctl.config import ConfigError, load_task
+
+EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILURE = 0, 2, 3
+
+app = typer.Typer(
+    name="fittsctl",
+    help="Stochastic optimal control of a muscle-driven arm, and the Fitts' law speed-accuracy trade-off.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+stderr = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"fittsctl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
+) -> None:
+    """fittsctl: plan, execute and analyse reaching movements under signal-dependent motor noise."""
+
+
+def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
+    stderr.print(f"fittsctl: error: {message}", markup=False)
+    return typer.Exit(code)
+
+
+@contextmanager
+def stdout_to_stderr(enabled: bool) -> Iterator[None]:
+    """Send stdout to stderr: Python's ``sys.stdout`` (through which CasADi prints IPOPT's log) and
+    file descriptor 1 (anything a C library writes directly)."""
+    if not enabled:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        with redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def default_out(task_path: Path) -> Path:
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{task_path.stem}-{stamp}"
+
+
+TaskArgument = Annotated[Path, typer.Argument(help="Task YAML file (see configs/reach.yaml).", show_default=False)]
+ModelOption = Annotated[
+    Optional[Path], typer.Option("--model", help="Model YAML file; replaces the task's 'model' key.")
+]
+OutOption = Annotated[Optional[Path], typer.Option("--out", help="Run folder to write [default: runs/TASK-TIMESTAMP].")]
+SetOption = Annotated[
+    Optional[list[str]],
+    typer.Option("--set", help="Override a config key: --set solver.max_iter=500 (repeatable; value read as YAML)."),
+]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON summary on stdout.")]
+ForceOption = Annotated[bool, typer.Option("--force", help="Overwrite a non-empty --out folder.")]
+
+
+@app.command()
+def plan(
+    task: TaskArgument,
+    model: ModelOption = None,
+    out: OutOption = None,
+    set_: SetOption = None,
+    json_output: JsonOption = False,
+    force: ForceOption = False,
+) -> None:
+    """Solve one offline stochastic reaching plan and write its run folder."""
+    from fittsctl.plan import run_plan
+
+    try:
+        config = load_task(task, model, set_ or [])
+        out_dir = out or default_out(task)
+        if not json_output:
+            stderr.print(f"planning {config.name}: N = {config.nodes}, target {list(config.target)} m, radius {config.radius} m")
+        with stdout_to_stderr(json_output):
+            run = run_plan(config, out_dir, force)
+    except ConfigError as error:
+        raise fail(str(error)) from None
+    summary = run.summary()
+    if json_output:
+        typer.echo(json.dumps(summary))
+    else:
+        solution = run.solution
+        verdict = "converged" if solution.success else "FAILED"
+        stderr.print(
+            f"{verdict} ({solution.return_status}): T = {solution.duration:.4f} s, {solution.iterations} iterations, "
+            f"solve {solution.solve_time_s:.2f} s, build {run.build_time_s:.2f} s"
+        )
+        stderr.print(f"wrote {summary['output']}")
+    if not run.solution.success:
+        raise typer.Exit(EXIT_FAILURE)

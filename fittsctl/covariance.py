@@ -1,0 +1,93 @@
+"""Covariance propagation of MODEL.md: the positive-definiteness preserving trapezoidal scheme.
+
+Over one interval the implicit trapezoid ``G = x_next - x - dt/2 (f(x, u, w) + f(x_next, u_next, w)) = 0``,
+linearized at ``w = 0``, maps the state covariance ``P`` to
+
+    P_next = M (DG_DX P DG_DX^T + DG_DW Sigma_w DG_DW^T) M^T,   M = DG_DZ^-1,   Sigma_w = sigma_m^2 / dt I.
+
+The optimal control problem imposes this in the inverse-free form ``DG_DZ P_next DG_DZ^T = (...)``
+(:attr:`CovariancePropagation.defect`); :meth:`CovariancePropagation.propagate` evaluates it forward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from fittsctl.model import N_MUSCLES, N_STATES, ArmModel
+
+
+def _interval_terms(a_start, c_start, a_end, c_end, covariance, dt, motor_noise_std):
+    """``(DG_DZ, DG_DX P DG_DX^T + DG_DW Sigma_w DG_DW^T)`` of one interval from the node Jacobians
+    ``A = df/dx`` and ``C = df/dw`` (taken at ``w = 0``) at its two ends."""
+    identity = ca.DM.eye(N_STATES)
+    dg_dx = -(identity + dt / 2 * a_start)
+    dg_dz = identity - dt / 2 * a_end
+    dg_dw = -dt / 2 * (c_start + c_end)
+    noise_variance = motor_noise_std**2 / dt
+    return dg_dz, dg_dx @ covariance @ dg_dx.T + noise_variance * (dg_dw @ dg_dw.T)
+
+
+@dataclass(frozen=True)
+class CovariancePropagation:
+    """The covariance recursion of one arm, as CasADi functions built once."""
+
+    step: ca.Function
+    """``(x, u, x_next, u_next, P, dt, sigma_m) -> P_next`` (explicit form)."""
+    defect: ca.Function
+    """``(A, C, A_next, C_next, P, P_next, dt, sigma_m) -> DG_DZ P_next DG_DZ^T - (...)``, zero when ``P_next``
+    follows from ``P``; takes the node Jacobians so that a caller computes each node's only once."""
+
+    @classmethod
+    def build(cls, model: ArmModel) -> CovariancePropagation:
+        x, x_next = ca.SX.sym("x", N_STATES), ca.SX.sym("x_next", N_STATES)
+        u, u_next = ca.SX.sym("u", N_MUSCLES), ca.SX.sym("u_next", N_MUSCLES)
+        a_start, a_end = ca.SX.sym("A", N_STATES, N_STATES), ca.SX.sym("A_next", N_STATES, N_STATES)
+        c_start, c_end = ca.SX.sym("C", N_STATES, N_MUSCLES), ca.SX.sym("C_next", N_STATES, N_MUSCLES)
+        covariance = ca.SX.sym("P", N_STATES, N_STATES)
+        covariance_next = ca.SX.sym("P_next", N_STATES, N_STATES)
+        dt, sigma = ca.SX.sym("dt"), ca.SX.sym("sigma_m")
+
+        dg_dz, spread = _interval_terms(a_start, c_start, a_end, c_end, covariance, dt, sigma)
+        defect = ca.Function(
+            "covariance_defect",
+            [a_start, c_start, a_end, c_end, covariance, covariance_next, dt, sigma],
+            [dg_dz @ covariance_next @ dg_dz.T - spread],
+            ["A", "C", "A_next", "C_next", "P", "P_next", "dt", "sigma_m"],
+            ["defect"],
+        )
+
+        zero_noise = ca.DM.zeros(N_MUSCLES)
+        jacobians_start = model.dynamics_jacobians(x, u, zero_noise)
+        jacobians_end = model.dynamics_jacobians(x_next, u_next, zero_noise)
+        dg_dz, spread = _interval_terms(*jacobians_start, *jacobians_end, covariance, dt, sigma)
+        step_map = ca.solve(dg_dz, ca.DM.eye(N_STATES))
+        step = ca.Function(
+            "covariance_step",
+            [x, u, x_next, u_next, covariance, dt, sigma],
+            [step_map @ spread @ step_map.T],
+            ["x", "u", "x_next", "u_next", "P", "dt", "sigma_m"],
+            ["P_next"],
+        )
+        return cls(step=step, defect=defect)
+
+    def propagate(
+        self,
+        state: np.ndarray,
+        activation: np.ndarray,
+        duration_s: float,
+        initial_covariance: np.ndarray,
+        motor_noise_std: float,
+    ) -> np.ndarray:
+        """Covariances (K, 4, 4) along a trajectory of K nodes (``state`` (K, 4), ``activation`` (K, 6))."""
+        nodes = state.shape[0]
+        dt = duration_s / (nodes - 1)
+        covariances = np.empty((nodes, N_STATES, N_STATES))
+        covariances[0] = initial_covariance
+        for i in range(nodes - 1):
+            covariances[i + 1] = np.array(
+                self.step(state[i], activation[i], state[i + 1], activation[i + 1], covariances[i], dt, motor_noise_std)
+            )
+        return covariances

@@ -1,0 +1,69 @@
+"""Executing activations on the noisy arm.
+
+One interval is the implicit trapezoid of MODEL.md with the motor noise sample ``w`` held over it:
+
+    x_next = x + dt/2 (f(x, u, w) + f(x_next, u_next, w)),
+
+solved for ``x_next`` by Newton's method. This is exactly the discrete noise model that the covariance
+propagation linearizes, so Monte Carlo over this simulator tests the propagation directly.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from fittsctl.model import N_MUSCLES, N_STATES, ArmModel
+
+NEWTON_TOLERANCE = 1e-12
+
+
+def sample_motor_noise(rng: np.random.Generator, motor_noise_std: float, dt: float, shape: tuple[int, ...]) -> np.ndarray:
+    """Discrete motor noise samples ``w ~ N(0, sigma_m^2 / dt)`` of shape ``shape + (6,)``."""
+    return rng.normal(0.0, motor_noise_std / np.sqrt(dt), size=(*shape, N_MUSCLES))
+
+
+class TrapezoidSimulator:
+    """Steps of the noisy arm by the implicit trapezoid; built once, vectorized over samples by ``map``."""
+
+    def __init__(self, model: ArmModel):
+        self.model = model
+        x_next = ca.SX.sym("x_next", N_STATES)
+        x, u, u_next = ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_MUSCLES), ca.SX.sym("u_next", N_MUSCLES)
+        w, dt = ca.SX.sym("w", N_MUSCLES), ca.SX.sym("dt")
+        residual = x_next - x - dt / 2 * (model.dynamics(x, u, w) + model.dynamics(x_next, u_next, w))
+        inputs = ca.vertcat(x, u, u_next, w, dt)
+        implicit = ca.Function("trapezoid_residual", [x_next, inputs], [residual])
+        solver = ca.rootfinder(
+            "trapezoid_newton", "newton", implicit, {"abstol": NEWTON_TOLERANCE, "max_iter": 50, "error_on_fail": True}
+        )
+        predictor = x + dt * model.dynamics(x, u, w)
+        self._step = ca.Function(
+            "trapezoid_step",
+            [x, u, u_next, w, dt],
+            [solver(predictor, inputs)],
+            ["x", "u", "u_next", "w", "dt"],
+            ["x_next"],
+        )
+        self._mapped: dict[int, ca.Function] = {}
+
+    def step(self, state: np.ndarray, activation: np.ndarray, next_activation: np.ndarray, noise: np.ndarray, dt: float) -> np.ndarray:
+        """One interval from ``state`` (4,) under ``activation`` -> ``next_activation`` and noise ``noise`` (6,)."""
+        return np.array(self._step(state, activation, next_activation, noise, dt)).ravel()
+
+    def rollout(self, initial_states: np.ndarray, activation: np.ndarray, noise: np.ndarray, dt: float) -> np.ndarray:
+        """Open-loop executions of one activation sequence for many samples at once.
+
+        ``initial_states`` (S, 4), ``activation`` (K, 6), ``noise`` (S, K - 1, 6) -> states (S, K, 4).
+        """
+        samples, nodes = initial_states.shape[0], activation.shape[0]
+        if samples not in self._mapped:
+            self._mapped[samples] = self._step.map(samples)
+        mapped = self._mapped[samples]
+        states = np.empty((samples, nodes, N_STATES))
+        states[:, 0] = initial_states
+        for i in range(nodes - 1):
+            states[:, i + 1] = np.array(
+                mapped(states[:, i].T, activation[i], activation[i + 1], noise[:, i].T, dt)
+            ).T
+        return states

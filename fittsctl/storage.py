@@ -1,0 +1,147 @@
+"""Run folders: ``config.yaml`` (the resolved config) and ``result.h5``, both written atomically.
+
+A file is written under a temporary name in its final folder, flushed to disk and renamed into
+place, so an interrupted run never leaves a half-written file; a ``result.h5`` that exists is complete.
+The layout is public and documented in ``docs/FORMAT.md``.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from datetime import datetime, timezone
+from pathlib import Path
+
+import casadi as ca
+import h5py
+import numpy as np
+
+from fittsctl import __version__
+from fittsctl.config import ConfigError
+from fittsctl.model import STATE_NAMES, STATE_UNITS
+
+RESULT_FILE = "result.h5"
+CONFIG_FILE = "config.yaml"
+AXIS_NAMES = ("x", "y")
+
+
+def prepare_run_folder(path: Path, force: bool) -> None:
+    """Create ``path`` for a new run; refuse a non-empty folder unless ``force``."""
+    if path.exists() and not path.is_dir():
+        raise ConfigError("--out", f"{path} exists and is not a folder")
+    if path.is_dir() and any(path.iterdir()) and not force:
+        raise ConfigError("--out", f"{path} exists and is not empty; pass --force to overwrite it")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError("--out", f"cannot create {path}: {error.strerror}") from None
+    if not os.access(path, os.W_OK):
+        raise ConfigError("--out", f"{path} is not writable")
+
+
+@contextmanager
+def atomic_path(final: Path) -> Iterator[Path]:
+    """A temporary path beside ``final``; renamed onto ``final`` only if the block succeeds."""
+    handle, temporary = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
+    os.close(handle)
+    temporary_path = Path(temporary)
+    try:
+        yield temporary_path
+        with open(temporary_path, "rb+") as written:
+            os.fsync(written.fileno())
+        os.replace(temporary_path, final)
+    finally:
+        temporary_path.unlink(missing_ok=True)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    with atomic_path(path) as temporary:
+        temporary.write_text(text)
+
+
+def write_result(path: Path, fill: Callable[[h5py.File], None]) -> None:
+    """Write ``result.h5`` at ``path`` atomically; ``fill`` writes the contents into the open file."""
+    with atomic_path(path) as temporary:
+        with h5py.File(temporary, "w", track_order=True) as result:
+            fill(result)
+
+
+def provenance() -> dict[str, str]:
+    """Root attributes that say what made a file."""
+    return {
+        "fittsctl_version": __version__,
+        "casadi_version": ca.__version__,
+        "numpy_version": np.__version__,
+        "h5py_version": h5py.__version__,
+        "hdf5_version": h5py.version.hdf5_version,
+        "python_version": platform.python_version(),
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def _dimension(group: h5py.Group, name: str, values, units: str | None = None) -> h5py.Dataset:
+    data = np.asarray(values)
+    if data.dtype.kind == "U":
+        data = data.astype(h5py.string_dtype())
+    scale = group.create_dataset(name, data=data)
+    if units is not None:
+        scale.attrs["units"] = units
+    scale.make_scale(name)
+    return scale
+
+
+def _dataset(group: h5py.Group, name: str, data, units: str, dims: list[h5py.Dataset], description: str):
+    dataset = group.create_dataset(name, data=np.asarray(data, dtype=float))
+    dataset.attrs["units"] = units
+    dataset.attrs["description"] = description
+    for axis, scale in enumerate(dims):
+        dataset.dims[axis].attach_scale(scale)
+    return dataset
+
+
+def write_trajectory(
+    group: h5py.Group,
+    time: np.ndarray,
+    state: np.ndarray,
+    activation: np.ndarray,
+    hand_position: np.ndarray,
+    hand_velocity: np.ndarray,
+    muscle_names: tuple[str, ...],
+    covariance: np.ndarray | None = None,
+    hand_position_covariance: np.ndarray | None = None,
+) -> None:
+    """The trajectory datasets of FORMAT.md into ``group``, each with units and named dimensions."""
+    time_scale = _dimension(group, "time", time, "s")
+    state_scale = _dimension(group, "state_variable", list(STATE_NAMES))
+    muscle_scale = _dimension(group, "muscle", list(muscle_names))
+    state_units = ", ".join(STATE_UNITS)
+    _dataset(group, "state", state, state_units, [time_scale, state_scale], "joint angles and velocities")
+    _dataset(group, "activation", activation, "1", [time_scale, muscle_scale], "muscle activations u")
+    hand = group.create_group("hand")
+    axis_scale = _dimension(hand, "axis", list(AXIS_NAMES))
+    _dataset(hand, "position", hand_position, "m", [time_scale, axis_scale], "hand position p(q)")
+    _dataset(hand, "velocity", hand_velocity, "m/s", [time_scale, axis_scale], "hand velocity J(q) dq")
+    if covariance is not None:
+        row, column = _dimension(group, "state_row", list(STATE_NAMES)), _dimension(group, "state_column", list(STATE_NAMES))
+        _dataset(
+            group, "covariance", covariance, "rad^2, rad^2/s, (rad/s)^2 by entry",
+            [time_scale, row, column], "state covariance P from the propagation",
+        )
+    if hand_position_covariance is not None:
+        row, column = _dimension(hand, "axis_row", list(AXIS_NAMES)), _dimension(hand, "axis_column", list(AXIS_NAMES))
+        _dataset(
+            hand, "position_covariance", hand_position_covariance, "m^2",
+            [time_scale, row, column], "hand position covariance H P H^T",
+        )
+
+
+def is_complete(run_folder: Path) -> bool:
+    """Whether ``run_folder`` holds a readable ``result.h5`` (atomic writes make existence nearly enough)."""
+    try:
+        with h5py.File(run_folder / RESULT_FILE, "r") as result:
+            return "success" in result.attrs
+    except (OSError, KeyError):
+        return False

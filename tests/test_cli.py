@@ -1,0 +1,83 @@
+"""The command line, in process (CliRunner) and as a real subprocess."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import pytest
+from typer.testing import CliRunner
+
+from fittsctl import __version__
+from fittsctl.cli import app
+from tests.conftest import CONFIGS
+
+runner = CliRunner()
+REACH = str(CONFIGS / "reach.yaml")
+
+
+def test_version_and_help():
+    assert runner.invoke(app, ["--version"]).output.strip() == f"fittsctl {__version__}"
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0 and "plan" in result.output
+    assert "--set" in runner.invoke(app, ["plan", "--help"]).output
+
+
+def test_plan_json_is_one_document_and_the_folder_reproduces(tmp_path: Path):
+    result = runner.invoke(app, ["plan", REACH, "--out", str(tmp_path / "a"), "--json", "--set", "solver.print_level=5"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["success"] and summary["status"] == "Solve_Succeeded" and summary["iterations"] > 0
+    assert Path(summary["output"]) == tmp_path / "a" / "result.h5"
+    again = runner.invoke(app, ["plan", str(tmp_path / "a" / "config.yaml"), "--out", str(tmp_path / "b"), "--json"])
+    assert again.exit_code == 0
+    assert json.loads(again.stdout)["duration"] == pytest.approx(summary["duration"], rel=1e-9)
+
+
+def test_solver_failure_is_written_and_exits_3(tmp_path: Path):
+    result = runner.invoke(app, ["plan", REACH, "--out", str(tmp_path), "--set", "solver.max_iter=2", "--json"])
+    assert result.exit_code == 3
+    assert json.loads(result.stdout)["status"] == "Maximum_Iterations_Exceeded"
+    with h5py.File(tmp_path / "result.h5") as written:
+        assert not written.attrs["success"] and written.attrs["status"] == "Maximum_Iterations_Exceeded"
+
+
+@pytest.mark.parametrize(
+    "arguments, expected",
+    [
+        (["--set", "radius=0"], "--set: radius: 0: Input should be greater than 0"),
+        (["--set", "solver.nope=1"], "--set: solver.nope: no such key"),
+        (["--set", "target=[0.0, 0.8]"], "out of the arm's reach"),
+        (["--set", "solver.linear_solver=ma57"], "solver: linear_solver: IPOPT rejected the options"),
+        (["--set", "solver.ipopt.no_such_option=1"], "No such IPOPT option: no_such_option"),
+        (["--model", "missing-model.yaml"], "missing-model.yaml: file not found"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path: Path, arguments, expected):
+    result = runner.invoke(app, ["plan", REACH, "--out", str(tmp_path / "run"), *arguments])
+    assert result.exit_code == 2, result.output
+    error_lines = [line for line in result.stderr.splitlines() if line.startswith("fittsctl: error:")]
+    assert len(error_lines) == 1 and expected in error_lines[0]
+    assert "Traceback" not in result.output
+
+
+def test_existing_out_needs_force(tmp_path: Path):
+    (tmp_path / "notes.txt").write_text("keep me")
+    result = runner.invoke(app, ["plan", REACH, "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "pass --force" in result.stderr
+    assert (tmp_path / "notes.txt").read_text() == "keep me" and not (tmp_path / "result.h5").exists()
+
+
+def test_subprocess_plan_and_malformed_yaml(tmp_path: Path):
+    command = [sys.executable, "-m", "fittsctl", "plan", REACH, "--out", str(tmp_path / "run"), "--json"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["success"] is True
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("target: [0.0, 0.45\n")
+    done = subprocess.run([sys.executable, "-m", "fittsctl", "plan", str(broken)], capture_output=True, text=True)
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.strip().count("\n") == 0 and "broken.yaml:2: malformed YAML" in done.stderr

@@ -1,0 +1,70 @@
+"""The arm model against MODEL.md's reference cases and hand-computed kinematics."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from fittsctl.model import UnreachableError, inverse_kinematics
+from tests.conftest import DATA
+
+CASES = json.loads((DATA / "dynamics_cases.json").read_text())["cases"]
+RELATIVE_TOLERANCE = 1e-9
+
+
+def _assert_close(computed, reference) -> None:
+    reference = np.asarray(reference, dtype=float)
+    computed = np.asarray(computed, dtype=float).reshape(reference.shape)
+    scale = np.maximum(np.abs(reference), 1e-12)
+    assert np.all(np.abs(computed - reference) <= RELATIVE_TOLERANCE * scale), np.max(np.abs(computed - reference) / scale)
+
+
+def test_reference_has_cases_with_and_without_noise():
+    assert len(CASES) >= 20
+    assert any(not any(case["w"]) for case in CASES) and any(any(case["w"]) for case in CASES)
+
+
+@pytest.mark.parametrize("case", CASES, ids=[f"case{i}" for i in range(len(CASES))])
+def test_dynamics_and_jacobians_match_reference(arm, case):
+    x, u, w = case["x"], case["u"], case["w"]
+    _assert_close(arm.dynamics(x, u, w), case["xdot"])
+    dfdx, dfdw = arm.dynamics_jacobians(x, u, w)
+    _assert_close(dfdx, case["dxdot_dx"])
+    _assert_close(dfdw, case["dxdot_dw"])
+
+
+@pytest.mark.parametrize("case", CASES, ids=[f"case{i}" for i in range(len(CASES))])
+def test_hand_kinematics_match_reference(arm, case):
+    _assert_close(arm.hand_position(case["x"]), case["ee_position"])
+    _assert_close(arm.hand_velocity(case["x"]), case["ee_velocity"])
+
+
+def test_hand_velocity_is_the_derivative_of_position(arm):
+    state = np.array([0.6, 1.7, 0.8, -1.3])
+    step = 1e-6
+    later = state + step * np.array([state[2], state[3], 0.0, 0.0])
+    finite_difference = (np.array(arm.hand_position(later)) - np.array(arm.hand_position(state))) / step
+    np.testing.assert_allclose(np.array(arm.hand_velocity(state)), finite_difference, rtol=1e-5)
+
+
+def test_inverse_kinematics_of_the_paper_start_posture():
+    shoulder, elbow = inverse_kinematics(0.3, 0.33, (0.0, 0.30))
+    # MODEL.md: about (0.4061, 2.1532) rad; by hand: cos q_e = (0.09 - 0.1989) / 0.198.
+    assert elbow == pytest.approx(math.acos((0.09 - 0.3**2 - 0.33**2) / (2 * 0.3 * 0.33)), abs=1e-12)
+    assert (shoulder, elbow) == pytest.approx((0.4061, 2.1532), abs=1e-4)
+
+
+@pytest.mark.parametrize("hand", [(0.0, 0.35), (0.1, 0.6), (-0.2, 0.25), (0.15, 0.45)])
+def test_inverse_kinematics_round_trip(arm, hand):
+    joints = inverse_kinematics(0.3, 0.33, hand)
+    assert all(0 < q < math.pi for q in joints)
+    np.testing.assert_allclose(np.array(arm.hand_position([*joints, 0, 0])).ravel(), hand, atol=1e-12)
+
+
+@pytest.mark.parametrize("hand", [(0.0, 0.7), (0.0, 0.01), (0.0, -0.3)])
+def test_inverse_kinematics_refuses_unreachable_points(hand):
+    with pytest.raises(UnreachableError):
+        inverse_kinematics(0.3, 0.33, hand)

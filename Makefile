@@ -16,13 +16,15 @@ setup: $(STAMP)
 
 run: setup
 	$(BIN)/fittsctl plan configs/reach.yaml --out runs/reach --force
-	@echo "results: runs/reach/result.h5 (layout: docs/FORMAT.md)"
+	$(BIN)/fittsctl mpc configs/reach.yaml --out runs/reach-mpc --force
+	@echo "results: runs/reach/result.h5 (plan), runs/reach-mpc/ (mpc: summary.json, repeat-*/result.h5); layout: docs/FORMAT.md"
 
 test: setup
 	$(BIN)/python -m pytest
 
 benchmark: setup
 	$(BIN)/python benchmarks/plan_benchmark.py
+	$(BIN)/python benchmarks/mpc_benchmark.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -18,3 +18,10 @@ solver:
   constr_viol_tol: 1.0e-7
   print_level: 0
   linear_solver: mumps
+mpc:
+  replan_interval: 0.1            # s: t_iter, executed before each replan
+  max_replans: 50
+  repeats: 3                      # independent noisy executions (3 in the paper)
+  seed: 0
+  integrator: trapezoid           # the executed system: implicit trapezoid (Newton), or rk4
+  replan_covariance: initial      # P_0 of every replan: the task's (initial) or the previous plan's (predicted)

@@ -125,3 +125,45 @@ def plan(
         stderr.print(f"wrote {summary['output']}")
     if not run.solution.success:
         raise typer.Exit(EXIT_FAILURE)
+
+
+@app.command()
+def mpc(
+    task: TaskArgument,
+    model: ModelOption = None,
+    out: OutOption = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Noise seed (mpc.seed).")] = None,
+    repeats: Annotated[Optional[int], typer.Option("--repeats", help="Independent noisy executions (mpc.repeats).")] = None,
+    set_: SetOption = None,
+    json_output: JsonOption = False,
+    force: ForceOption = False,
+) -> None:
+    """Execute the task by online MPC on the noisy arm; one run folder per repeat and a summary.json."""
+    from fittsctl.mpc import run_mpc
+
+    overrides = list(set_ or [])
+    overrides += [f"mpc.seed={seed}"] if seed is not None else []
+    overrides += [f"mpc.repeats={repeats}"] if repeats is not None else []
+    try:
+        config = load_task(task, model, overrides)
+        out_dir = out or default_out(task)
+        if not json_output:
+            stderr.print(
+                f"mpc {config.name}: target {list(config.target)} m, radius {config.radius} m, "
+                f"{config.mpc.repeats} repeat(s), seed {config.mpc.seed}, t_iter {config.mpc.replan_interval} s"
+            )
+        with stdout_to_stderr(json_output):
+            run = run_mpc(config, out_dir, force)
+    except ConfigError as error:
+        raise fail(str(error)) from None
+    if json_output:
+        typer.echo(json.dumps(run.summary))
+    else:
+        for entry in run.summary["per_repeat"]:
+            stderr.print(
+                f"repeat {entry['repeat']}: {entry['status']}, duration {entry['duration']:.3f} s, "
+                f"{entry['replans']} replans, peak speed {entry['peak_speed']:.2f} m/s"
+            )
+        stderr.print(f"wrote {run.out_dir}/summary.json and {len(run.executions)} repeat folder(s)")
+    if not run.reached:
+        raise typer.Exit(EXIT_FAILURE)

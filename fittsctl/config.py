@@ -201,6 +201,25 @@ class SolverSettings(_Settings):
     """Further IPOPT options, passed as they are (e.g. ``mu_strategy: adaptive``)."""
 
 
+class MpcSettings(_Settings):
+    replan_interval: PositiveFloat = 0.1
+    """t_iter (s): each plan executes min(ceil(t_iter / dt), N) of its intervals before the next replan."""
+    max_replans: Annotated[int, Field(ge=0)] = 50
+    """Replans allowed after the first plan; a reach still outside the target then is ``reached = false``."""
+    repeats: Annotated[int, Field(ge=1)] = 1
+    """Independent noisy executions of the task (3 in the paper), one run folder each."""
+    first_repeat: Annotated[int, Field(ge=0)] = 0
+    """Index of the first repeat: repeat k draws its noise from the seed sequence (seed, k)."""
+    seed: Annotated[int, Field(ge=0)] = 0
+    """Seed of the motor noise."""
+    integrator: Literal["trapezoid", "rk4"] = "trapezoid"
+    """Integration of the executed system over each interval: the implicit trapezoid of the plan, solved by
+    Newton's method (the seed's), or explicit RK4 with 10 substeps; the noise is held over the interval."""
+    replan_covariance: Literal["initial", "predicted"] = "initial"
+    """P_0 of every replan: ``initial``, the task's P_0 (the seed's); ``predicted``, the previous plan's
+    covariance at the node where its execution stopped."""
+
+
 class TaskConfig(_Settings):
     name: str = "reach"
     """Task name, recorded in the run folder (defaults to the task file's name)."""
@@ -233,6 +252,8 @@ class TaskConfig(_Settings):
     """First guess of the plan (later plans warm-start from earlier solutions)."""
     solver: SolverSettings = SolverSettings()
     """IPOPT settings."""
+    mpc: MpcSettings = MpcSettings()
+    """Online MPC settings, used by ``fittsctl mpc`` and the mpc mode of a sweep."""
 
     @model_validator(mode="after")
     def _postures_in_range(self) -> TaskConfig:

@@ -25,9 +25,17 @@ from fittsctl.model import JOINT_LOWER_RAD, JOINT_UPPER_RAD, N_MUSCLES, N_STATES
 ACTIVATION_MIN = 0.001
 ACTIVATION_MAX = 1.0
 DURATION_BOUNDS_S = (0.01, 10.0)
+MIN_REPLAN_GUESS_S = 0.05
 EFFORT_SCALE = 1e3
 # P = D S D with D = diag(COVARIANCE_SCALE): puts the covariance variables S near order one.
 COVARIANCE_SCALE = np.array([1e-2, 1e-2, 1e-1, 1e-1])
+# IPOPT options of a warm-started replan: start from the given primal-dual point with a small barrier.
+WARM_START_OPTIONS = {
+    "warm_start_init_point": "yes",
+    "mu_init": 1e-4,
+    "warm_start_bound_push": 1e-6,
+    "warm_start_mult_bound_push": 1e-6,
+}
 _UPPER = np.triu_indices(N_STATES)
 N_COVARIANCE_ENTRIES = len(_UPPER[0])
 
@@ -110,13 +118,15 @@ class ReachingProblem:
     """The plan NLP for one arm, number of intervals and IPOPT configuration.
 
     Build it once (``build_time_s`` says how long that took) and call :meth:`solve` for every task,
-    replan or trial: nothing is rebuilt between solves.
+    replan or trial: nothing is rebuilt between solves. A second IPOPT instance with
+    :data:`WARM_START_OPTIONS` over the same NLP serves warm-started solves; it is built on first use.
     """
 
     def __init__(self, model: ArmModel, nodes: int, solver: SolverSettings):
         started = time.perf_counter()
         self.model, self.nodes, self.settings = model, nodes, solver
         self.propagation = CovariancePropagation.build(model)
+        self.warm_build_time_s = 0.0
         self._build_nlp()
         self.build_time_s = time.perf_counter() - started
 
@@ -188,12 +198,8 @@ class ReachingProblem:
         }
         self.n_variables = decision.numel()
         self.n_constraints = offset
-        problem = {"x": decision, "p": parameters, "f": k_u * effort + k_t * duration, "g": ca.vertcat(*blocks.values())}
-        try:
-            self._solver = ca.nlpsol("reaching_plan", "ipopt", problem, self._ipopt_options())
-        except RuntimeError as error:
-            reason = str(error).strip().splitlines()[-1].split(": ", 1)[-1]
-            raise ConfigError("solver", f"{self.settings.ipopt}: {reason}", key="ipopt") from None
+        self._nlp = {"x": decision, "p": parameters, "f": k_u * effort + k_t * duration, "g": ca.vertcat(*blocks.values())}
+        self._solvers = {False: self._ipopt("reaching_plan", self._ipopt_options())}
 
         lower, upper_x = np.full(self.n_variables, -np.inf), np.full(self.n_variables, np.inf)
         state_lower = np.tile([JOINT_LOWER_RAD, JOINT_LOWER_RAD, -np.inf, -np.inf], knots)
@@ -202,6 +208,29 @@ class ReachingProblem:
         lower[self._layout["activation"]], upper_x[self._layout["activation"]] = ACTIVATION_MIN, ACTIVATION_MAX
         lower[self._layout["duration"]], upper_x[self._layout["duration"]] = DURATION_BOUNDS_S
         self._lbx, self._ubx = lower, upper_x
+
+    def _ipopt(self, name: str, options: dict) -> ca.Function:
+        try:
+            return ca.nlpsol(name, "ipopt", self._nlp, options)
+        except RuntimeError as error:
+            reason = str(error).strip().splitlines()[-1].split(": ", 1)[-1]
+            raise ConfigError("solver", f"{self.settings.ipopt}: {reason}", key="ipopt") from None
+
+    def _solver(self, warm: bool) -> ca.Function:
+        if warm not in self._solvers:
+            started = time.perf_counter()
+            options = self._ipopt_options()
+            options["ipopt"] = {**options["ipopt"], **WARM_START_OPTIONS}
+            cold = self._solvers[False]
+            # reuse the derivative functions generated for the cold solver instead of generating them again
+            options.update(
+                hess_lag=cold.get_function("nlp_hess_l"),
+                jac_g=cold.get_function("nlp_jac_g"),
+                grad_f=cold.get_function("nlp_grad_f"),
+            )
+            self._solvers[warm] = self._ipopt("reaching_replan", options)
+            self.warm_build_time_s = time.perf_counter() - started
+        return self._solvers[warm]
 
     def _ipopt_options(self) -> dict:
         settings = self.settings
@@ -242,8 +271,29 @@ class ReachingProblem:
         primal = self._pack(state, activation, covariance, guess.duration_s)
         return WarmStart(primal, np.zeros(self.n_variables), np.zeros(self.n_constraints))
 
-    def solve(self, parameters: PlanParameters, start: WarmStart) -> PlanSolution:
-        """Solve the plan for ``parameters`` from the primal (and dual) values in ``start``."""
+    def shifted_start(self, previous: PlanSolution, elapsed_s: float, parameters: PlanParameters) -> WarmStart:
+        """A replan's start: ``previous`` moved ``elapsed_s`` forward, its remainder spread over the N
+        intervals (at least :data:`MIN_REPLAN_GUESS_S`), beginning at the replan's state and first
+        activation, with the covariances propagated along it and ``previous``'s multipliers."""
+        remaining = max(previous.duration - elapsed_s, MIN_REPLAN_GUESS_S)
+        times = elapsed_s + np.linspace(0.0, remaining, self.nodes + 1)
+        state = np.column_stack([np.interp(times, previous.time, column) for column in previous.state.T])
+        activation = np.column_stack([np.interp(times, previous.time, column) for column in previous.activation.T])
+        state[0] = parameters.start_state
+        if parameters.start_activation is not None:
+            activation[0] = parameters.start_activation
+        covariance = self.propagation.propagate(
+            state, activation, remaining, parameters.initial_covariance, parameters.motor_noise_std
+        )
+        return WarmStart(
+            self._pack(state, activation, covariance, remaining),
+            previous.warm_start.bound_multipliers,
+            previous.warm_start.constraint_multipliers,
+        )
+
+    def solve(self, parameters: PlanParameters, start: WarmStart, warm: bool = False) -> PlanSolution:
+        """Solve the plan for ``parameters`` from the primal values in ``start``; with ``warm``, from its
+        primal and dual values through IPOPT's warm start (for replans from a previous solution)."""
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         knots = self.nodes + 1
         first_state = slice(self._layout["state"].start, self._layout["state"].start + N_STATES)
@@ -256,8 +306,9 @@ class ReachingProblem:
             ubg[self._constraint_slices["start_rest"]] = np.inf
         primal = np.clip(start.primal, lbx, ubx)
 
+        solver = self._solver(warm)
         started = time.perf_counter()
-        result = self._solver(
+        result = solver(
             x0=primal,
             lam_x0=start.bound_multipliers,
             lam_g0=start.constraint_multipliers,
@@ -268,7 +319,7 @@ class ReachingProblem:
             ubg=ubg,
         )
         solve_time_s = time.perf_counter() - started
-        stats = self._solver.stats()
+        stats = solver.stats()
         if stats["return_status"] == "Invalid_Option":
             raise ConfigError(
                 "solver",

@@ -12,15 +12,7 @@ import numpy as np
 from fittsctl.config import TaskConfig
 from fittsctl.model import ArmModel
 from fittsctl.ocp import PlanParameters, PlanSolution, ReachingProblem
-from fittsctl.storage import (
-    CONFIG_FILE,
-    RESULT_FILE,
-    prepare_run_folder,
-    provenance,
-    write_result,
-    write_text_atomic,
-    write_trajectory,
-)
+from fittsctl.storage import RESULT_FILE, prepare_run_folder, write_run_folder, write_trajectory
 
 _problems: dict[str, ReachingProblem] = {}
 
@@ -154,22 +146,11 @@ def run_plan(task: TaskConfig, out_dir: Path, force: bool = False) -> PlanRun:
     parameters = plan_parameters(task)
     solution = problem.solve(parameters, problem.initial_guess(parameters, task.initial_guess))
 
-    config_text = task.to_yaml()
-    write_text_atomic(out_dir / CONFIG_FILE, config_text)
+    attributes = {"mode": "plan", "success": solution.success, "status": solution.return_status, "duration": solution.duration}
 
     def fill(result: h5py.File) -> None:
-        result.attrs.update(provenance())
-        result.attrs.update(
-            {
-                "mode": "plan",
-                "success": solution.success,
-                "status": solution.return_status,
-                "duration": solution.duration,
-                "config": config_text,
-            }
-        )
         write_task_group(result, task, parameters)
         write_plan_group(result, problem, solution)
 
-    write_result(out_dir / RESULT_FILE, fill)
+    write_run_folder(out_dir, task.to_yaml(), attributes, fill)
     return PlanRun(out_dir, solution, problem.build_time_s, time.perf_counter() - started)

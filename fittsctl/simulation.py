@@ -1,11 +1,14 @@
 """Executing activations on the noisy arm.
 
-One interval is the implicit trapezoid of MODEL.md with the motor noise sample ``w`` held over it:
+By default one interval is the implicit trapezoid of MODEL.md with the motor noise sample ``w`` held
+over it:
 
     x_next = x + dt/2 (f(x, u, w) + f(x_next, u_next, w)),
 
 solved for ``x_next`` by Newton's method. This is exactly the discrete noise model that the covariance
-propagation linearizes, so Monte Carlo over this simulator tests the propagation directly.
+propagation linearizes, so Monte Carlo over this simulator tests the propagation directly. The
+alternative ``rk4`` integrates the same interval by explicit RK4 with :data:`RK4_SUBSTEPS` substeps,
+the activation linear from ``u`` to ``u_next`` and ``w`` held.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import numpy as np
 from fittsctl.model import N_MUSCLES, N_STATES, ArmModel
 
 NEWTON_TOLERANCE = 1e-12
+RK4_SUBSTEPS = 10
 
 
 def sample_motor_noise(rng: np.random.Generator, motor_noise_std: float, dt: float, shape: tuple[int, ...]) -> np.ndarray:
@@ -23,25 +27,47 @@ def sample_motor_noise(rng: np.random.Generator, motor_noise_std: float, dt: flo
     return rng.normal(0.0, motor_noise_std / np.sqrt(dt), size=(*shape, N_MUSCLES))
 
 
-class TrapezoidSimulator:
-    """Steps of the noisy arm by the implicit trapezoid; built once, vectorized over samples by ``map``."""
+def _trapezoid_step(model: ArmModel, x, u, u_next, w, dt):
+    x_next = ca.SX.sym("x_next", N_STATES)
+    residual = x_next - x - dt / 2 * (model.dynamics(x, u, w) + model.dynamics(x_next, u_next, w))
+    inputs = ca.vertcat(x, u, u_next, w, dt)
+    implicit = ca.Function("trapezoid_residual", [x_next, inputs], [residual])
+    newton = ca.rootfinder(
+        "trapezoid_newton", "newton", implicit, {"abstol": NEWTON_TOLERANCE, "max_iter": 50, "error_on_fail": True}
+    )
+    return newton(x + dt * model.dynamics(x, u, w), inputs)
 
-    def __init__(self, model: ArmModel):
-        self.model = model
-        x_next = ca.SX.sym("x_next", N_STATES)
+
+def _rk4_step(model: ArmModel, x, u, u_next, w, dt):
+    def rate(state, fraction):
+        return model.dynamics(state, u + fraction * (u_next - u), w)
+
+    h = dt / RK4_SUBSTEPS
+    state = x
+    for k in range(RK4_SUBSTEPS):
+        start, middle, end = k / RK4_SUBSTEPS, (k + 0.5) / RK4_SUBSTEPS, (k + 1) / RK4_SUBSTEPS
+        k1 = rate(state, start)
+        k2 = rate(state + h / 2 * k1, middle)
+        k3 = rate(state + h / 2 * k2, middle)
+        k4 = rate(state + h * k3, end)
+        state = state + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return state
+
+
+INTEGRATORS = {"trapezoid": _trapezoid_step, "rk4": _rk4_step}
+
+
+class ArmSimulator:
+    """Steps of the noisy arm; built once, vectorized over samples by ``map``."""
+
+    def __init__(self, model: ArmModel, integrator: str = "trapezoid"):
+        self.model, self.integrator = model, integrator
         x, u, u_next = ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_MUSCLES), ca.SX.sym("u_next", N_MUSCLES)
         w, dt = ca.SX.sym("w", N_MUSCLES), ca.SX.sym("dt")
-        residual = x_next - x - dt / 2 * (model.dynamics(x, u, w) + model.dynamics(x_next, u_next, w))
-        inputs = ca.vertcat(x, u, u_next, w, dt)
-        implicit = ca.Function("trapezoid_residual", [x_next, inputs], [residual])
-        solver = ca.rootfinder(
-            "trapezoid_newton", "newton", implicit, {"abstol": NEWTON_TOLERANCE, "max_iter": 50, "error_on_fail": True}
-        )
-        predictor = x + dt * model.dynamics(x, u, w)
         self._step = ca.Function(
-            "trapezoid_step",
+            f"{integrator}_step",
             [x, u, u_next, w, dt],
-            [solver(predictor, inputs)],
+            [INTEGRATORS[integrator](model, x, u, u_next, w, dt)],
             ["x", "u", "u_next", "w", "dt"],
             ["x_next"],
         )

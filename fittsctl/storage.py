@@ -69,6 +69,20 @@ def write_result(path: Path, fill: Callable[[h5py.File], None]) -> None:
             fill(result)
 
 
+def write_run_folder(folder: Path, config_text: str, attributes: dict, fill: Callable[[h5py.File], None]) -> None:
+    """``config.yaml`` and ``result.h5`` of one run: provenance, ``attributes`` and the resolved config as
+    root attributes, then ``fill`` writes the groups and datasets."""
+    write_text_atomic(folder / CONFIG_FILE, config_text)
+
+    def fill_result(result: h5py.File) -> None:
+        result.attrs.update(provenance())
+        result.attrs.update(attributes)
+        result.attrs["config"] = config_text
+        fill(result)
+
+    write_result(folder / RESULT_FILE, fill_result)
+
+
 def provenance() -> dict[str, str]:
     """Root attributes that say what made a file."""
     return {
@@ -82,7 +96,7 @@ def provenance() -> dict[str, str]:
     }
 
 
-def _dimension(group: h5py.Group, name: str, values, units: str | None = None) -> h5py.Dataset:
+def dimension_scale(group: h5py.Group, name: str, values, units: str | None = None) -> h5py.Dataset:
     data = np.asarray(values)
     if data.dtype.kind == "U":
         data = data.astype(h5py.string_dtype())
@@ -93,7 +107,7 @@ def _dimension(group: h5py.Group, name: str, values, units: str | None = None) -
     return scale
 
 
-def _dataset(group: h5py.Group, name: str, data, units: str, dims: list[h5py.Dataset], description: str):
+def write_dataset(group: h5py.Group, name: str, data, units: str, dims: list[h5py.Dataset], description: str):
     dataset = group.create_dataset(name, data=np.asarray(data, dtype=float))
     dataset.attrs["units"] = units
     dataset.attrs["description"] = description
@@ -114,25 +128,25 @@ def write_trajectory(
     hand_position_covariance: np.ndarray | None = None,
 ) -> None:
     """The trajectory datasets of FORMAT.md into ``group``, each with units and named dimensions."""
-    time_scale = _dimension(group, "time", time, "s")
-    state_scale = _dimension(group, "state_variable", list(STATE_NAMES))
-    muscle_scale = _dimension(group, "muscle", list(muscle_names))
+    time_scale = dimension_scale(group, "time", time, "s")
+    state_scale = dimension_scale(group, "state_variable", list(STATE_NAMES))
+    muscle_scale = dimension_scale(group, "muscle", list(muscle_names))
     state_units = ", ".join(STATE_UNITS)
-    _dataset(group, "state", state, state_units, [time_scale, state_scale], "joint angles and velocities")
-    _dataset(group, "activation", activation, "1", [time_scale, muscle_scale], "muscle activations u")
+    write_dataset(group, "state", state, state_units, [time_scale, state_scale], "joint angles and velocities")
+    write_dataset(group, "activation", activation, "1", [time_scale, muscle_scale], "muscle activations u")
     hand = group.create_group("hand")
-    axis_scale = _dimension(hand, "axis", list(AXIS_NAMES))
-    _dataset(hand, "position", hand_position, "m", [time_scale, axis_scale], "hand position p(q)")
-    _dataset(hand, "velocity", hand_velocity, "m/s", [time_scale, axis_scale], "hand velocity J(q) dq")
+    axis_scale = dimension_scale(hand, "axis", list(AXIS_NAMES))
+    write_dataset(hand, "position", hand_position, "m", [time_scale, axis_scale], "hand position p(q)")
+    write_dataset(hand, "velocity", hand_velocity, "m/s", [time_scale, axis_scale], "hand velocity J(q) dq")
     if covariance is not None:
-        row, column = _dimension(group, "state_row", list(STATE_NAMES)), _dimension(group, "state_column", list(STATE_NAMES))
-        _dataset(
+        row, column = dimension_scale(group, "state_row", list(STATE_NAMES)), dimension_scale(group, "state_column", list(STATE_NAMES))
+        write_dataset(
             group, "covariance", covariance, "rad^2, rad^2/s, (rad/s)^2 by entry",
             [time_scale, row, column], "state covariance P from the propagation",
         )
     if hand_position_covariance is not None:
-        row, column = _dimension(hand, "axis_row", list(AXIS_NAMES)), _dimension(hand, "axis_column", list(AXIS_NAMES))
-        _dataset(
+        row, column = dimension_scale(hand, "axis_row", list(AXIS_NAMES)), dimension_scale(hand, "axis_column", list(AXIS_NAMES))
+        write_dataset(
             hand, "position_covariance", hand_position_covariance, "m^2",
             [time_scale, row, column], "hand position covariance H P H^T",
         )

@@ -9,7 +9,7 @@ import pytest
 from fittsctl.covariance import CovariancePropagation
 from fittsctl.model import N_MUSCLES
 from fittsctl.plan import plan_parameters
-from fittsctl.simulation import TrapezoidSimulator, sample_motor_noise
+from fittsctl.simulation import ArmSimulator, sample_motor_noise
 
 SIGMA = 0.036
 P0 = np.diag([2e-4, 1e-4, 1e-7, 1e-7])
@@ -77,7 +77,7 @@ def test_monte_carlo_of_the_noisy_simulator_matches_the_propagation(problem, rea
     rng = np.random.default_rng(20261212)
     starts = rng.multivariate_normal(plan.state[0], P0, size=samples)
     noise = sample_motor_noise(rng, SIGMA, dt, (samples, nodes - 1))
-    states = TrapezoidSimulator(problem.model).rollout(starts, plan.activation[:nodes], noise, dt)
+    states = ArmSimulator(problem.model).rollout(starts, plan.activation[:nodes], noise, dt)
     empirical = np.cov(states[:, -1].T)
     predicted = plan.covariance[nodes - 1]
     # variance estimates from 4000 samples have a relative standard error of about 2.2 %

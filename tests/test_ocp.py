@@ -10,7 +10,7 @@ import pytest
 from fittsctl.config import SolverSettings
 from fittsctl.ocp import ACTIVATION_MAX, ACTIVATION_MIN, ReachingProblem
 from fittsctl.plan import plan_parameters
-from fittsctl.simulation import TrapezoidSimulator
+from fittsctl.simulation import ArmSimulator
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +56,7 @@ def test_end_point_variance_bounds_hold_for_the_independently_propagated_covaria
 
 def test_planned_states_are_the_noise_free_trapezoid_integration(paper_plan, problem):
     _, plan = paper_plan
-    simulator = TrapezoidSimulator(problem.model)
+    simulator = ArmSimulator(problem.model)
     dt = plan.duration / problem.nodes
     state = plan.state[0]
     for i in range(problem.nodes):

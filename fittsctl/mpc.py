@@ -1,0 +1,290 @@
+"""Online nonlinear MPC of MODEL.md (the paper's Algorithm 1), and the ``mpc`` stage.
+
+The first plan starts at rest. Each plan executes ``min(ceil(t_iter / dt), N)`` of its intervals on
+the noisy arm (one motor noise sample per interval, from a seeded generator); then the plan is
+re-solved from the executed state, with ``u_0`` fixed to the last applied activation, warm-started
+from the previous solution shifted in time. The hand's stop region is checked after every executed
+interval: inside the target (per axis ``|p - p_target| < r``) and slow (per axis ``|v| < v_acc``).
+A replan that fails is recorded and the previous plan's next activations are executed instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from fittsctl.config import TaskConfig
+from fittsctl.ocp import PlanSolution, ReachingProblem
+from fittsctl.plan import HandTrajectory, plan_parameters, problem_for, write_plan_group, write_task_group
+from fittsctl.simulation import ArmSimulator, sample_motor_noise
+from fittsctl.storage import (
+    dimension_scale,
+    prepare_run_folder,
+    write_dataset,
+    write_run_folder,
+    write_text_atomic,
+    write_trajectory,
+)
+
+SUMMARY_FILE = "summary.json"
+
+
+@dataclass(frozen=True)
+class PlanRecord:
+    """One solve of the MPC loop."""
+
+    start_time_s: float
+    """Simulation time at which the plan starts (s)."""
+    solution: PlanSolution
+    executed_intervals: int
+    """How many of its intervals were executed (0 for a failed replan)."""
+
+
+@dataclass(frozen=True)
+class Execution:
+    """One noisy MPC reach: the executed trajectory and every plan solved on the way."""
+
+    time: np.ndarray
+    """(K,), s."""
+    state: np.ndarray
+    """(K, 4): rad, rad/s."""
+    activation: np.ndarray
+    """(K, 6): the planned activations at the executed nodes (the muscles received ``u + u w``)."""
+    noise: np.ndarray
+    """(K - 1, 6): the motor noise sample ``w`` applied over each executed interval."""
+    plans: list[PlanRecord]
+    reached: bool
+    status: str
+
+    @property
+    def duration(self) -> float:
+        """Executed movement duration until the stop (s)."""
+        return float(self.time[-1])
+
+    @property
+    def replans(self) -> int:
+        """Plans solved after the first."""
+        return len(self.plans) - 1
+
+    @property
+    def failed_replans(self) -> int:
+        return sum(not record.solution.success for record in self.plans[1:])
+
+
+class ModelPredictiveController:
+    """The MPC loop of one task over one plan NLP; :meth:`execute` runs one noisy reach."""
+
+    def __init__(self, problem: ReachingProblem, task: TaskConfig):
+        self.problem, self.task, self.settings = problem, task, task.mpc
+        self.simulator = ArmSimulator(problem.model, task.mpc.integrator)
+
+    def _in_stop_region(self, state: np.ndarray) -> bool:
+        task, model = self.task, self.problem.model
+        position = np.array(model.hand_position(state)).ravel()
+        velocity = np.array(model.hand_velocity(state)).ravel()
+        return bool(np.all(np.abs(position - task.target) < task.radius) and np.all(np.abs(velocity) < task.velocity_accuracy))
+
+    def execute(self, rng: np.random.Generator) -> Execution:
+        problem, task, settings = self.problem, self.task, self.settings
+        intervals = problem.nodes
+        first_parameters = plan_parameters(task)
+        current = problem.solve(first_parameters, problem.initial_guess(first_parameters, task.initial_guess))
+        records = [[0.0, current, 0]]
+        state = first_parameters.start_state.copy()
+        times, states, activations, noises = [0.0], [state], [current.activation[0]], []
+        if not current.success:
+            return self._execution(times, states, activations, noises, records, False, f"first plan failed ({current.return_status})")
+        in_use, offset, now = 0, 0, 0.0
+        while True:
+            dt = current.duration / intervals
+            chunk = min(math.ceil(settings.replan_interval / dt - 1e-9), intervals - offset)
+            reached = False
+            for i in range(offset, offset + chunk):
+                noise = sample_motor_noise(rng, task.motor_noise_std, dt, ())
+                state = self.simulator.step(state, current.activation[i], current.activation[i + 1], noise, dt)
+                now += dt
+                times.append(now)
+                states.append(state)
+                activations.append(current.activation[i + 1])
+                noises.append(noise)
+                records[in_use][2] += 1
+                if self._in_stop_region(state):
+                    reached = True
+                    break
+            offset = i + 1
+            if reached:
+                return self._execution(times, states, activations, noises, records, True, "reached")
+            if len(records) - 1 >= settings.max_replans:
+                return self._execution(
+                    times, states, activations, noises, records, False, f"not reached after {settings.max_replans} replans"
+                )
+            parameters = dataclasses.replace(
+                first_parameters,
+                start_state=state,
+                start_activation=current.activation[offset],
+                initial_covariance=(
+                    current.covariance[offset] if settings.replan_covariance == "predicted" else first_parameters.initial_covariance
+                ),
+            )
+            solution = problem.solve(parameters, problem.shifted_start(current, offset * dt, parameters), warm=True)
+            records.append([now, solution, 0])
+            if solution.success:
+                current, in_use, offset = solution, len(records) - 1, 0
+            elif offset >= intervals:
+                return self._execution(
+                    times, states, activations, noises, records, False,
+                    f"no usable plan: replan {len(records) - 1} failed ({solution.return_status}) at the end of the previous plan",
+                )
+
+    def _execution(self, times, states, activations, noises, records, reached: bool, status: str) -> Execution:
+        failed = sum(not solution.success for _, solution, _ in records[1:])
+        if failed and reached:
+            status += f" ({failed} failed replan{'s' if failed > 1 else ''}: the previous plan was continued)"
+        return Execution(
+            time=np.array(times),
+            state=np.array(states),
+            activation=np.array(activations),
+            noise=np.array(noises).reshape(-1, 6),
+            plans=[PlanRecord(start, solution, executed) for start, solution, executed in records],
+            reached=reached,
+            status=status,
+        )
+
+
+def kinematics_summary(model, execution: Execution) -> dict:
+    """Duration, peak hand speed and its time (absolute and normalized by the duration) of one reach."""
+    speed = np.linalg.norm(HandTrajectory.of(model, execution.state).velocity, axis=1)
+    peak = int(np.argmax(speed))
+    return {
+        "duration": execution.duration,
+        "peak_speed": float(speed[peak]),
+        "peak_speed_time_s": float(execution.time[peak]),
+        "peak_speed_time_normalized": float(execution.time[peak] / execution.duration) if execution.duration > 0 else 0.0,
+    }
+
+
+def write_execution(path: Path, task: TaskConfig, problem: ReachingProblem, execution: Execution, repeat: int) -> None:
+    """One repeat's run folder in the mpc layout of FORMAT.md."""
+    attributes = {
+        "mode": "mpc",
+        "success": execution.reached,
+        "status": execution.status,
+        "reached": execution.reached,
+        "replans": execution.replans,
+        "failed_replans": execution.failed_replans,
+        "seed": task.mpc.seed,
+        "repeat": repeat,
+        "duration": execution.duration,
+    }
+
+    def fill(result: h5py.File) -> None:
+        write_task_group(result, task, plan_parameters(task))
+        hand = HandTrajectory.of(problem.model, execution.state)
+        write_trajectory(
+            result, execution.time, execution.state, execution.activation, hand.position, hand.velocity,
+            problem.model.config.muscles.names,
+        )
+        interval = dimension_scale(result, "interval", execution.time[:-1], "s")
+        write_dataset(
+            result, "noise", execution.noise, "1", [interval, result["muscle"]],
+            "motor noise w applied over each executed interval (indexed by its start time)",
+        )
+        mpc = result.create_group("mpc")
+        mpc.attrs.update(task.mpc.model_dump())
+        plans = result.create_group("plans")
+        for index, record in enumerate(execution.plans):
+            group = plans.create_group(f"{index:03d}")
+            write_plan_group(group, problem, record.solution, time_offset_s=record.start_time_s)
+            group.attrs.update(
+                {
+                    "start_time": record.start_time_s,
+                    "iterations": record.solution.iterations,
+                    "solve_time_s": record.solution.solve_time_s,
+                    "return_status": record.solution.return_status,
+                    "success": record.solution.success,
+                    "executed_intervals": record.executed_intervals,
+                }
+            )
+
+    write_run_folder(path, task.to_yaml(), attributes, fill)
+
+
+@dataclass(frozen=True)
+class MpcRun:
+    """What ``run_mpc`` did."""
+
+    out_dir: Path
+    executions: list[Execution]
+    summary: dict
+
+    @property
+    def reached(self) -> bool:
+        return all(execution.reached for execution in self.executions)
+
+
+def _mean_std(values: list[float]) -> dict:
+    return {"mean": float(np.mean(values)), "std": float(np.std(values, ddof=1)) if len(values) > 1 else 0.0}
+
+
+def run_mpc(task: TaskConfig, out_dir: Path, force: bool = False) -> MpcRun:
+    """Run ``task.mpc.repeats`` noisy MPC reaches into ``out_dir/repeat-NNN/`` and ``out_dir/summary.json``.
+
+    Repeat k draws its noise from ``numpy.random.default_rng([seed, k])``: a run is reproducible and
+    repeats are independent. Every repeat is written, reached or not.
+    """
+    started = time.perf_counter()
+    prepare_run_folder(out_dir, force)
+    problem = problem_for(task)
+    controller = ModelPredictiveController(problem, task)
+    executions, repeats = [], []
+    for repeat in range(task.mpc.first_repeat, task.mpc.first_repeat + task.mpc.repeats):
+        repeat_started = time.perf_counter()
+        execution = controller.execute(np.random.default_rng([task.mpc.seed, repeat]))
+        folder = out_dir / f"repeat-{repeat:03d}"
+        folder.mkdir(exist_ok=True)
+        single = task.model_copy(update={"mpc": task.mpc.model_copy(update={"first_repeat": repeat, "repeats": 1})})
+        write_execution(folder, single, problem, execution, repeat)
+        replan_records = execution.plans[1:]
+        repeats.append(
+            {
+                "repeat": repeat,
+                "folder": folder.name,
+                "reached": execution.reached,
+                "status": execution.status,
+                "replans": execution.replans,
+                "failed_replans": execution.failed_replans,
+                "first_plan_iterations": execution.plans[0].solution.iterations,
+                "first_plan_solve_time_s": execution.plans[0].solution.solve_time_s,
+                "replan_iterations": [record.solution.iterations for record in replan_records],
+                "replan_solve_time_s": [record.solution.solve_time_s for record in replan_records],
+                "wall_time_s": time.perf_counter() - repeat_started,
+                **kinematics_summary(problem.model, execution),
+            }
+        )
+        executions.append(execution)
+    reached = [entry for entry in repeats if entry["reached"]]
+    summary = {
+        "task": task.name,
+        "seed": task.mpc.seed,
+        "repeats": len(repeats),
+        "reached": len(reached),
+        "success": len(reached) == len(repeats),
+        **{
+            key: _mean_std([entry[key] for entry in reached]) if reached else None
+            for key in ("duration", "peak_speed", "peak_speed_time_s", "peak_speed_time_normalized")
+        },
+        "build_time_s": problem.build_time_s,
+        "warm_build_time_s": problem.warm_build_time_s,
+        "wall_time_s": time.perf_counter() - started,
+        "per_repeat": repeats,
+        "output": str(out_dir),
+    }
+    write_text_atomic(out_dir / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
+    return MpcRun(out_dir, executions, summary)

@@ -20,7 +20,7 @@ import typer
 from rich.console import Console
 
 from fittsctl import __version__
-from fittsctl.config import ConfigError, load_task
+from fittsctl.config import ConfigError, load_sweep, load_task
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILURE = 0, 2, 3
 
@@ -166,4 +166,68 @@ def mpc(
             )
         stderr.print(f"wrote {run.out_dir}/summary.json and {len(run.executions)} repeat folder(s)")
     if not run.reached:
+        raise typer.Exit(EXIT_FAILURE)
+
+
+@app.command()
+def sweep(
+    sweep_file: Annotated[Path, typer.Argument(help="Sweep YAML file (see configs/fitts.yaml).", show_default=False)],
+    out: Annotated[Optional[Path], typer.Option("--out", help="Sweep folder [default: runs/SWEEPNAME].")] = None,
+    workers: Annotated[
+        Optional[int], typer.Option("--workers", help="Worker processes [default: SLURM_CPUS_PER_TASK or the usable CPUs].")
+    ] = None,
+    shard: Annotated[
+        Optional[str],
+        typer.Option("--shard", help="Run trials with index % N == I, as I/N [default: from SLURM_ARRAY_TASK_ID/COUNT, else 0/1]."),
+    ] = None,
+    list_trials: Annotated[bool, typer.Option("--list", help="Print the (shard's) trial ids and exit.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Redo the shard's trials, complete or not.")] = False,
+    set_: SetOption = None,
+    json_output: JsonOption = False,
+) -> None:
+    """Run a grid of tasks (plan and/or mpc) as resumable, shardable, parallel run folders."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from fittsctl.sweep import default_shard, default_workers, enumerate_trials, parse_shard, run_sweep, select_shard
+
+    try:
+        config = load_sweep(sweep_file, set_ or [])
+        trials = enumerate_trials(config, sweep_file)
+        chosen_shard = parse_shard(shard) if shard is not None else default_shard()
+        if list_trials:
+            for trial in select_shard(trials, chosen_shard):
+                typer.echo(trial.trial_id)
+            return
+        worker_count = workers if workers is not None else default_workers()
+        if worker_count < 1:
+            raise ConfigError("--workers", f"{worker_count} must be at least 1")
+        out_dir = out or Path("runs") / config.name
+        progress = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("failed {task.fields[failed]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+            console=stderr, transient=json_output,
+        )
+        bar = progress.add_task(f"{config.name} shard {chosen_shard[0]}/{chosen_shard[1]}", total=None, failed=0)
+
+        def on_progress(done: int, failed: int, total: int) -> None:
+            progress.update(bar, completed=done, total=total, failed=failed)
+
+        with progress, stdout_to_stderr(json_output):
+            run = run_sweep(config, trials, out_dir, worker_count, chosen_shard, force, on_progress)
+    except ConfigError as error:
+        raise fail(str(error)) from None
+    except KeyboardInterrupt:
+        raise fail("interrupted: complete trials are kept; run the same command again to resume", 130) from None
+    summary = run.summary()
+    if json_output:
+        typer.echo(json.dumps(summary))
+    else:
+        stderr.print(
+            f"{summary['selected']} trials in shard {summary['shard']} ({summary['trials']} in the sweep): "
+            f"{summary['skipped_complete']} already complete, {summary['ran']} run, {summary['failed']} failed"
+        )
+        for error in summary["errors"]:
+            stderr.print(f"error in {error['trial_id']}: {error['error']}")
+        stderr.print(f"results: {summary['out']}/trials/, index {summary['index']}")
+    if run.failed:
         raise typer.Exit(EXIT_FAILURE)

@@ -288,6 +288,58 @@ class TaskConfig(_Settings):
         return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
 
 
+class SweepConfig(_Settings):
+    name: str = "sweep"
+    """Sweep name (defaults to the sweep file's name)."""
+    model: ArmModelConfig
+    """The arm, for every trial: a path relative to the sweep file, or the parameters inline."""
+    modes: list[Literal["plan", "mpc"]]
+    """Which stages run each grid point: ``plan`` (offline plan) and/or ``mpc`` (online MPC, ``mpc.repeats`` each)."""
+    base: dict[str, Any] = {}
+    """Task keys shared by every trial (any key of a task file but ``model`` and ``mpc``)."""
+    mpc: MpcSettings = MpcSettings()
+    """MPC settings of the mpc trials; each trial's noise seed is derived from ``mpc.seed`` and its index."""
+    grid: dict[str, list[Any]]
+    """Task keys (dotted for nested ones, e.g. ``solver.max_iter``) with lists of values; the trials are their
+    Cartesian product, for each mode."""
+
+    @field_validator("modes")
+    @classmethod
+    def _distinct_modes(cls, modes: list[str]) -> list[str]:
+        if not modes or len(set(modes)) != len(modes):
+            raise ValueError("give each of plan, mpc at most once, and at least one")
+        return modes
+
+    @field_validator("base")
+    @classmethod
+    def _base_keys(cls, base: dict[str, Any]) -> dict[str, Any]:
+        for key in base:
+            if key in ("model", "mpc", "name"):
+                raise _KeyedError(("base", key), f"'{key}' is set at the top level of a sweep, not in base")
+        return base
+
+    @field_validator("grid")
+    @classmethod
+    def _grid_keys(cls, grid: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        if not grid:
+            raise ValueError("needs at least one key with a list of values")
+        for key, values in grid.items():
+            if key in ("model", "mpc", "name"):
+                raise _KeyedError(("grid", key), f"'{key}' cannot be varied in a grid")
+            try:
+                check_key_path(TaskConfig, key.split("."))
+            except ConfigError:
+                raise _KeyedError(("grid", key), "not a task key") from None
+            if not values:
+                raise _KeyedError(("grid", key), "empty list of values")
+            if len({yaml.safe_dump(value) for value in values}) != len(values):
+                raise _KeyedError(("grid", key), "repeats a value")
+        return grid
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+
 class _KeyedError(ValueError):
     """A semantic check that belongs to one key, raised inside a validator."""
 
@@ -387,34 +439,40 @@ def apply_overrides(data: dict, overrides: Iterable[tuple[tuple[str, ...], Any]]
         section[key[-1]] = value
 
 
-def load_task(
-    task_path: str | Path,
-    model_path: str | Path | None = None,
-    overrides: Iterable[str] = (),
-    schema: type[TaskConfig] = TaskConfig,
-) -> TaskConfig:
+def load_task(task_path: str | Path, model_path: str | Path | None = None, overrides: Iterable[str] = ()) -> TaskConfig:
     """Read, override and validate a task file (and the model file it names) into a :class:`TaskConfig`.
 
     ``model_path`` (relative to the working directory) replaces the task's ``model`` key, whose path is
     relative to the task file. ``overrides`` are ``KEY=VALUE`` strings with dotted keys.
     """
-    task_file = _YamlFile(Path(task_path))
-    data = task_file.data
+    return _load(TaskConfig, Path(task_path), model_path, overrides)
+
+
+def load_sweep(sweep_path: str | Path, overrides: Iterable[str] = ()) -> SweepConfig:
+    """Read, override and validate a sweep file (and its model file) into a :class:`SweepConfig`.
+
+    The trials' own values are validated by :func:`validate_trial`, before anything runs."""
+    return _load(SweepConfig, Path(sweep_path), None, overrides)
+
+
+def _load(schema: type[BaseModel], path: Path, model_path: str | Path | None, overrides: Iterable[str]):
+    config_file = _YamlFile(path)
+    data = config_file.data
     parsed_overrides = [parse_override(text) for text in overrides]
     for key, _ in parsed_overrides:
         check_key_path(schema, key)
-    data.setdefault("name", Path(task_path).stem)
+    data.setdefault("name", path.stem)
 
     model_file = None
     if model_path is not None:
         model_file = _YamlFile(Path(model_path))
     elif isinstance(data.get("model"), str):
-        model_path = Path(task_path).parent / data["model"]
+        model_path = path.parent / data["model"]
         if not model_path.is_file():
-            raise ConfigError(task_path, f"{model_path}: file not found", key="model", line=task_file.line_of(["model"]))
+            raise ConfigError(path, f"{model_path}: file not found", key="model", line=config_file.line_of(["model"]))
         model_file = _YamlFile(model_path)
     elif "model" not in data:
-        raise ConfigError(task_path, "required: a path to a model file, or pass --model", key="model")
+        raise ConfigError(path, "required: a path to a model file, or pass --model", key="model")
     if model_file is not None:
         data["model"] = model_file.data
     apply_overrides(data, parsed_overrides)
@@ -422,13 +480,33 @@ def load_task(
     try:
         return schema.model_validate(data)
     except ValidationError as error:
-        raise _located(error, task_file, model_file, [key for key, _ in parsed_overrides]) from None
+        key, message = _described(error)
+        dotted = ".".join(str(part) for part in key) or "(top level)"
+        for override, _ in parsed_overrides:
+            if key[: len(override)] == override:
+                raise ConfigError("--set", message, key=dotted) from None
+        if key[:1] == ("model",) and model_file is not None:
+            inner = ".".join(map(str, key[1:]))
+            raise ConfigError(model_file.path, message, key=inner, line=model_file.line_of(key[1:])) from None
+        raise ConfigError(path, message, key=dotted, line=config_file.line_of(key)) from None
 
 
-def _located(
-    error: ValidationError, task_file: _YamlFile, model_file: _YamlFile | None, override_keys: list[tuple]
-) -> ConfigError:
-    """The first validation problem as a :class:`ConfigError` pointing at its file and line."""
+def validate_trial(sweep_path: Path, data: dict, trial_id: str, grid_keys: Sequence[str]) -> TaskConfig:
+    """One sweep trial's task (``base`` + grid values + model + mpc) as a :class:`TaskConfig`; an error names
+    the trial and the line of the grid key or ``base`` key it comes from."""
+    try:
+        return TaskConfig.model_validate(data)
+    except ValidationError as error:
+        key, message = _described(error)
+        dotted = ".".join(str(part) for part in key) or "(top level)"
+        sweep_file = _YamlFile(sweep_path)
+        grid_key = next((grid for grid in grid_keys if dotted == grid or dotted.startswith(grid + ".")), None)
+        line = sweep_file.line_of(("grid", grid_key)) if grid_key else sweep_file.line_of(("base", *key))
+        raise ConfigError(sweep_path, f"trial {trial_id}: {message}", key=dotted, line=line) from None
+
+
+def _described(error: ValidationError) -> tuple[tuple, str]:
+    """The key and a one-line message of the first problem in ``error``."""
     problem = error.errors()[0]
     key = tuple(problem["loc"])
     message = problem["msg"]
@@ -443,16 +521,10 @@ def _located(
         message = "required key is missing"
     else:
         message = f"{_shown(problem.get('input'))}: {message}"
-    dotted = ".".join(str(part) for part in key) or "(top level)"
     extra = len(error.errors()) - 1
     if extra:
         message += f" (and {extra} more problem{'s' if extra > 1 else ''})"
-    for override in override_keys:
-        if key[: len(override)] == override:
-            return ConfigError("--set", message, key=dotted)
-    if key[:1] == ("model",) and model_file is not None:
-        return ConfigError(model_file.path, message, key=".".join(map(str, key[1:])), line=model_file.line_of(key[1:]))
-    return ConfigError(task_file.path, message, key=dotted, line=task_file.line_of(key))
+    return key, message
 
 
 def _shown(value: Any) -> str:

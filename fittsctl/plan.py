@@ -146,7 +146,13 @@ def run_plan(task: TaskConfig, out_dir: Path, force: bool = False) -> PlanRun:
     parameters = plan_parameters(task)
     solution = problem.solve(parameters, problem.initial_guess(parameters, task.initial_guess))
 
-    attributes = {"mode": "plan", "success": solution.success, "status": solution.return_status, "duration": solution.duration}
+    attributes = {
+        "mode": "plan",
+        "success": solution.success,
+        "status": solution.return_status,
+        "duration": solution.duration,
+        "wall_time_s": time.perf_counter() - started,
+    }
 
     def fill(result: h5py.File) -> None:
         write_task_group(result, task, parameters)

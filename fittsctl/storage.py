@@ -28,6 +28,16 @@ CONFIG_FILE = "config.yaml"
 AXIS_NAMES = ("x", "y")
 
 
+def _file_mode() -> int:
+    """The mode an ordinary new file gets under this process's umask (mkstemp would make it 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+FILE_MODE = _file_mode()
+
+
 def prepare_run_folder(path: Path, force: bool) -> None:
     """Create ``path`` for a new run; refuse a non-empty folder unless ``force``."""
     if path.exists() and not path.is_dir():
@@ -48,6 +58,7 @@ def atomic_path(final: Path) -> Iterator[Path]:
     handle, temporary = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
     os.close(handle)
     temporary_path = Path(temporary)
+    temporary_path.chmod(FILE_MODE)
     try:
         yield temporary_path
         with open(temporary_path, "rb+") as written:

@@ -1,0 +1,243 @@
+"""Sweeps: enumeration, sharding, parallel workers, resume after SIGKILL, recorded failures, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from fittsctl import sweep as sweep_module
+from fittsctl.cli import app
+from fittsctl.config import ConfigError, load_sweep
+from fittsctl.storage import is_complete
+from fittsctl.sweep import (
+    default_shard,
+    default_workers,
+    enumerate_trials,
+    parse_shard,
+    run_sweep,
+    select_shard,
+    trial_complete,
+    trial_folder,
+)
+from tests.conftest import CONFIGS, REPO
+
+QUICK = CONFIGS / "fitts-quick.yaml"
+
+
+def _sweep_file(tmp_path: Path, **changes) -> Path:
+    data = yaml.safe_load(QUICK.read_text())
+    data["model"] = str(CONFIGS / "model.yaml")
+    data.update(changes)
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _index(out: Path) -> list[dict]:
+    with open(out / "index.csv", newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_paper_sweep_enumerates_128_tasks_per_mode_in_a_fixed_order():
+    trials = enumerate_trials(load_sweep(CONFIGS / "fitts.yaml"), CONFIGS / "fitts.yaml")
+    assert len(trials) == 256 and [t.index for t in trials] == list(range(256))
+    assert [t.mode for t in trials] == ["plan"] * 128 + ["mpc"] * 128
+    assert trials[0].trial_id == "plan-0000-target_0_0.35-radius_0.03"
+    assert trials[1].trial_id == "plan-0001-target_0_0.35-radius_0.031"  # the last grid key varies fastest
+    assert trials[8].values == {"target": [0.0, 0.36], "radius": 0.03}
+    assert trials[128].trial_id == "mpc-0128-target_0_0.35-radius_0.03"
+    assert len({t.trial_id for t in trials}) == 256
+    assert all(t.task.name == t.trial_id and t.task.mpc.repeats == 3 for t in trials)
+    assert trials[200].task.target == tuple(trials[200].values["target"])
+    seeds = [t.task.mpc.seed for t in trials]
+    assert len(set(seeds)) == 256
+    assert seeds == [t.task.mpc.seed for t in enumerate_trials(load_sweep(CONFIGS / "fitts.yaml"), CONFIGS / "fitts.yaml")]
+
+
+@pytest.mark.parametrize("count", [1, 2, 3, 7])
+def test_shards_partition_the_trials(count):
+    trials = enumerate_trials(load_sweep(CONFIGS / "fitts.yaml"), CONFIGS / "fitts.yaml")
+    shards = [select_shard(trials, (index, count)) for index in range(count)]
+    ids = [trial.trial_id for shard in shards for trial in shard]
+    assert sorted(ids) == sorted(trial.trial_id for trial in trials) and len(ids) == len(set(ids))
+    assert all(trial.index % count == index for index, shard in enumerate(shards) for trial in shard)
+
+
+def test_shard_and_workers_defaults_from_slurm():
+    assert default_shard({}) == (0, 1)
+    assert default_shard({"SLURM_ARRAY_TASK_ID": "2", "SLURM_ARRAY_TASK_COUNT": "4"}) == (2, 4)
+    assert default_shard({"SLURM_ARRAY_TASK_ID": "3", "SLURM_ARRAY_TASK_COUNT": "3", "SLURM_ARRAY_TASK_MIN": "1"}) == (2, 3)
+    assert default_workers({"SLURM_CPUS_PER_TASK": "6"}) == 6
+    assert default_workers({}) == len(os.sched_getaffinity(0))
+
+
+def test_list_with_slurm_shard_variables(tmp_path: Path):
+    env = {**os.environ, "SLURM_ARRAY_TASK_ID": "1", "SLURM_ARRAY_TASK_COUNT": "2"}
+    done = subprocess.run([sys.executable, "-m", "fittsctl", "sweep", str(QUICK), "--list"],
+                          capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert done.returncode == 0
+    assert done.stdout.split() == ["plan-0001-target_0_0.4-radius_0.04", "plan-0003-target_0_0.55-radius_0.04"]
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("text", ["2/2", "1", "a/b", "-1/3", "0/0"])
+def test_malformed_shard(text):
+    with pytest.raises(ConfigError, match="--shard"):
+        parse_shard(text)
+
+
+def test_two_workers_run_the_quick_sweep_then_resume_skips_everything(tmp_path: Path):
+    sweep = load_sweep(QUICK)
+    trials = enumerate_trials(sweep, QUICK)
+    out = tmp_path / "quick"
+    progress = []
+    run = run_sweep(sweep, trials, out, workers=2, on_progress=lambda *state: progress.append(state))
+    assert len(run.outcomes) == 4
+    assert run.failed == 0 and progress[-1] == (4, 0, 4)
+    rows = _index(out)
+    assert [row["state"] for row in rows] == ["complete"] * 4 and all(row["success"] == "True" for row in rows)
+    assert yaml.safe_load((out / "sweep.yaml").read_text())["name"] == "fitts-quick"
+    for trial in trials:
+        folder = trial_folder(out, trial)
+        with h5py.File(folder / "result.h5") as result:
+            assert result.attrs["mode"] == "plan" and tuple(result["task"].attrs["target"]) == tuple(trial.values["target"])
+    again = run_sweep(sweep, trials, out, workers=2)
+    assert again.skipped == 4 and again.outcomes == []
+    forced = run_sweep(sweep, trials, out, workers=1, force=True)
+    assert len(forced.outcomes) == 4
+
+
+def test_resume_after_sigkill_loses_nothing(tmp_path: Path):
+    path = _sweep_file(tmp_path, grid={"target": [[0.0, 0.36], [0.0, 0.4], [0.0, 0.45], [0.0, 0.5], [0.0, 0.55], [0.0, 0.6]],
+                                       "radius": [0.03, 0.04]})
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "fittsctl", "sweep", str(path), "--out", str(out), "--workers", "1", "--json"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not any(out.glob("trials/*/result.h5")):
+        time.sleep(0.02)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    sweep = load_sweep(path)
+    trials = enumerate_trials(sweep, path)
+    done_before = [t for t in trials if trial_complete(trial_folder(out, t), t)]
+    assert 1 <= len(done_before) < len(trials), "the kill should land mid-sweep"
+    for result in out.glob("trials/*/result.h5"):
+        assert is_complete(result.parent)  # every result.h5 that exists is whole
+    inodes = {t.trial_id: (trial_folder(out, t) / "result.h5").stat().st_ino for t in done_before}
+    resumed = run_sweep(sweep, trials, out, workers=1)
+    assert resumed.skipped == len(done_before) and len(resumed.outcomes) == len(trials) - len(done_before)
+    assert all(trial_complete(trial_folder(out, t), t) for t in trials)
+    assert {t.trial_id: (trial_folder(out, t) / "result.h5").stat().st_ino for t in done_before} == inodes
+    assert not list(out.glob("trials/*/.*.tmp"))
+
+
+def test_mpc_trials_and_a_recorded_solver_failure(tmp_path: Path):
+    base = {**yaml.safe_load(QUICK.read_text())["base"], "radius": 0.03}
+    path = _sweep_file(
+        tmp_path, modes=["plan", "mpc"], mpc={"repeats": 1, "seed": 3}, base=base,
+        grid={"target": [[0.0, 0.45]], "solver.max_iter": [2, 3000]},
+    )
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["sweep", str(path), "--out", str(out), "--workers", "1", "--json"])
+    assert result.exit_code == 3, result.output
+    summary = json.loads(result.stdout)
+    assert summary["trials"] == 4 and summary["failed"] >= 1 and summary["errors"] == []
+    rows = {row["trial_id"]: row for row in _index(out)}
+    assert rows["plan-0000-target_0_0.45-solver.max_iter_2"]["status"] == "Maximum_Iterations_Exceeded"
+    assert rows["plan-0001-target_0_0.45-solver.max_iter_3000"]["success"] == "True"
+    mpc_row = rows["mpc-0003-target_0_0.45-solver.max_iter_3000"]
+    assert mpc_row["state"] == "complete" and mpc_row["repeats_reached"] == "1"
+    assert (out / "trials" / mpc_row["trial_id"] / "repeat-000" / "result.h5").is_file()
+    assert all(row["state"] == "complete" for row in rows.values())
+
+
+def test_an_exception_in_a_trial_is_recorded_and_retried(tmp_path: Path, monkeypatch):
+    sweep = load_sweep(QUICK)
+    trials = enumerate_trials(sweep, QUICK)
+    real_run_plan = sweep_module.run_plan
+
+    def flaky(task, folder, force=False):
+        if task.name == trials[1].trial_id:
+            raise RuntimeError("simulated crash\nwith a second line")
+        return real_run_plan(task, folder, force)
+
+    monkeypatch.setattr(sweep_module, "run_plan", flaky)
+    run = run_sweep(sweep, trials, tmp_path, workers=1)
+    assert run.failed == 1 and run.summary()["errors"] == [{"trial_id": trials[1].trial_id, "error": "RuntimeError: simulated crash"}]
+    rows = _index(tmp_path)
+    assert [row["state"] for row in rows] == ["complete", "error", "complete", "complete"]
+    monkeypatch.setattr(sweep_module, "run_plan", real_run_plan)
+    retry = run_sweep(sweep, trials, tmp_path, workers=1)
+    assert len(retry.outcomes) == 1 and retry.failed == 0
+    assert not (trial_folder(tmp_path, trials[1]) / "error.json").exists()
+
+
+BAD_SWEEPS = {
+    "unknown grid key": ({"grid": {"radus": [0.03]}}, "grid.radus: not a task key"),
+    "empty grid": ({"grid": {}}, "grid: needs at least one key"),
+    "empty values": ({"grid": {"radius": []}}, "grid.radius: empty list of values"),
+    "invalid value in a trial": (
+        {"grid": {"target": [[0.0, 0.4]], "radius": [0.03, -0.01]}},
+        "radius: trial plan-0001-target_0_0.4-radius_-0.01: -0.01: Input should be greater than 0",
+    ),
+    "unreachable target in a trial": (
+        {"grid": {"target": [[0.0, 0.4], [0.0, 0.9]], "radius": [0.03]}},
+        "target: trial plan-0001-target_0_0.9-radius_0.03: out of the arm's reach",
+    ),
+    "unknown mode": ({"modes": ["plan", "replay"]}, "modes.1: 'replay'"),
+    "model in base": ({"base": {"model": "x.yaml"}}, "base.model: 'model' is set at the top level"),
+    "bad base key": ({"base": {**yaml.safe_load(QUICK.read_text())["base"], "nodez": 3}}, "nodez: trial plan-0000-target_0_0.4-radius_0.03: unknown key"),
+}
+
+
+@pytest.mark.parametrize("changes, expected", BAD_SWEEPS.values(), ids=BAD_SWEEPS.keys())
+def test_bad_sweep_is_one_line_exit_2_and_writes_nothing(tmp_path: Path, changes, expected):
+    path = _sweep_file(tmp_path, **changes)
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["sweep", str(path), "--out", str(out)])
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.stderr.splitlines() if line.startswith("fittsctl: error:")]
+    assert len(lines) == 1 and expected in lines[0] and "Traceback" not in result.output
+    assert not out.exists()
+
+
+def test_trial_error_names_the_grid_line(tmp_path: Path):
+    path = _sweep_file(tmp_path, grid={"target": [[0.0, 0.4]], "radius": [0.03, 0.0]})
+    line = next(i for i, text in enumerate(path.read_text().splitlines(), 1) if text.startswith("  radius:"))
+    with pytest.raises(ConfigError, match=rf"sweep.yaml:{line}: radius: trial plan-0001-target_0_0.4-radius_0: 0.0"):
+        enumerate_trials(load_sweep(path), path)
+
+
+@pytest.mark.parametrize("arguments, expected", [
+    (["--shard", "3/2"], "--shard: '3/2' is not I/N"),
+    (["--workers", "0"], "--workers: 0 must be at least 1"),
+    (["--set", "grid.radius=[]"], "grid.radius: empty list of values"),
+    (["--set", "griid.radius=[0.03]"], "--set: griid.radius: no such key"),
+])
+def test_bad_sweep_options(tmp_path: Path, arguments, expected):
+    result = CliRunner().invoke(app, ["sweep", str(QUICK), "--out", str(tmp_path / "o"), *arguments])
+    assert result.exit_code == 2 and expected in result.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_unwritable_out_and_a_different_sweep_in_out(tmp_path: Path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    result = CliRunner().invoke(app, ["sweep", str(QUICK), "--out", str(blocker / "sweep")])
+    assert result.exit_code == 2 and "--out: cannot create" in result.stderr
+    out = tmp_path / "out"
+    assert CliRunner().invoke(app, ["sweep", str(QUICK), "--out", str(out), "--set", "grid.radius=[0.03]"]).exit_code == 0
+    result = CliRunner().invoke(app, ["sweep", str(QUICK), "--out", str(out)])
+    assert result.exit_code == 2 and "holds a different sweep" in result.stderr

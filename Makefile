@@ -14,10 +14,12 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# The paper's experiment: 128 plans and 384 MPC reaches (resumable: an interrupted run continues),
+# then the Fitts fit. Exit code 3 of the sweep means some trial failed; it is recorded, so fit anyway.
 run: setup
-	$(BIN)/fittsctl plan configs/reach.yaml --out runs/reach --force
-	$(BIN)/fittsctl mpc configs/reach.yaml --out runs/reach-mpc --force
-	@echo "results: runs/reach/result.h5 (plan), runs/reach-mpc/ (mpc: summary.json, repeat-*/result.h5); layout: docs/FORMAT.md"
+	$(BIN)/fittsctl sweep configs/fitts.yaml --out runs/fitts || test $$? -eq 3
+	$(BIN)/fittsctl fit runs/fitts --out runs/fitts/fit.json --csv runs/fitts/fit-trials.csv
+	@echo "results: runs/fitts/ (trials/, index.csv, fit.json, fit-trials.csv); layout: docs/FORMAT.md"
 
 test: setup
 	$(BIN)/python -m pytest
@@ -25,6 +27,7 @@ test: setup
 benchmark: setup
 	$(BIN)/python benchmarks/plan_benchmark.py
 	$(BIN)/python benchmarks/mpc_benchmark.py
+	$(BIN)/python benchmarks/sweep_benchmark.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

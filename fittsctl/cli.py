@@ -231,3 +231,97 @@ def sweep(
         stderr.print(f"results: {summary['out']}/trials/, index {summary['index']}")
     if run.failed:
         raise typer.Exit(EXIT_FAILURE)
+
+
+def _number(value: float | None, digits: int = 3) -> str:
+    return "-" if value is None or value != value else f"{value:.{digits}f}"
+
+
+@app.command()
+def fit(
+    paths: Annotated[list[Path], typer.Argument(help="Sweep folders, run folders or result.h5 files (searched recursively).", show_default=False)],
+    id_formula: Annotated[
+        Optional[list[str]],
+        typer.Option("--id-formula", help="fitts: log2(2A/W); shannon: log2(A/W+1); seed: log2(A/(2r)). [default: fitts]"),
+    ] = None,
+    mode: Annotated[str, typer.Option("--mode", help="plan, mpc or all.")] = "all",
+    min_id: Annotated[float, typer.Option("--min-id", help="Skip trials with ID <= this (bits).")] = 0.0,
+    max_duration: Annotated[Optional[float], typer.Option("--max-duration", help="Skip trials slower than this (s); the seed used 1.")] = None,
+    json_output: JsonOption = False,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Write the JSON report to this file.")] = None,
+    csv_path: Annotated[Optional[Path], typer.Option("--csv", help="Write the per-trial table to this CSV file.")] = None,
+) -> None:
+    """Fit Fitts' law MD = a + b ID and the paper's kinematic metrics over run folders (no solving)."""
+    import csv
+    import io
+
+    from rich.table import Table
+
+    from fittsctl.fitting import ID_FORMULAS, MODES, FitInputError, FitOptions, fit_records, read_records
+    from fittsctl.storage import write_text_atomic
+
+    formulas = sorted(set(id_formula or ["fitts"]))
+    if len(formulas) > 1:
+        raise fail(f"--id-formula: one formula per fit, got {', '.join(formulas)}")
+    if formulas[0] not in ID_FORMULAS:
+        raise fail(f"--id-formula: {formulas[0]!r} is not one of {', '.join(ID_FORMULAS)}")
+    if mode not in (*MODES, "all"):
+        raise fail(f"--mode: {mode!r} is not plan, mpc or all")
+    modes = MODES if mode == "all" else (mode,)
+    try:
+        records = read_records(paths, modes)
+    except FitInputError as error:
+        raise fail(str(error)) from None
+    if not records:
+        raise fail(f"no {' or '.join(modes)} runs found under {', '.join(map(str, paths))}")
+    report = fit_records(records, FitOptions(formulas[0], min_id, max_duration, modes))
+    document = report.to_json()
+
+    table = Table(title=f"Fitts' law MD = a + b ID, ID = {document['id_expression']}")
+    for column in ("mode", "trials", "skipped", "a (s)", "b (s/bit)", "R^2", "paper a, b, R^2", "in human range a, b"):
+        table.add_column(column)
+    for name, entry in document["fits"].items():
+        if "error" in entry:
+            table.add_row(name, str(entry["n_trials"]), str(entry["n_skipped"]), entry["error"], "", "", "", "")
+            continue
+        paper = entry["paper"]
+        table.add_row(
+            name, str(entry["n_trials"]), str(entry["n_skipped"]),
+            f"{entry['a']:.3f} ± {_number(entry['a_stderr'])}", f"{entry['b']:.3f} ± {_number(entry['b_stderr'])}",
+            f"{entry['r2']:.3f}", f"{paper['a']}, {paper['b']}, {paper['r2']}",
+            f"{entry['in_human_range']['a']}, {entry['in_human_range']['b']}",
+        )
+    kinematics = Table(title="kinematics (mean over used trials)")
+    for column in ("mode", "MD (s)", "V_max (m/s)", "T_max (normalized)", "t_delay (paper; human ~0.08)"):
+        kinematics.add_column(column)
+    for name, metrics in document["metrics"].items():
+        kinematics.add_row(
+            name,
+            _number((metrics["duration_s"] or {}).get("mean")),
+            _number((metrics["peak_speed_m_s"] or {}).get("mean")),
+            _number((metrics["peak_time_normalized"] or {}).get("mean")),
+            f"{_number(metrics['t_delay'])} ({document['reference']['paper_t_delay'][name]})",
+        )
+    stderr.print(table)
+    stderr.print(kinematics)
+    for skipped in document["skipped"]:
+        stderr.print(f"skipped {skipped['mode']} {skipped['path']}: {skipped['reason']}", markup=False)
+
+    text = json.dumps(document, indent=2) + "\n"
+    try:
+        if out is not None:
+            write_text_atomic(out, text)
+        if csv_path is not None:
+            buffer = io.StringIO()
+            writer = csv.DictWriter(buffer, fieldnames=list(report.rows[0]), lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(report.rows)
+            write_text_atomic(csv_path, buffer.getvalue())
+    except OSError as error:
+        raise fail(f"cannot write {error.filename}: {error.strerror}") from None
+    if json_output:
+        typer.echo(json.dumps(document))
+    if report.errors:
+        for name, message in report.errors.items():
+            stderr.print(f"fittsctl: cannot fit {name}: {message}", markup=False)
+        raise typer.Exit(EXIT_FAILURE)

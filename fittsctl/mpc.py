@@ -21,6 +21,7 @@ import h5py
 import numpy as np
 
 from fittsctl.config import TaskConfig
+from fittsctl.fitting import velocity_peak
 from fittsctl.ocp import PlanSolution, ReachingProblem
 from fittsctl.plan import HandTrajectory, plan_parameters, problem_for, write_plan_group, write_task_group
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
@@ -160,13 +161,12 @@ class ModelPredictiveController:
 
 def kinematics_summary(model, execution: Execution) -> dict:
     """Duration, peak hand speed and its time (absolute and normalized by the duration) of one reach."""
-    speed = np.linalg.norm(HandTrajectory.of(model, execution.state).velocity, axis=1)
-    peak = int(np.argmax(speed))
+    peak_speed, peak_time = velocity_peak(execution.time, HandTrajectory.of(model, execution.state).velocity)
     return {
         "duration": execution.duration,
-        "peak_speed": float(speed[peak]),
-        "peak_speed_time_s": float(execution.time[peak]),
-        "peak_speed_time_normalized": float(execution.time[peak] / execution.duration) if execution.duration > 0 else 0.0,
+        "peak_speed": peak_speed,
+        "peak_speed_time_s": peak_time * execution.duration,
+        "peak_speed_time_normalized": peak_time,
     }
 
 

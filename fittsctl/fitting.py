@@ -1,0 +1,340 @@
+"""The ``fit`` stage: Fitts' law and the paper's kinematic metrics over run folders (no solving).
+
+``MD = a + b ID`` by least squares, per mode, with ``ID`` from a named formula (MODEL.md):
+``fitts`` = log2(2A / W), ``shannon`` = log2(A / W + 1), ``seed`` = log2(A / (2 r)), where ``A`` is the
+distance from the start hand position to the target centre and ``W = 2 r``. MPC repeats of one task
+are averaged first. Trials are skipped, with the reason recorded, when the solver failed, the target
+was not reached, ``ID <= min_id`` or the duration exceeds ``max_duration``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+import yaml
+
+from fittsctl.storage import RESULT_FILE
+
+ID_FORMULAS = {
+    "fitts": "log2(2A/W)",
+    "shannon": "log2(A/W + 1)",
+    "seed": "log2(A/(2r))",
+}
+PAPER_FITS = {"plan": {"a": 0.25, "b": 0.19, "r2": 0.81}, "mpc": {"a": 0.30, "b": 0.13, "r2": 0.72}}
+PAPER_T_DELAY = {"plan": 0.18, "mpc": 0.17}
+HUMAN_A_RANGE_S = (0.0047, 0.5239)
+HUMAN_B_RANGE_S_PER_BIT = (0.0393, 0.1987)
+HUMAN_T_DELAY = 0.08
+MODES = ("plan", "mpc")
+
+
+class FitInputError(ValueError):
+    """Run folders that cannot be read or fitted (exit code 2)."""
+
+
+class NotEnoughTrials(ValueError):
+    """Fewer than two usable trials for a mode (exit code 3): there is no line to fit."""
+
+
+def velocity_peak(time_s: np.ndarray, hand_velocity: np.ndarray) -> tuple[float, float]:
+    """Peak hand speed (m/s) of a movement and its time normalized by the duration (time of the last node)."""
+    speed = np.linalg.norm(hand_velocity, axis=1)
+    peak = int(np.argmax(speed))
+    duration = time_s[-1] - time_s[0]
+    return float(speed[peak]), float((time_s[peak] - time_s[0]) / duration) if duration > 0 else math.nan
+
+
+def index_of_difficulty(formula: str, distance_m: float, radius_m: float) -> float:
+    """ID in bits of a task at ``distance_m`` from the start with a target of radius ``radius_m``."""
+    width = 2 * radius_m
+    if formula == "fitts":
+        return math.log2(2 * distance_m / width) if distance_m > 0 else -math.inf
+    if formula == "shannon":
+        return math.log2(distance_m / width + 1)
+    if formula == "seed":
+        return math.log2(distance_m / (2 * radius_m)) if distance_m > 0 else -math.inf
+    raise ValueError(f"unknown ID formula {formula!r}; choose from {', '.join(ID_FORMULAS)}")
+
+
+@dataclass
+class TrialRecord:
+    """One task of one mode, read from its run folder(s); MPC repeats already combined."""
+
+    path: str
+    mode: str
+    start: tuple[float, float]
+    """Start hand position (m)."""
+    target: tuple[float, float]
+    radius: float
+    durations: list[float]
+    """Movement durations (s): one for a plan, one per reached repeat for MPC."""
+    peak_speeds: list[float]
+    """Peak hand speed (m/s) per duration."""
+    peak_times: list[float]
+    """Time of the peak speed normalized by the duration, per duration."""
+    repeats: int = 1
+    failure: str | None = None
+    """Why the task has no usable duration (solver failure, not reached), else None."""
+
+    @property
+    def distance(self) -> float:
+        return math.dist(self.start, self.target)
+
+    @property
+    def duration(self) -> float:
+        return float(np.mean(self.durations)) if self.durations else math.nan
+
+
+@dataclass
+class LineFit:
+    a: float
+    b: float
+    r2: float
+    a_stderr: float | None
+    b_stderr: float | None
+    n_trials: int
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def fit_line(ids: np.ndarray, durations: np.ndarray) -> LineFit:
+    """Least squares ``durations = a + b ids`` with R^2 and the standard errors of a and b
+    (None with two points, which a line fits exactly)."""
+    ids, durations = np.asarray(ids, float), np.asarray(durations, float)
+    n = len(ids)
+    if n < 2 or np.ptp(ids) == 0:
+        raise NotEnoughTrials(f"{n} usable trial(s) with {len(set(ids.tolist()))} distinct ID(s): no line to fit")
+    design = np.column_stack([np.ones(n), ids])
+    coefficients, *_ = np.linalg.lstsq(design, durations, rcond=None)
+    residuals = durations - design @ coefficients
+    total = float(np.sum((durations - durations.mean()) ** 2))
+    r2 = 1.0 - float(residuals @ residuals) / total if total > 0 else 1.0
+    a_stderr = b_stderr = None
+    if n > 2:
+        covariance = float(residuals @ residuals) / (n - 2) * np.linalg.inv(design.T @ design)
+        a_stderr, b_stderr = float(np.sqrt(covariance[0, 0])), float(np.sqrt(covariance[1, 1]))
+    return LineFit(float(coefficients[0]), float(coefficients[1]), r2, a_stderr, b_stderr, n)
+
+
+def peak_delay(records: list[TrialRecord]) -> tuple[float | None, int]:
+    """The paper's t_delay: per (start, target), the normalized peak time of the largest radius minus that
+    of the smallest, averaged over the targets that have two or more radii. Returns (delay, targets)."""
+    by_target: dict[tuple, list[TrialRecord]] = defaultdict(list)
+    for record in records:
+        by_target[(record.start, record.target)].append(record)
+    delays = []
+    for group in by_target.values():
+        radii = sorted(group, key=lambda record: record.radius)
+        if len(radii) >= 2 and radii[0].radius < radii[-1].radius:
+            delays.append(np.mean(radii[-1].peak_times) - np.mean(radii[0].peak_times))
+    return (float(np.mean(delays)) if delays else None), len(delays)
+
+
+@dataclass
+class FitOptions:
+    id_formula: str = "fitts"
+    """One of :data:`ID_FORMULAS`."""
+    min_id: float = 0.0
+    """Trials with ID <= min_id are skipped (a distance under the target width is no difficulty)."""
+    max_duration: float | None = None
+    """Trials with a duration above this (s) are skipped; None keeps all (the seed used 1 s)."""
+    modes: tuple[str, ...] = MODES
+
+
+def _summary(values: list[float]) -> dict | None:
+    if not values:
+        return None
+    return {"mean": float(np.mean(values)), "std": float(np.std(values, ddof=1)) if len(values) > 1 else 0.0, "n": len(values)}
+
+
+@dataclass
+class FitReport:
+    """Everything ``fittsctl fit`` prints and stores."""
+
+    options: FitOptions
+    fits: dict[str, LineFit | None] = field(default_factory=dict)
+    errors: dict[str, str] = field(default_factory=dict)
+    metrics: dict[str, dict] = field(default_factory=dict)
+    rows: list[dict] = field(default_factory=list)
+
+    @property
+    def skipped(self) -> list[dict]:
+        return [{"path": row["path"], "mode": row["mode"], "reason": row["skip_reason"]} for row in self.rows if not row["used"]]
+
+    def to_json(self) -> dict:
+        fits = {}
+        for mode, line in self.fits.items():
+            used = [row for row in self.rows if row["mode"] == mode and row["used"]]
+            entry: dict = {"n_skipped": sum(1 for row in self.rows if row["mode"] == mode and not row["used"])}
+            if line is None:
+                entry.update(error=self.errors[mode], n_trials=len(used))
+            else:
+                entry.update(line.to_json())
+                entry["id_range"] = [min(row["id"] for row in used), max(row["id"] for row in used)]
+                entry["paper"] = PAPER_FITS[mode]
+                entry["in_human_range"] = {
+                    "a": HUMAN_A_RANGE_S[0] <= line.a <= HUMAN_A_RANGE_S[1],
+                    "b": HUMAN_B_RANGE_S_PER_BIT[0] <= line.b <= HUMAN_B_RANGE_S_PER_BIT[1],
+                }
+            fits[mode] = entry
+        return {
+            "id_formula": self.options.id_formula,
+            "id_expression": ID_FORMULAS[self.options.id_formula] + ", A = |target - start hand|, W = 2 radius",
+            "options": {"min_id": self.options.min_id, "max_duration": self.options.max_duration},
+            "fits": fits,
+            "metrics": self.metrics,
+            "reference": {
+                "paper": PAPER_FITS,
+                "paper_t_delay": PAPER_T_DELAY,
+                "human_a_range_s": list(HUMAN_A_RANGE_S),
+                "human_b_range_s_per_bit": list(HUMAN_B_RANGE_S_PER_BIT),
+                "human_t_delay": HUMAN_T_DELAY,
+            },
+            "skipped": self.skipped,
+        }
+
+
+def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
+    """Fits and metrics of every mode in ``options.modes`` present in ``records``."""
+    report = FitReport(options)
+    for record in records:
+        identifier = index_of_difficulty(options.id_formula, record.distance, record.radius)
+        reason = record.failure
+        if reason is None and not identifier > options.min_id:
+            reason = f"ID {identifier:.3g} <= {options.min_id:g}"
+        if reason is None and options.max_duration is not None and record.duration > options.max_duration:
+            reason = f"duration {record.duration:.3g} s > {options.max_duration:g} s"
+        report.rows.append(
+            {
+                "path": record.path, "mode": record.mode,
+                "start_x": record.start[0], "start_y": record.start[1],
+                "target_x": record.target[0], "target_y": record.target[1], "radius": record.radius,
+                "distance": record.distance, "width": 2 * record.radius, "id": identifier,
+                "duration": record.duration,
+                "duration_std": float(np.std(record.durations, ddof=1)) if len(record.durations) > 1 else 0.0,
+                "repeats": record.repeats, "repeats_used": len(record.durations),
+                "peak_speed": float(np.mean(record.peak_speeds)) if record.peak_speeds else math.nan,
+                "peak_time_normalized": float(np.mean(record.peak_times)) if record.peak_times else math.nan,
+                "used": reason is None, "skip_reason": reason or "",
+            }
+        )
+    for mode in options.modes:
+        mode_rows = [row for row in report.rows if row["mode"] == mode]
+        if not mode_rows:
+            continue
+        used = [row for row in mode_rows if row["used"]]
+        try:
+            report.fits[mode] = fit_line(np.array([row["id"] for row in used]), np.array([row["duration"] for row in used]))
+        except NotEnoughTrials as error:
+            report.fits[mode], report.errors[mode] = None, str(error)
+        used_records = [record for record, row in zip(records, report.rows) if row["mode"] == mode and row["used"]]
+        delay, targets = peak_delay(used_records)
+        spreads = [row["duration_std"] for row in used if row["repeats_used"] > 1]
+        report.metrics[mode] = {
+            "duration_s": _summary([row["duration"] for row in used]),
+            "peak_speed_m_s": _summary([row["peak_speed"] for row in used]),
+            "peak_time_normalized": _summary([row["peak_time_normalized"] for row in used]),
+            "t_delay": delay,
+            "t_delay_targets": targets,
+            "repeat_duration_std_mean_s": float(np.mean(spreads)) if spreads else None,
+        }
+    return report
+
+
+# --- reading run folders ---------------------------------------------------------------------
+
+
+def find_results(paths: list[Path]) -> list[Path]:
+    """Every ``result.h5`` under ``paths`` (run folders, sweep folders or result files)."""
+    found: list[Path] = []
+    for path in paths:
+        if not path.exists():
+            raise FitInputError(f"{path}: no such file or folder")
+        if path.is_file():
+            found.append(path)
+        else:
+            found.extend(sorted(path.rglob(RESULT_FILE)))
+    if not found:
+        raise FitInputError(f"no run folders (result.h5) found under {', '.join(map(str, paths))}")
+    return sorted(set(found))
+
+
+@dataclass
+class _Run:
+    path: Path
+    mode: str
+    success: bool
+    status: str
+    group: str
+    start: tuple[float, float]
+    target: tuple[float, float]
+    radius: float
+    duration: float
+    peak_speed: float
+    peak_time: float
+
+
+def _read_run(path: Path) -> _Run:
+    try:
+        with h5py.File(path, "r") as result:
+            attrs = result.attrs
+            if "fittsctl_version" not in attrs or "mode" not in attrs:
+                raise FitInputError(f"{path}: not a fittsctl result (no fittsctl_version/mode attributes)")
+            mode = str(attrs["mode"])
+            task = result["task"].attrs
+            peak_speed, peak_time = velocity_peak(result["time"][:], result["hand/velocity"][:])
+            config = yaml.safe_load(str(attrs["config"]))
+            start_hand = tuple(float(v) for v in result["hand/position"][0])
+            success = bool(attrs["reached"]) if mode == "mpc" else bool(attrs["success"])
+            return _Run(
+                path=path, mode=mode, success=success, status=str(attrs["status"]),
+                group=_task_identity(config, mode, path),
+                start=start_hand, target=(float(task["target"][0]), float(task["target"][1])), radius=float(task["radius"]),
+                duration=float(attrs["duration"]), peak_speed=peak_speed, peak_time=peak_time,
+            )
+    except FitInputError:
+        raise
+    except (OSError, KeyError, ValueError, yaml.YAMLError) as error:
+        raise FitInputError(f"{path}: corrupt or incomplete result.h5 ({type(error).__name__}: {error})") from None
+
+
+def _task_identity(config: dict, mode: str, path: Path) -> str:
+    """Runs with the same identity are repeats of one task: the resolved config without the repeat indexing."""
+    if mode != "mpc":
+        return str(path)
+    mpc = dict(config.get("mpc", {}))
+    mpc.pop("first_repeat", None)
+    mpc.pop("repeats", None)
+    return json.dumps({**config, "mpc": mpc}, sort_keys=True)
+
+
+def read_records(paths: list[Path], modes: tuple[str, ...] = MODES) -> list[TrialRecord]:
+    """The trials under ``paths``: one record per plan run, one per MPC task (its repeats combined)."""
+    groups: dict[str, list[_Run]] = defaultdict(list)
+    for result in find_results(paths):
+        run = _read_run(result)
+        if run.mode in modes:
+            groups[run.group].append(run)
+    records = []
+    for runs in groups.values():
+        first = runs[0]
+        reached = [run for run in runs if run.success]
+        failure = None
+        if not reached:
+            failure = "solver failure: " + first.status if first.mode == "plan" else f"not reached: {first.status}"
+        folder = first.path.parent.parent if first.mode == "mpc" and first.path.parent.name.startswith("repeat-") else first.path.parent
+        records.append(
+            TrialRecord(
+                path=str(folder), mode=first.mode, start=first.start, target=first.target, radius=first.radius,
+                durations=[run.duration for run in reached], peak_speeds=[run.peak_speed for run in reached],
+                peak_times=[run.peak_time for run in reached], repeats=len(runs), failure=failure,
+            )
+        )
+    return sorted(records, key=lambda record: (record.mode, record.path))

@@ -15,11 +15,12 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 # The paper's experiment: 128 plans and 384 MPC reaches (resumable: an interrupted run continues),
-# then the Fitts fit. Exit code 3 of the sweep means some trial failed; it is recorded, so fit anyway.
+# then the Fitts fit and the figures. Exit code 3 of the sweep means some trial failed; it is recorded, so fit anyway.
 run: setup
 	$(BIN)/fittsctl sweep configs/fitts.yaml --out runs/fitts || test $$? -eq 3
 	$(BIN)/fittsctl fit runs/fitts --out runs/fitts/fit.json --csv runs/fitts/fit-trials.csv
-	@echo "results: runs/fitts/ (trials/, index.csv, fit.json, fit-trials.csv); layout: docs/FORMAT.md"
+	$(BIN)/fittsctl plot runs/fitts --out runs/fitts/figures
+	@echo "results: runs/fitts/ (trials/, index.csv, fit.json, fit-trials.csv, figures/); layout: docs/FORMAT.md"
 
 test: setup
 	$(BIN)/python -m pytest

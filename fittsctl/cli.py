@@ -258,7 +258,7 @@ def fit(
     from rich.table import Table
 
     from fittsctl.fitting import ID_FORMULAS, MODES, FitInputError, FitOptions, fit_records, read_records
-    from fittsctl.storage import write_text_atomic
+    from fittsctl.storage import RunFormatError, write_text_atomic
 
     formulas = sorted(set(id_formula or ["fitts"]))
     if len(formulas) > 1:
@@ -270,7 +270,7 @@ def fit(
     modes = MODES if mode == "all" else (mode,)
     try:
         records = read_records(paths, modes)
-    except FitInputError as error:
+    except (FitInputError, RunFormatError) as error:
         raise fail(str(error)) from None
     if not records:
         raise fail(f"no {' or '.join(modes)} runs found under {', '.join(map(str, paths))}")
@@ -325,3 +325,45 @@ def fit(
         for name, message in report.errors.items():
             stderr.print(f"fittsctl: cannot fit {name}: {message}", markup=False)
         raise typer.Exit(EXIT_FAILURE)
+
+
+@app.command()
+def plot(
+    paths: Annotated[list[Path], typer.Argument(help="Sweep folders, run folders or result.h5 files.", show_default=False)],
+    kind: Annotated[
+        Optional[list[str]],
+        typer.Option("--kind", help="fitts, velocity, activations, trajectory, states or all (repeatable). [default: all]"),
+    ] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Folder for the figures [default: PATH/figures].")] = None,
+    file_format: Annotated[str, typer.Option("--format", help="png, pdf or svg.")] = "png",
+    dpi: Annotated[int, typer.Option("--dpi", help="Resolution of raster output.")] = 150,
+    id_formula: Annotated[str, typer.Option("--id-formula", help="ID formula of the fitts figure (as for fit).")] = "fitts",
+) -> None:
+    """Draw the paper's figures from run folders (headless); prints the files written, one per line."""
+    from fittsctl.fitting import ID_FORMULAS, FitInputError
+    from fittsctl.plotting import FORMATS, KINDS, PlotInputError, plot_runs
+    from fittsctl.storage import RunFormatError
+
+    kinds = kind or ["all"]
+    for name in kinds:
+        if name not in (*KINDS, "all"):
+            raise fail(f"--kind: {name!r} is not one of {', '.join((*KINDS, 'all'))}")
+    if file_format not in FORMATS:
+        raise fail(f"--format: {file_format!r} is not one of {', '.join(FORMATS)}")
+    if dpi < 10:
+        raise fail(f"--dpi: {dpi} is too small (at least 10)")
+    if id_formula not in ID_FORMULAS:
+        raise fail(f"--id-formula: {id_formula!r} is not one of {', '.join(ID_FORMULAS)}")
+    out_dir = out or ((paths[0] if paths[0].is_dir() else paths[0].parent) / "figures")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise fail(f"--out: cannot create {out_dir}: {error.strerror}") from None
+    try:
+        written = plot_runs(paths, kinds, out_dir, file_format, dpi, id_formula)
+    except (FitInputError, RunFormatError, PlotInputError) as error:
+        raise fail(str(error)) from None
+    except OSError as error:
+        raise fail(f"--out: cannot write in {out_dir}: {error.strerror}") from None
+    for path in written:
+        typer.echo(str(path))

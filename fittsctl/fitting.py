@@ -15,11 +15,10 @@ from collections import defaultdict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import h5py
 import numpy as np
 import yaml
 
-from fittsctl.storage import RESULT_FILE
+from fittsctl.storage import RESULT_FILE, RunFormatError, load_run
 
 ID_FORMULAS = {
     "fitts": "log2(2A/W)",
@@ -81,6 +80,8 @@ class TrialRecord:
     repeats: int = 1
     failure: str | None = None
     """Why the task has no usable duration (solver failure, not reached), else None."""
+    results: list[str] = field(default_factory=list)
+    """The ``result.h5`` files behind ``durations``, in the same order."""
 
     @property
     def distance(self) -> float:
@@ -282,27 +283,20 @@ class _Run:
 
 
 def _read_run(path: Path) -> _Run:
+    run = load_run(path)
     try:
-        with h5py.File(path, "r") as result:
-            attrs = result.attrs
-            if "fittsctl_version" not in attrs or "mode" not in attrs:
-                raise FitInputError(f"{path}: not a fittsctl result (no fittsctl_version/mode attributes)")
-            mode = str(attrs["mode"])
-            task = result["task"].attrs
-            peak_speed, peak_time = velocity_peak(result["time"][:], result["hand/velocity"][:])
-            config = yaml.safe_load(str(attrs["config"]))
-            start_hand = tuple(float(v) for v in result["hand/position"][0])
-            success = bool(attrs["reached"]) if mode == "mpc" else bool(attrs["success"])
-            return _Run(
-                path=path, mode=mode, success=success, status=str(attrs["status"]),
-                group=_task_identity(config, mode, path),
-                start=start_hand, target=(float(task["target"][0]), float(task["target"][1])), radius=float(task["radius"]),
-                duration=float(attrs["duration"]), peak_speed=peak_speed, peak_time=peak_time,
-            )
-    except FitInputError:
-        raise
-    except (OSError, KeyError, ValueError, yaml.YAMLError) as error:
-        raise FitInputError(f"{path}: corrupt or incomplete result.h5 ({type(error).__name__}: {error})") from None
+        config = yaml.safe_load(str(run.attrs["config"]))
+        peak_speed, peak_time = velocity_peak(run.trajectory.time, run.trajectory.hand_velocity)
+        return _Run(
+            path=path, mode=run.mode,
+            success=bool(run.attrs["reached"]) if run.mode == "mpc" else bool(run.attrs["success"]),
+            status=str(run.attrs["status"]), group=_task_identity(config, run.mode, path),
+            start=tuple(float(v) for v in run.trajectory.hand_position[0]),
+            target=(float(run.task["target"][0]), float(run.task["target"][1])), radius=float(run.task["radius"]),
+            duration=float(run.attrs["duration"]), peak_speed=peak_speed, peak_time=peak_time,
+        )
+    except (KeyError, ValueError, yaml.YAMLError) as error:
+        raise RunFormatError(f"{path}: incomplete fittsctl result ({type(error).__name__}: {error})") from None
 
 
 def _task_identity(config: dict, mode: str, path: Path) -> str:
@@ -335,6 +329,7 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES) -> list[Tria
                 path=str(folder), mode=first.mode, start=first.start, target=first.target, radius=first.radius,
                 durations=[run.duration for run in reached], peak_speeds=[run.peak_speed for run in reached],
                 peak_times=[run.peak_time for run in reached], repeats=len(runs), failure=failure,
+                results=[str(run.path) for run in reached],
             )
         )
     return sorted(records, key=lambda record: (record.mode, record.path))

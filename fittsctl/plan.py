@@ -57,8 +57,8 @@ class HandTrajectory:
         velocity = np.array(model.hand_velocity.map(nodes)(state.T)).T
         position_covariance = None
         if covariance is not None:
-            jacobians = np.array(model.hand_position_jacobian.map(nodes)(state.T)).reshape(2, nodes, 4, order="F")
-            jacobians = jacobians.transpose(1, 0, 2)
+            # the mapped (2 x 4) Jacobians come side by side: (2, 4 nodes) -> (nodes, 2, 4)
+            jacobians = np.array(model.hand_position_jacobian.map(nodes)(state.T)).reshape(2, nodes, 4).transpose(1, 0, 2)
             position_covariance = jacobians @ covariance @ jacobians.transpose(0, 2, 1)
         return cls(position, velocity, position_covariance)
 

@@ -12,6 +12,7 @@ import platform
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -170,3 +171,65 @@ def is_complete(run_folder: Path) -> bool:
             return "success" in result.attrs
     except (OSError, KeyError):
         return False
+
+
+class RunFormatError(ValueError):
+    """A file that is not a complete fittsctl ``result.h5``."""
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """The trajectory datasets of one group of a ``result.h5`` (K nodes)."""
+
+    time: np.ndarray
+    state: np.ndarray
+    activation: np.ndarray
+    hand_position: np.ndarray
+    hand_velocity: np.ndarray
+    covariance: np.ndarray | None
+    hand_position_covariance: np.ndarray | None
+    attrs: dict
+
+
+@dataclass(frozen=True)
+class RunData:
+    """One ``result.h5`` as arrays: the root trajectory (planned or executed) and, for mpc, its plans."""
+
+    path: Path
+    mode: str
+    attrs: dict
+    task: dict
+    muscle_names: list[str]
+    trajectory: Trajectory
+    plans: list[Trajectory]
+
+
+def _trajectory(group: h5py.Group) -> Trajectory:
+    def optional(name: str):
+        return group[name][:] if name in group else None
+
+    return Trajectory(
+        time=group["time"][:], state=group["state"][:], activation=group["activation"][:],
+        hand_position=group["hand/position"][:], hand_velocity=group["hand/velocity"][:],
+        covariance=optional("covariance"), hand_position_covariance=optional("hand/position_covariance"),
+        attrs=dict(group.attrs),
+    )
+
+
+def load_run(path: Path, with_plans: bool = False) -> RunData:
+    """Read ``path`` (a ``result.h5``); with ``with_plans`` also every plan of an mpc run."""
+    try:
+        with h5py.File(path, "r") as result:
+            attrs = dict(result.attrs)
+            if "fittsctl_version" not in attrs or "mode" not in attrs:
+                raise RunFormatError(f"{path}: not a fittsctl result (no fittsctl_version/mode attributes)")
+            plans = [_trajectory(result["plans"][name]) for name in sorted(result["plans"])] if with_plans and "plans" in result else []
+            return RunData(
+                path=path, mode=str(attrs["mode"]), attrs=attrs, task=dict(result["task"].attrs),
+                muscle_names=[name.decode() if isinstance(name, bytes) else str(name) for name in result["muscle"][:]],
+                trajectory=_trajectory(result), plans=plans,
+            )
+    except RunFormatError:
+        raise
+    except (OSError, KeyError, ValueError) as error:
+        raise RunFormatError(f"{path}: corrupt or incomplete result.h5 ({type(error).__name__}: {error})") from None

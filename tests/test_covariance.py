@@ -84,3 +84,21 @@ def test_monte_carlo_of_the_noisy_simulator_matches_the_propagation(problem, rea
     np.testing.assert_allclose(np.diag(empirical), np.diag(predicted), rtol=0.08)
     correlation = predicted[0, 1] / np.sqrt(predicted[0, 0] * predicted[1, 1])
     assert empirical[0, 1] / np.sqrt(empirical[0, 0] * empirical[1, 1]) == pytest.approx(correlation, abs=0.05)
+
+
+def test_monte_carlo_over_the_whole_plan_matches_the_propagated_hand_covariance(problem, reach_task):
+    """Open-loop executions of a whole plan: the hand's end-point std (where the accuracy bound is active)
+    and the mid-movement std agree with H P H^T of the propagation."""
+    from fittsctl.plan import HandTrajectory
+
+    parameters = plan_parameters(reach_task)
+    plan = problem.solve(parameters, problem.initial_guess(parameters, reach_task.initial_guess))
+    samples, dt = 3000, plan.duration / reach_task.nodes
+    rng = np.random.default_rng(7)
+    starts = rng.multivariate_normal(plan.state[0], P0, size=samples)
+    noise = sample_motor_noise(rng, SIGMA, dt, (samples, reach_task.nodes))
+    states = ArmSimulator(problem.model).rollout(starts, plan.activation, noise, dt)
+    predicted = HandTrajectory.of(problem.model, plan.state, plan.covariance).position_covariance
+    for node in (reach_task.nodes // 2, reach_task.nodes):
+        hands = np.array(problem.model.hand_position.map(samples)(states[:, node].T)).T
+        np.testing.assert_allclose(hands.std(axis=0), np.sqrt(np.diag(predicted[node])), rtol=0.08)

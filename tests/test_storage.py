@@ -79,6 +79,21 @@ def test_plan_run_folder_layout(plan_run, reach_task):
         assert np.all(np.diag(position_covariance) <= (reach_task.radius / 2) ** 2 * (1 + 1e-4))
 
 
+def test_hand_covariance_is_the_analytic_jacobian_times_the_joint_covariance(plan_run, reach_task):
+    """At every node, /hand/position_covariance = J P_qq J^T with J written out by hand for the 2-link arm."""
+    l1, l2 = reach_task.model.skeleton.l1, reach_task.model.skeleton.l2
+    with h5py.File(plan_run.out_dir / "result.h5", "r") as result:
+        state, covariance = result["state"][:], result["covariance"][:]
+        stored = result["hand/position_covariance"][:]
+        position = result["hand/position"][:]
+    for node in range(len(state)):
+        shoulder, elbow = state[node, :2]
+        s1, c1, s12, c12 = np.sin(shoulder), np.cos(shoulder), np.sin(shoulder + elbow), np.cos(shoulder + elbow)
+        jacobian = np.array([[-l1 * s1 - l2 * s12, -l2 * s12], [l1 * c1 + l2 * c12, l2 * c12]])
+        np.testing.assert_allclose(stored[node], jacobian @ covariance[node, :2, :2] @ jacobian.T, rtol=1e-10, atol=1e-16)
+        np.testing.assert_allclose(position[node], [l1 * c1 + l2 * c12, l1 * s1 + l2 * s12], atol=1e-12)
+
+
 def test_result_opens_with_named_dimensions_in_xarray(plan_run):
     xarray = pytest.importorskip("xarray")
     pytest.importorskip("h5netcdf")

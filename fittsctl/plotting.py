@@ -1,0 +1,314 @@
+"""The ``plot`` stage: the paper's figures from run folders (matplotlib, Agg; nothing is solved).
+
+Each figure function takes data read from run folders and returns a :class:`matplotlib.figure.Figure`
+(no pyplot state), so a script or test can inspect it; :func:`save_figure` writes it atomically.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Circle, Ellipse  # noqa: E402
+
+from fittsctl.fitting import (  # noqa: E402
+    HUMAN_B_RANGE_S_PER_BIT,
+    ID_FORMULAS,
+    MODES,
+    FitOptions,
+    FitReport,
+    TrialRecord,
+    find_results,
+    fit_records,
+    read_records,
+)
+from fittsctl.storage import RunData, atomic_path, load_run  # noqa: E402
+
+FORMATS = ("png", "pdf", "svg")
+SINGLE_RUN_KINDS = ("activations", "trajectory", "states")
+KINDS = ("fitts", "velocity", *SINGLE_RUN_KINDS)
+FIGURE_SIZE_IN = (7.0, 4.8)
+MODE_COLOURS = {"plan": "tab:blue", "mpc": "tab:orange"}
+# chi-square quantile with 2 degrees of freedom at 95 %: the 2-D 95 % ellipse is sqrt(5.991) std wide
+CHI2_95_2DOF = 5.991464547107979
+STATE_LABELS = ("shoulder angle (rad)", "elbow angle (rad)", "shoulder velocity (rad/s)", "elbow velocity (rad/s)")
+
+
+class PlotInputError(ValueError):
+    """A kind that does not apply to the given runs (exit code 2)."""
+
+
+def _figure(size=FIGURE_SIZE_IN) -> Figure:
+    figure = Figure(figsize=size, layout="constrained")
+    return figure
+
+
+def save_figure(figure: Figure, path: Path, file_format: str, dpi: int) -> Path:
+    """Write ``figure`` to ``path`` atomically (a temporary file in the same folder, then a rename)."""
+    with atomic_path(path) as temporary:
+        figure.savefig(temporary, format=file_format, dpi=dpi)
+    return path
+
+
+def _caption(figure: Figure, text: str) -> None:
+    figure.suptitle(text, fontsize=10)
+
+
+# --- Fitts -----------------------------------------------------------------------------------
+
+
+def fit_label(mode: str, line) -> str:
+    """The legend entry of a fitted line; the same numbers ``fittsctl fit`` reports."""
+    return f"{mode}: MD = {line.a:.3f} + {line.b:.3f} ID  (R² = {line.r2:.3f}, n = {line.n_trials})"
+
+
+def fitts_figure(report: FitReport, title: str) -> Figure:
+    """Movement duration against index of difficulty, one colour per mode, with the fitted lines and the
+    human experimental band of slopes drawn through the data's centroid."""
+    used = [row for row in report.rows if row["used"]]
+    if not any(line is not None for line in report.fits.values()):
+        raise PlotInputError("kind 'fitts' needs at least two usable trials with different IDs in one mode")
+    figure = _figure()
+    axes = figure.add_subplot()
+    ids = np.array([row["id"] for row in used])
+    span = np.linspace(ids.min() - 0.1, ids.max() + 0.1, 50)
+    centre_id, centre_md = ids.mean(), np.mean([row["duration"] for row in used])
+    low, high = HUMAN_B_RANGE_S_PER_BIT
+    axes.fill_between(
+        span, centre_md + low * (span - centre_id), centre_md + high * (span - centre_id), color="0.85",
+        label=f"human slopes {low}–{high} s/bit (through the data's centre)",
+    )
+    for mode in MODES:
+        rows = [row for row in used if row["mode"] == mode]
+        if not rows:
+            continue
+        colour = MODE_COLOURS[mode]
+        x = np.array([row["id"] for row in rows])
+        y = np.array([row["duration"] for row in rows])
+        spread = np.array([row["duration_std"] for row in rows])
+        if mode == "mpc" and np.any(spread > 0):
+            axes.errorbar(x, y, yerr=spread, fmt="o", ms=3.5, color=colour, alpha=0.7, elinewidth=0.8, label=f"{mode} trials (mean ± std of repeats)")
+        else:
+            axes.plot(x, y, "o", ms=3.5, color=colour, alpha=0.7, label=f"{mode} trials")
+        line = report.fits.get(mode)
+        if line is not None:
+            axes.plot(span, line.a + line.b * span, "-", color=colour, lw=2, label=fit_label(mode, line))
+    durations = np.array([row["duration"] for row in used])
+    axes.set_ylim(max(0.0, durations.min() - 0.25 * np.ptp(durations) - 0.02), durations.max() + 0.5 * np.ptp(durations) + 0.02)
+    axes.set_xlim(span[0], span[-1])
+    axes.set_xlabel(f"index of difficulty ID = {ID_FORMULAS[report.options.id_formula]} (bits)")
+    axes.set_ylabel("movement duration MD (s)")
+    axes.grid(alpha=0.3)
+    axes.legend(fontsize=8, loc="upper left")
+    _caption(figure, title)
+    return figure
+
+
+# --- velocity profiles -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VelocityCurve:
+    label: str
+    mode: str
+    time: np.ndarray
+    hand_velocity: np.ndarray
+
+
+def select_extremes(records: list[TrialRecord], report: FitReport) -> list[tuple[str, TrialRecord]]:
+    """Per mode, the fastest and the slowest used trial (the paper's Figs. 4-5)."""
+    chosen = []
+    for mode in MODES:
+        used = [record for record, row in zip(records, report.rows) if row["mode"] == mode and row["used"]]
+        if not used:
+            continue
+        ordered = sorted(used, key=lambda record: record.duration)
+        chosen.append(("shortest MD", ordered[0]))
+        if len(ordered) > 1:
+            chosen.append(("longest MD", ordered[-1]))
+    return chosen
+
+
+def velocity_figure(curves: list[VelocityCurve], title: str) -> Figure:
+    """Normalized hand speed against normalized time, one panel per mode, peaks marked."""
+    modes = [mode for mode in MODES if any(curve.mode == mode for curve in curves)]
+    figure = _figure((5.2 * len(modes) + 0.8, 5.0))
+    axes_by_mode = dict(zip(modes, figure.subplots(1, len(modes), squeeze=False)[0]))
+    for index, curve in enumerate(curves):
+        axes = axes_by_mode[curve.mode]
+        speed = np.linalg.norm(curve.hand_velocity, axis=1)
+        peak = int(np.argmax(speed))
+        duration = curve.time[-1] - curve.time[0]
+        normalized_time = (curve.time - curve.time[0]) / duration
+        colour = f"C{index % 10}"
+        axes.plot(normalized_time, speed / speed[peak], color=colour,
+                  label=f"{curve.label}: MD {duration:.3f} s, V_max {speed[peak]:.2f} m/s at t/MD = {normalized_time[peak]:.2f}")
+        axes.axvline(normalized_time[peak], color=colour, ls=":", lw=1)
+        axes.plot(normalized_time[peak], 1.0, "v", color=colour)
+    for mode, axes in axes_by_mode.items():
+        axes.set_title("offline plan" if mode == "plan" else "online MPC (executed)", fontsize=10)
+        axes.set_xlabel("normalized time t / MD")
+        axes.set_ylabel("normalized hand speed |v| / V_max")
+        axes.set_xlim(0, 1)
+        axes.set_ylim(0, 1.08)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16))
+    _caption(figure, title)
+    return figure
+
+
+# --- single runs -----------------------------------------------------------------------------
+
+
+def _plans(run: RunData):
+    return run.plans if run.mode == "mpc" else []
+
+
+def activations_figure(run: RunData, title: str) -> Figure:
+    """The six muscle activations against time; for MPC the executed activations and every plan."""
+    figure = _figure((9.0, 5.2))
+    grid = figure.subplots(2, 3, sharex=True, sharey=True)
+    executed = run.trajectory
+    for muscle, axes in enumerate(grid.ravel()):
+        for number, plan in enumerate(_plans(run)):
+            axes.plot(plan.time, plan.activation[:, muscle], "--", lw=0.9, color=f"C{number % 10}", alpha=0.8,
+                      label=f"plan {number} (from {plan.attrs.get('start_time', 0):.2f} s)")
+        axes.plot(executed.time, executed.activation[:, muscle], "-", lw=1.8, color="black",
+                  label="executed" if run.mode == "mpc" else "planned")
+        axes.set_title(run.muscle_names[muscle].replace("_", " "), fontsize=9)
+        axes.grid(alpha=0.3)
+    highest = max(float(np.max(trajectory.activation)) for trajectory in [executed, *_plans(run)])
+    grid[0, 0].set_ylim(0, 1.05 * highest)
+    for axes in grid[-1]:
+        axes.set_xlabel("time (s)")
+    for axes in grid[:, 0]:
+        axes.set_ylabel("activation u")
+    grid[0, 0].legend(fontsize=6, loc="upper right")
+    _caption(figure, title)
+    return figure
+
+
+def _ellipse(centre, covariance, **style) -> Ellipse:
+    values, vectors = np.linalg.eigh(covariance)
+    values = np.clip(values, 0, None)
+    angle = np.degrees(np.arctan2(vectors[1, 1], vectors[0, 1]))
+    width, height = 2 * np.sqrt(CHI2_95_2DOF * values[1]), 2 * np.sqrt(CHI2_95_2DOF * values[0])
+    return Ellipse(centre, width, height, angle=angle, fill=False, **style)
+
+
+def trajectory_figure(run: RunData, title: str, ellipses: int = 8) -> Figure:
+    """The hand path in the plane with the start, the target circle and 95 % position ellipses of the
+    propagated covariance along the path; for MPC the executed path and every plan."""
+    figure = _figure((6.4, 6.0))
+    axes = figure.add_subplot()
+    target, radius = np.asarray(run.task["target"]), float(run.task["radius"])
+    axes.add_patch(Circle(target, radius, color="tab:green", alpha=0.25, label=f"target, radius {radius:g} m"))
+    sources = _plans(run) if run.mode == "mpc" else [run.trajectory]
+    for number, plan in enumerate(sources):
+        colour = f"C{number % 10}"
+        style = "--" if run.mode == "mpc" else "-"
+        label = f"plan {number}" if run.mode == "mpc" else "planned mean path"
+        axes.plot(plan.hand_position[:, 0], plan.hand_position[:, 1], style, color=colour, lw=1.2, label=label)
+        if plan.hand_position_covariance is not None:
+            nodes = np.unique(np.linspace(0, len(plan.time) - 1, ellipses).round().astype(int))
+            for k, node in enumerate(nodes):
+                axes.add_patch(_ellipse(plan.hand_position[node], plan.hand_position_covariance[node], color=colour,
+                                        lw=0.8, label="95 % ellipse of the hand position" if number == 0 and k == 0 else None))
+    if run.mode == "mpc":
+        executed = run.trajectory.hand_position
+        axes.plot(executed[:, 0], executed[:, 1], "-", color="black", lw=1.8, label="executed path")
+        axes.plot(executed[-1, 0], executed[-1, 1], "x", color="black", ms=8, label="stop")
+    start = run.trajectory.hand_position[0]
+    axes.plot(start[0], start[1], "o", color="black", label="start")
+    axes.set_aspect("equal", adjustable="datalim")
+    axes.set_xlabel("hand x (m)")
+    axes.set_ylabel("hand y (m)")
+    axes.grid(alpha=0.3)
+    axes.legend(fontsize=7, loc="best")
+    _caption(figure, title)
+    return figure
+
+
+def states_figure(run: RunData, title: str) -> Figure:
+    """Joint angles and velocities against time; for MPC executed (solid) and planned (dashed)."""
+    figure = _figure((8.0, 5.6))
+    grid = figure.subplots(2, 2, sharex=True)
+    for column, axes in enumerate(grid.T.ravel()):
+        for number, plan in enumerate(_plans(run)):
+            axes.plot(plan.time, plan.state[:, column], "--", lw=0.9, color=f"C{number % 10}", label=f"plan {number}")
+        axes.plot(run.trajectory.time, run.trajectory.state[:, column], "-", color="black", lw=1.6,
+                  label="executed" if run.mode == "mpc" else "planned")
+        axes.set_ylabel(STATE_LABELS[column])
+        axes.grid(alpha=0.3)
+    for axes in grid[-1]:
+        axes.set_xlabel("time (s)")
+    grid[0, 0].legend(fontsize=7)
+    _caption(figure, title)
+    return figure
+
+
+SINGLE_RUN_FIGURES = {"activations": activations_figure, "trajectory": trajectory_figure, "states": states_figure}
+
+
+def _run_title(kind: str, run: RunData, note: str = "") -> str:
+    return f"{kind}: {run.task.get('name', run.path.parent.name)} ({run.mode}, {run.attrs.get('status', '')}) {note}— {run.path.parent}"
+
+
+def plot_runs(
+    paths: list[Path], kinds: list[str], out_dir: Path, file_format: str = "png", dpi: int = 150, id_formula: str = "fitts"
+) -> list[Path]:
+    """Render ``kinds`` (or ``["all"]``) from the runs under ``paths`` into ``out_dir/KIND.FORMAT``.
+
+    ``all`` is every kind that applies: for one task velocity, activations, trajectory and states; for
+    several tasks fitts and velocity. Raises :class:`PlotInputError` for a kind that does not apply.
+    """
+    records = read_records(paths)
+    if not records:
+        raise PlotInputError(f"no runs found under {', '.join(map(str, paths))}")
+    single = len(records) == 1
+    if "all" in kinds:
+        kinds = ["velocity", *SINGLE_RUN_KINDS] if single else ["fitts", "velocity"]
+    for kind in kinds:
+        if kind == "fitts" and single:
+            raise PlotInputError("kind 'fitts' needs several tasks (found one); give a sweep folder or several run folders")
+        if kind in SINGLE_RUN_KINDS and not single:
+            raise PlotInputError(f"kind '{kind}' draws one run; give one run folder (found {len(records)} tasks)")
+    report = fit_records(records, FitOptions(id_formula=id_formula))
+    written = []
+    for kind in dict.fromkeys(kinds):
+        if kind == "fitts":
+            counts = ", ".join(f"{sum(r.mode == m for r in records)} {m}" for m in MODES if any(r.mode == m for r in records))
+            title = f"Fitts' law over {counts} tasks — {', '.join(map(str, paths))}"
+            figure = fitts_figure(report, title)
+        elif kind == "velocity":
+            figure = velocity_figure(*_velocity_curves(records, report, paths))
+        else:
+            record = records[0]
+            result = Path(record.results[0]) if record.results else find_results(paths)[0]
+            run = load_run(result, with_plans=True)
+            note = f"[{result.parent.name} of {record.repeats} repeats] " if record.repeats > 1 else ""
+            figure = SINGLE_RUN_FIGURES[kind](run, _run_title(kind, run, note))
+        written.append(save_figure(figure, out_dir / f"{kind}.{file_format}", file_format, dpi))
+    return written
+
+
+def _velocity_curves(records: list[TrialRecord], report: FitReport, paths: list[Path]) -> tuple[list[VelocityCurve], str]:
+    if len(records) == 1:
+        chosen = [(Path(result).parent.name, records[0], result) for result in records[0].results]
+        title = f"velocity profiles: {Path(records[0].path).name}"
+    else:
+        chosen = [(f"{mode_label} {Path(record.path).name}", record, record.results[0])
+                  for mode_label, record in select_extremes(records, report)]
+        title = f"velocity profiles of the fastest and slowest trials — {', '.join(map(str, paths))}"
+    if not chosen:
+        raise PlotInputError("kind 'velocity' needs at least one converged (or reached) run")
+    curves = []
+    for label, record, result in chosen:
+        run = load_run(Path(result))
+        curves.append(VelocityCurve(label, record.mode, run.trajectory.time, run.trajectory.hand_velocity))
+    return curves, title

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup run test benchmark clean
+.PHONY: setup run test benchmark reproduce clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,12 @@ benchmark: setup
 	$(BIN)/python benchmarks/plan_benchmark.py
 	$(BIN)/python benchmarks/mpc_benchmark.py
 	$(BIN)/python benchmarks/sweep_benchmark.py
+
+# The full reproduction report (about 4 minutes on 2 cores): starts from an empty runs/reproduce/ so
+# that the stage times in docs/REPRODUCTION.md are those of a whole run. Not part of CI.
+reproduce: setup
+	rm -rf runs/reproduce
+	$(BIN)/fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --out runs/reproduce --report docs/REPRODUCTION.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

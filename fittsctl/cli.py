@@ -22,7 +22,7 @@ from rich.console import Console
 from fittsctl import __version__
 from fittsctl.config import ConfigError, load_sweep, load_task
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_FAILURE = 0, 2, 3
+EXIT_BAD_INPUT, EXIT_FAILURE = 2, 3
 
 app = typer.Typer(
     name="fittsctl",
@@ -332,7 +332,7 @@ def plot(
     paths: Annotated[list[Path], typer.Argument(help="Sweep folders, run folders or result.h5 files.", show_default=False)],
     kind: Annotated[
         Optional[list[str]],
-        typer.Option("--kind", help="fitts, velocity, activations, trajectory, states or all (repeatable). [default: all]"),
+        typer.Option("--kind", help="fitts, velocity, activations, trajectory, states, check-noise or all (repeatable). [default: all]"),
     ] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Folder for the figures [default: PATH/figures].")] = None,
     file_format: Annotated[str, typer.Option("--format", help="png, pdf or svg.")] = "png",
@@ -356,14 +356,70 @@ def plot(
         raise fail(f"--id-formula: {id_formula!r} is not one of {', '.join(ID_FORMULAS)}")
     out_dir = out or ((paths[0] if paths[0].is_dir() else paths[0].parent) / "figures")
     try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise fail(f"--out: cannot create {out_dir}: {error.strerror}") from None
-    try:
         written = plot_runs(paths, kinds, out_dir, file_format, dpi, id_formula)
     except (FitInputError, RunFormatError, PlotInputError) as error:
         raise fail(str(error)) from None
     except OSError as error:
-        raise fail(f"--out: cannot write in {out_dir}: {error.strerror}") from None
+        raise fail(f"--out: cannot create or write {out_dir}: {error.strerror}") from None
     for path in written:
         typer.echo(str(path))
+
+
+@app.command("check-noise")
+def check_noise(
+    run: Annotated[Path, typer.Argument(help="A plan run folder (or its result.h5).", show_default=False)],
+    samples: Annotated[int, typer.Option("--samples", help="Monte Carlo executions.")] = 1000,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the Monte Carlo draws.")] = 0,
+    json_output: JsonOption = False,
+) -> None:
+    """Monte Carlo check of the propagated covariance of a plan; stores /check_noise in its result.h5."""
+    from fittsctl.noise_check import NoiseCheckInputError, check_noise as run_check, store_noise_check
+
+    if samples < 2:
+        raise fail(f"--samples: {samples} must be at least 2")
+    if seed < 0:
+        raise fail(f"--seed: {seed} must be non-negative")
+    folder = run if run.is_dir() else run.parent
+    try:
+        check = run_check(folder, samples, seed)
+        store_noise_check(folder, check)
+    except NoiseCheckInputError as error:
+        raise fail(str(error)) from None
+    summary = check.summary()
+    if json_output:
+        typer.echo(json.dumps(summary))
+    else:
+        predicted, empirical, error = summary["predicted_endpoint_std"], summary["empirical_endpoint_std"], summary["relative_error"]
+        stderr.print(
+            f"{samples} executions: end-point std x {empirical[0] * 1e3:.2f} mm (predicted {predicted[0] * 1e3:.2f}, "
+            f"{error[0]:+.1%}), y {empirical[1] * 1e3:.2f} mm (predicted {predicted[1] * 1e3:.2f}, {error[1]:+.1%}); "
+            f"inside the target circle {summary['inside_target_fraction']:.1%}; "
+            f"largest state std error along the plan {summary['max_state_std_relative_error']:.1%}"
+        )
+        stderr.print(f"stored /check_noise in {folder / 'result.h5'}")
+
+
+@app.command()
+def reproduce(
+    sweep_file: Annotated[Path, typer.Argument(help="The sweep to reproduce.")] = Path("configs/fitts.yaml"),
+    task: Annotated[Path, typer.Option("--task", help="The example task for check-noise and the single-run figures.")] = Path("configs/reach.yaml"),
+    out: Annotated[Path, typer.Option("--out", help="Folder for all the runs.")] = Path("runs/reproduce"),
+    report: Annotated[Path, typer.Option("--report", help="The Markdown report to write (figures beside it in figures/).")] = Path("docs/REPRODUCTION.md"),
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Sweep worker processes [default: as for sweep].")] = None,
+    samples: Annotated[int, typer.Option("--samples", help="Monte Carlo executions of check-noise.")] = 2000,
+) -> None:
+    """Run the whole experiment, the checks and the figures, and write the reproduction report."""
+    from fittsctl.fitting import FitInputError
+    from fittsctl.noise_check import NoiseCheckInputError
+    from fittsctl.plotting import PlotInputError
+    from fittsctl.report import reproduce as run_reproduction
+    from fittsctl.storage import RunFormatError
+    from fittsctl.sweep import default_workers
+
+    try:
+        result = run_reproduction(sweep_file, task, out, report, workers or default_workers(), samples)
+    except (ConfigError, FitInputError, RunFormatError, NoiseCheckInputError, PlotInputError) as error:
+        raise fail(str(error)) from None
+    for name, seconds, note in result.stage_times:
+        stderr.print(f"{name}: {seconds:.1f} s ({note})")
+    typer.echo(str(report))

@@ -197,6 +197,10 @@ class SolverSettings(_Settings):
     constr_mult_init_max: NonNegativeFloat = 0.0
     """IPOPT's bound on least-squares initial constraint multipliers; 0 starts them at zero, which
     avoids ~50 heavily regularized first iterations on this problem."""
+    covariance_scale: tuple[PositiveFloat, PositiveFloat, PositiveFloat, PositiveFloat] = (1e-2, 1e-2, 1e-1, 1e-1)
+    """Scale D of the covariance variables, P = D S D (rad, rad, rad/s, rad/s). It changes only the NLP's
+    conditioning, and so which local optimum IPOPT reaches from a poor guess: with 10 times these and
+    the seed's guess it finds much slower, costlier optima (docs/REPRODUCTION.md)."""
     ipopt: dict[str, Union[int, float, str]] = {}
     """Further IPOPT options, passed as they are (e.g. ``mu_strategy: adaptive``)."""
 

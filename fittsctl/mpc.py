@@ -109,7 +109,14 @@ class ModelPredictiveController:
             reached = False
             for i in range(offset, offset + chunk):
                 noise = sample_motor_noise(rng, task.motor_noise_std, dt, ())
-                state = self.simulator.step(state, current.activation[i], current.activation[i + 1], noise, dt)
+                try:
+                    state = self.simulator.step(state, current.activation[i], current.activation[i + 1], noise, dt)
+                except RuntimeError as error:  # the Newton solve of the executed system did not converge
+                    reason = str(error).strip().splitlines()[-1]
+                    return self._execution(
+                        times, states, activations, noises, records, False,
+                        f"executed system: integration failed at t = {now:.4f} s ({reason})",
+                    )
                 now += dt
                 times.append(now)
                 states.append(state)

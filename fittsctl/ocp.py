@@ -27,8 +27,6 @@ ACTIVATION_MAX = 1.0
 DURATION_BOUNDS_S = (0.01, 10.0)
 MIN_REPLAN_GUESS_S = 0.05
 EFFORT_SCALE = 1e3
-# P = D S D with D = diag(COVARIANCE_SCALE): puts the covariance variables S near order one.
-COVARIANCE_SCALE = np.array([1e-2, 1e-2, 1e-1, 1e-1])
 # IPOPT options of a warm-started replan: start from the given primal-dual point with a small barrier.
 WARM_START_OPTIONS = {
     "warm_start_init_point": "yes",
@@ -125,6 +123,8 @@ class ReachingProblem:
     def __init__(self, model: ArmModel, nodes: int, solver: SolverSettings):
         started = time.perf_counter()
         self.model, self.nodes, self.settings = model, nodes, solver
+        # P = D S D with D = diag(covariance_scale) puts the covariance variables S near order one
+        self._covariance_scale = np.array(solver.covariance_scale)
         self.propagation = CovariancePropagation.build(model)
         self.warm_build_time_s = 0.0
         self._build_nlp()
@@ -147,8 +147,8 @@ class ReachingProblem:
         parameters = ca.vertcat(target, radius, velocity_accuracy, noise_std, initial_covariance_entries, k_u, k_t)
 
         dt = duration / intervals
-        scale = ca.DM(np.diag(COVARIANCE_SCALE))
-        inverse_scale = ca.DM(np.diag(1 / COVARIANCE_SCALE))
+        scale = ca.DM(np.diag(self._covariance_scale))
+        inverse_scale = ca.DM(np.diag(1 / self._covariance_scale))
         zero_noise = ca.DM.zeros(N_MUSCLES)
 
         covariances = [_symmetric(initial_covariance_entries)]
@@ -357,7 +357,7 @@ class ReachingProblem:
         )
 
     def _pack(self, state: np.ndarray, activation: np.ndarray, covariance: np.ndarray, duration: float) -> np.ndarray:
-        inverse_scale = 1 / COVARIANCE_SCALE
+        inverse_scale = 1 / self._covariance_scale
         scaled = covariance[1:] * inverse_scale[None, :, None] * inverse_scale[None, None, :]
         return np.concatenate(
             [state.ravel(), activation.ravel(), scaled[:, _UPPER[0], _UPPER[1]].ravel(), [duration]]
@@ -373,5 +373,5 @@ class ReachingProblem:
         scaled = np.zeros((self.nodes, N_STATES, N_STATES))
         scaled[:, _UPPER[0], _UPPER[1]] = entries
         scaled[:, _UPPER[1], _UPPER[0]] = entries
-        covariance[1:] = scaled * COVARIANCE_SCALE[None, :, None] * COVARIANCE_SCALE[None, None, :]
+        covariance[1:] = scaled * self._covariance_scale[None, :, None] * self._covariance_scale[None, None, :]
         return state, activation, covariance, float(decision[self._layout["duration"]])

@@ -30,12 +30,13 @@ from fittsctl.fitting import (  # noqa: E402
 from fittsctl.storage import RunData, atomic_path, load_run  # noqa: E402
 
 FORMATS = ("png", "pdf", "svg")
-SINGLE_RUN_KINDS = ("activations", "trajectory", "states")
+SINGLE_RUN_KINDS = ("activations", "trajectory", "states", "check-noise")
 KINDS = ("fitts", "velocity", *SINGLE_RUN_KINDS)
 FIGURE_SIZE_IN = (7.0, 4.8)
 MODE_COLOURS = {"plan": "tab:blue", "mpc": "tab:orange"}
 # chi-square quantile with 2 degrees of freedom at 95 %: the 2-D 95 % ellipse is sqrt(5.991) std wide
 CHI2_95_2DOF = 5.991464547107979
+MAX_CHOSEN_TASKS = 6
 STATE_LABELS = ("shoulder angle (rad)", "elbow angle (rad)", "shoulder velocity (rad/s)", "elbow velocity (rad/s)")
 
 
@@ -121,16 +122,16 @@ class VelocityCurve:
 
 
 def select_extremes(records: list[TrialRecord], report: FitReport) -> list[tuple[str, TrialRecord]]:
-    """Per mode, the fastest and the slowest used trial (the paper's Figs. 4-5)."""
+    """Per mode, the fastest and the slowest used trial by peak hand speed (the paper's Figs. 4-5)."""
     chosen = []
     for mode in MODES:
         used = [record for record, row in zip(records, report.rows) if row["mode"] == mode and row["used"]]
         if not used:
             continue
-        ordered = sorted(used, key=lambda record: record.duration)
-        chosen.append(("shortest MD", ordered[0]))
+        ordered = sorted(used, key=lambda record: float(np.mean(record.peak_speeds)))
+        chosen.append(("fast", ordered[-1]))
         if len(ordered) > 1:
-            chosen.append(("longest MD", ordered[-1]))
+            chosen.append(("slow", ordered[0]))
     return chosen
 
 
@@ -193,6 +194,17 @@ def activations_figure(run: RunData, title: str) -> Figure:
     return figure
 
 
+def _plane(figure: Figure, axes, title: str, what: str) -> Figure:
+    """Equal-aspect axes of the hand plane, labelled, with legend and caption."""
+    axes.set_aspect("equal", adjustable="datalim")
+    axes.set_xlabel(f"{what} x (m)")
+    axes.set_ylabel(f"{what} y (m)")
+    axes.grid(alpha=0.3)
+    axes.legend(fontsize=7, loc="best")
+    _caption(figure, title)
+    return figure
+
+
 def _ellipse(centre, covariance, **style) -> Ellipse:
     values, vectors = np.linalg.eigh(covariance)
     values = np.clip(values, 0, None)
@@ -225,13 +237,7 @@ def trajectory_figure(run: RunData, title: str, ellipses: int = 8) -> Figure:
         axes.plot(executed[-1, 0], executed[-1, 1], "x", color="black", ms=8, label="stop")
     start = run.trajectory.hand_position[0]
     axes.plot(start[0], start[1], "o", color="black", label="start")
-    axes.set_aspect("equal", adjustable="datalim")
-    axes.set_xlabel("hand x (m)")
-    axes.set_ylabel("hand y (m)")
-    axes.grid(alpha=0.3)
-    axes.legend(fontsize=7, loc="best")
-    _caption(figure, title)
-    return figure
+    return _plane(figure, axes, title, "hand")
 
 
 def states_figure(run: RunData, title: str) -> Figure:
@@ -252,7 +258,35 @@ def states_figure(run: RunData, title: str) -> Figure:
     return figure
 
 
-SINGLE_RUN_FIGURES = {"activations": activations_figure, "trajectory": trajectory_figure, "states": states_figure}
+def check_noise_figure(run: RunData, title: str) -> Figure:
+    """The Monte Carlo end points of ``fittsctl check-noise`` with the predicted (propagated) and the
+    empirical 95 % ellipses of the final hand position, and the target circle."""
+    if run.check_noise is None:
+        raise PlotInputError(f"{run.path}: no /check_noise results; run 'fittsctl check-noise {run.path.parent}' first")
+    check = run.check_noise
+    figure = _figure((6.4, 6.0))
+    axes = figure.add_subplot()
+    target, radius = np.asarray(run.task["target"]), float(run.task["radius"])
+    end_points = check["end_points"]
+    axes.add_patch(Circle(target, radius, color="tab:green", alpha=0.2, label=f"target, radius {radius:g} m"))
+    axes.plot(end_points[:, 0], end_points[:, 1], ".", ms=2, color="0.35", alpha=0.5,
+              label=f"{len(end_points)} executions ({check['inside_target_fraction']:.1%} inside the circle)")
+    predicted = run.trajectory.hand_position_covariance[-1]
+    axes.add_patch(_ellipse(run.trajectory.hand_position[-1], predicted, color="tab:blue", lw=2,
+                            label="predicted 95 % ellipse (propagation)"))
+    axes.add_patch(_ellipse(check["hand_mean"][-1], check["hand_covariance"][-1], color="tab:red", lw=2, ls="--",
+                            label="empirical 95 % ellipse (Monte Carlo)"))
+    error = check["relative_error"]
+    axes.plot([], [], " ", label=f"end-point std error x {error[0]:+.1%}, y {error[1]:+.1%}")
+    return _plane(figure, axes, title, "final hand")
+
+
+SINGLE_RUN_FIGURES = {
+    "activations": activations_figure,
+    "trajectory": trajectory_figure,
+    "states": states_figure,
+    "check-noise": check_noise_figure,
+}
 
 
 def _run_title(kind: str, run: RunData, note: str = "") -> str:
@@ -272,18 +306,21 @@ def plot_runs(
         raise PlotInputError(f"no runs found under {', '.join(map(str, paths))}")
     single = len(records) == 1
     if "all" in kinds:
-        kinds = ["velocity", *SINGLE_RUN_KINDS] if single else ["fitts", "velocity"]
+        kinds = ["velocity", "activations", "trajectory", "states"] if single else ["fitts", "velocity"]
+        if single and _has_noise_check(records[0], paths):
+            kinds.append("check-noise")
     for kind in kinds:
         if kind == "fitts" and single:
             raise PlotInputError("kind 'fitts' needs several tasks (found one); give a sweep folder or several run folders")
         if kind in SINGLE_RUN_KINDS and not single:
             raise PlotInputError(f"kind '{kind}' draws one run; give one run folder (found {len(records)} tasks)")
     report = fit_records(records, FitOptions(id_formula=id_formula))
+    out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for kind in dict.fromkeys(kinds):
         if kind == "fitts":
             counts = ", ".join(f"{sum(r.mode == m for r in records)} {m}" for m in MODES if any(r.mode == m for r in records))
-            title = f"Fitts' law over {counts} tasks — {', '.join(map(str, paths))}"
+            title = f"Fitts' law over {counts} tasks — {_where(paths)}"
             figure = fitts_figure(report, title)
         elif kind == "velocity":
             figure = velocity_figure(*_velocity_curves(records, report, paths))
@@ -297,18 +334,36 @@ def plot_runs(
     return written
 
 
+def _where(paths: list[Path]) -> str:
+    """The paths for a title: one as it is, several as their count."""
+    return str(paths[0]) if len(paths) == 1 else f"{len(paths)} run folders"
+
+
+def _has_noise_check(record: TrialRecord, paths: list[Path]) -> bool:
+    result = Path(record.results[0]) if record.results else find_results(paths)[0]
+    return load_run(result, with_plans=False).check_noise is not None
+
+
 def _velocity_curves(records: list[TrialRecord], report: FitReport, paths: list[Path]) -> tuple[list[VelocityCurve], str]:
+    """One task: each of its runs (MPC repeats). Up to :data:`MAX_CHOSEN_TASKS` tasks (a chosen set of run
+    folders): each task's first used run. More (a sweep): the fastest and slowest task per mode."""
+    where = _where(paths)
     if len(records) == 1:
         chosen = [(Path(result).parent.name, records[0], result) for result in records[0].results]
         title = f"velocity profiles: {Path(records[0].path).name}"
+    elif len(records) <= MAX_CHOSEN_TASKS:
+        chosen = [(Path(record.path).name, record, record.results[0]) for record in records if record.results]
+        title = f"velocity profiles of {len(records)} tasks — {where}"
     else:
-        chosen = [(f"{mode_label} {Path(record.path).name}", record, record.results[0])
-                  for mode_label, record in select_extremes(records, report)]
-        title = f"velocity profiles of the fastest and slowest trials — {', '.join(map(str, paths))}"
+        chosen = [(f"{speed} {Path(record.path).name}", record, record.results[0])
+                  for speed, record in select_extremes(records, report)]
+        title = f"velocity profiles of the fastest and slowest trials (peak hand speed) — {where}"
     if not chosen:
         raise PlotInputError("kind 'velocity' needs at least one converged (or reached) run")
     curves = []
     for label, record, result in chosen:
         run = load_run(Path(result))
+        if record.repeats > 1 and len(records) > 1:
+            label += f" ({Path(result).parent.name})"
         curves.append(VelocityCurve(label, record.mode, run.trajectory.time, run.trajectory.hand_velocity))
     return curves, title

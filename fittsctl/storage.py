@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import platform
+import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -79,6 +80,14 @@ def write_result(path: Path, fill: Callable[[h5py.File], None]) -> None:
     with atomic_path(path) as temporary:
         with h5py.File(temporary, "w", track_order=True) as result:
             fill(result)
+
+
+def update_result(path: Path, change: Callable[[h5py.File], None]) -> None:
+    """Change an existing ``result.h5`` atomically: a copy beside it is changed, then renamed over it."""
+    with atomic_path(path) as temporary:
+        shutil.copyfile(path, temporary)
+        with h5py.File(temporary, "r+") as result:
+            change(result)
 
 
 def write_run_folder(folder: Path, config_text: str, attributes: dict, fill: Callable[[h5py.File], None]) -> None:
@@ -202,6 +211,8 @@ class RunData:
     muscle_names: list[str]
     trajectory: Trajectory
     plans: list[Trajectory]
+    check_noise: dict | None
+    """The ``/check_noise`` group (its attributes and arrays) if ``fittsctl check-noise`` ran, else None."""
 
 
 def _trajectory(group: h5py.Group) -> Trajectory:
@@ -224,10 +235,14 @@ def load_run(path: Path, with_plans: bool = False) -> RunData:
             if "fittsctl_version" not in attrs or "mode" not in attrs:
                 raise RunFormatError(f"{path}: not a fittsctl result (no fittsctl_version/mode attributes)")
             plans = [_trajectory(result["plans"][name]) for name in sorted(result["plans"])] if with_plans and "plans" in result else []
+            check = None
+            if "check_noise" in result:
+                group = result["check_noise"]
+                check = {**group.attrs, **{name: group[name][:] for name in group}}
             return RunData(
                 path=path, mode=str(attrs["mode"]), attrs=attrs, task=dict(result["task"].attrs),
                 muscle_names=[name.decode() if isinstance(name, bytes) else str(name) for name in result["muscle"][:]],
-                trajectory=_trajectory(result), plans=plans,
+                trajectory=_trajectory(result), plans=plans, check_noise=check,
             )
     except RunFormatError:
         raise

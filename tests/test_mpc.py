@@ -208,3 +208,21 @@ def test_cli_repeats_and_seed_options(tmp_path: Path):
     summary = json.loads(result.stdout)
     assert summary["repeats"] == 1 and summary["seed"] == 5 and summary["success"]
     assert CliRunner().invoke(app, ["mpc", REACH, "--out", str(tmp_path), "--repeats", "0"]).exit_code == 2
+
+
+def test_integration_failure_of_the_executed_system_is_a_recorded_result(problem, monkeypatch):
+    task = _task("mpc.repeats=1")
+    controller = ModelPredictiveController(problem, task)
+    calls = {"n": 0}
+    real_step = controller.simulator.step
+
+    def failing_step(*arguments):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise RuntimeError("Error in Function::call for 'trapezoid_newton'\nrootfinder did not converge")
+        return real_step(*arguments)
+
+    monkeypatch.setattr(controller.simulator, "step", failing_step)
+    execution = controller.execute(np.random.default_rng(0))
+    assert not execution.reached and execution.status.startswith("executed system: integration failed at t = ")
+    assert "rootfinder did not converge" in execution.status and len(execution.time) == 5

@@ -112,4 +112,4 @@ def test_no_runs_and_unwritable_out(runs: Path, tmp_path: Path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     result = runner.invoke(app, ["plot", str(runs / "plan"), "--out", str(blocker / "figures")])
-    assert result.exit_code == 2 and "--out: cannot create" in result.stderr
+    assert result.exit_code == 2 and "--out: cannot create or write" in result.stderr

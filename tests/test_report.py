@@ -1,0 +1,39 @@
+"""The reproduction report generator on a small sweep: every number in it comes from the runs."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import yaml
+
+from fittsctl.report import reproduce
+from tests.conftest import CONFIGS
+
+
+def test_report_of_a_small_sweep(tmp_path: Path):
+    data = yaml.safe_load((CONFIGS / "fitts-quick.yaml").read_text())
+    data.update(model=str(CONFIGS / "model.yaml"), modes=["plan", "mpc"], mpc={"repeats": 1})
+    sweep_file = tmp_path / "small.yaml"
+    sweep_file.write_text(yaml.safe_dump(data))
+    report_path = tmp_path / "docs" / "REPRODUCTION.md"
+    result = reproduce(sweep_file, CONFIGS / "reach.yaml", tmp_path / "runs", report_path, workers=1, samples=200)
+    text = report_path.read_text()
+
+    for name in ("fitts", "shannon", "seed"):
+        for mode in ("plan", "mpc"):
+            line = result.reports[name].fits[mode]
+            assert f"| {mode} | `{name}` " in text and f"| {line.a:.3f} ± " in text and f"| {line.b:.3f} ± " in text
+    noise = result.noise
+    assert f"| x | {noise['predicted_endpoint_std'][0] * 1e3:.2f} | {noise['empirical_endpoint_std'][0] * 1e3:.2f} |" in text
+    assert "- plan: 4 of 4 plans converged (100%)." in text and "4 of 4 executions reached the target" in text
+    assert [name for name, _, _ in result.stage_times] == [
+        "sweep (plan and mpc)", "fit (every ID formula)", "plan of the example task", "check-noise of the example task",
+        "plot", "local-optimum probe", "MPC replan covariance comparison",
+    ]
+    assert "8 run, 0 already complete" in text
+    for link in re.findall(r"\]\(([^)]+\.png)\)", text):
+        assert (report_path.parent / link).stat().st_size > 5000, link
+    assert "nan" not in text.lower().replace("nanoseconds", "")
+    for heading in ("## Convergence", "## Fitts' law", "## Kinematics", "## Monte Carlo check", "## Differences", "## Wall time"):
+        assert heading in text

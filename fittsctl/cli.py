@@ -31,7 +31,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-stderr = Console(stderr=True, highlight=False, soft_wrap=True)
+# markup off: messages carry file names, statuses and error texts that may contain "[...]"
+stderr = Console(stderr=True, highlight=False, soft_wrap=True, markup=False)
 
 
 def _version(value: bool) -> None:
@@ -50,7 +51,7 @@ def main(
 
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
-    stderr.print(f"fittsctl: error: {message}", markup=False)
+    stderr.print(f"fittsctl: error: {message}")
     return typer.Exit(code)
 
 
@@ -305,7 +306,7 @@ def fit(
     stderr.print(table)
     stderr.print(kinematics)
     for skipped in document["skipped"]:
-        stderr.print(f"skipped {skipped['mode']} {skipped['path']}: {skipped['reason']}", markup=False)
+        stderr.print(f"skipped {skipped['mode']} {skipped['path']}: {skipped['reason']}")
 
     text = json.dumps(document, indent=2) + "\n"
     try:
@@ -323,7 +324,7 @@ def fit(
         typer.echo(json.dumps(document))
     if report.errors:
         for name, message in report.errors.items():
-            stderr.print(f"fittsctl: cannot fit {name}: {message}", markup=False)
+            stderr.print(f"fittsctl: cannot fit {name}: {message}")
         raise typer.Exit(EXIT_FAILURE)
 
 
@@ -338,9 +339,11 @@ def plot(
     file_format: Annotated[str, typer.Option("--format", help="png, pdf or svg.")] = "png",
     dpi: Annotated[int, typer.Option("--dpi", help="Resolution of raster output.")] = 150,
     id_formula: Annotated[str, typer.Option("--id-formula", help="ID formula of the fitts figure (as for fit).")] = "fitts",
+    min_id: Annotated[float, typer.Option("--min-id", help="As for fit: skip trials with ID <= this.")] = 0.0,
+    max_duration: Annotated[Optional[float], typer.Option("--max-duration", help="As for fit: skip slower trials (s).")] = None,
 ) -> None:
     """Draw the paper's figures from run folders (headless); prints the files written, one per line."""
-    from fittsctl.fitting import ID_FORMULAS, FitInputError
+    from fittsctl.fitting import ID_FORMULAS, FitInputError, FitOptions
     from fittsctl.plotting import FORMATS, KINDS, PlotInputError, plot_runs
     from fittsctl.storage import RunFormatError
 
@@ -356,7 +359,7 @@ def plot(
         raise fail(f"--id-formula: {id_formula!r} is not one of {', '.join(ID_FORMULAS)}")
     out_dir = out or ((paths[0] if paths[0].is_dir() else paths[0].parent) / "figures")
     try:
-        written = plot_runs(paths, kinds, out_dir, file_format, dpi, id_formula)
+        written = plot_runs(paths, kinds, out_dir, file_format, dpi, FitOptions(id_formula, min_id, max_duration))
     except (FitInputError, RunFormatError, PlotInputError) as error:
         raise fail(str(error)) from None
     except OSError as error:
@@ -379,12 +382,16 @@ def check_noise(
         raise fail(f"--samples: {samples} must be at least 2")
     if seed < 0:
         raise fail(f"--seed: {seed} must be non-negative")
+    if not run.exists():
+        raise fail(f"{run}: no such file or folder")
     folder = run if run.is_dir() else run.parent
     try:
         check = run_check(folder, samples, seed)
         store_noise_check(folder, check)
     except NoiseCheckInputError as error:
         raise fail(str(error)) from None
+    except OSError as error:
+        raise fail(f"cannot write {folder / 'result.h5'}: {error.strerror}") from None
     summary = check.summary()
     if json_output:
         typer.echo(json.dumps(summary))
@@ -420,6 +427,8 @@ def reproduce(
         result = run_reproduction(sweep_file, task, out, report, workers or default_workers(), samples)
     except (ConfigError, FitInputError, RunFormatError, NoiseCheckInputError, PlotInputError) as error:
         raise fail(str(error)) from None
+    except OSError as error:
+        raise fail(f"cannot write {error.filename or report}: {error.strerror}") from None
     for name, seconds, note in result.stage_times:
         stderr.print(f"{name}: {seconds:.1f} s ({note})")
     typer.echo(str(report))

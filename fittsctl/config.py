@@ -38,13 +38,17 @@ class ConfigError(Exception):
 class _Settings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
+    def to_yaml(self) -> str:
+        """The resolved settings as YAML: loading them again gives the same object."""
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
 
 # --- the arm model ---------------------------------------------------------------------------
 
 
 class Skeleton(_Settings):
     m1: PositiveFloat
-    """Upper-arm mass (kg)."""
+    """Upper-arm mass (kg); published, but not in MODEL.md's dynamics (I1 is taken about the shoulder)."""
     m2: PositiveFloat
     """Forearm-and-hand mass (kg)."""
     l1: PositiveFloat
@@ -52,13 +56,13 @@ class Skeleton(_Settings):
     l2: PositiveFloat
     """Forearm length, elbow to hand (m)."""
     lc1: PositiveFloat
-    """Shoulder to the upper arm's centre of mass (m)."""
+    """Shoulder to the upper arm's centre of mass (m); published, but not in MODEL.md's dynamics."""
     lc2: PositiveFloat
     """Elbow to the forearm's centre of mass (m)."""
     I1: PositiveFloat
-    """Upper-arm moment of inertia about its centre of mass (kg m^2)."""
+    """Upper-arm moment of inertia (kg m^2), as it enters MODEL.md's a1 = I1 + I2 + m2 l1^2."""
     I2: PositiveFloat
-    """Forearm moment of inertia about its centre of mass (kg m^2)."""
+    """Forearm moment of inertia (kg m^2), as it enters a2 = m2 l1 lc2 and a3 = I2 (about the elbow)."""
     joint_friction: tuple[tuple[FiniteFloat, FiniteFloat], tuple[FiniteFloat, FiniteFloat]]
     """Viscous joint friction matrix B (N m s/rad): friction torque = B dq."""
 
@@ -287,10 +291,6 @@ class TaskConfig(_Settings):
             return self.start.joints
         return inverse_kinematics(self.model.skeleton.l1, self.model.skeleton.l2, self.start.hand)
 
-    def to_yaml(self) -> str:
-        """The resolved config (model inline): loading it again reproduces this task exactly."""
-        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
-
 
 class SweepConfig(_Settings):
     name: str = "sweep"
@@ -339,9 +339,6 @@ class SweepConfig(_Settings):
             if len({yaml.safe_dump(value) for value in values}) != len(values):
                 raise _KeyedError(("grid", key), "repeats a value")
         return grid
-
-    def to_yaml(self) -> str:
-        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
 
 
 class _KeyedError(ValueError):

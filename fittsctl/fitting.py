@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from fittsctl.storage import RESULT_FILE, RunFormatError, load_run
+from fittsctl.storage import REPEAT_PREFIX, RESULT_FILE, SUMMARY_FILE, RunFormatError, load_run
 
 ID_FORMULAS = {
     "fitts": "log2(2A/W)",
@@ -149,7 +149,8 @@ class FitOptions:
     modes: tuple[str, ...] = MODES
 
 
-def _summary(values: list[float]) -> dict | None:
+def summary_statistics(values: list[float]) -> dict | None:
+    """``{"mean", "std" (ddof = 1; 0 for one value), "n"}``, or None without values."""
     if not values:
         return None
     return {"mean": float(np.mean(values)), "std": float(np.std(values, ddof=1)) if len(values) > 1 else 0.0, "n": len(values)}
@@ -239,9 +240,9 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
         delay, targets = peak_delay(used_records)
         spreads = [row["duration_std"] for row in used if row["repeats_used"] > 1]
         report.metrics[mode] = {
-            "duration_s": _summary([row["duration"] for row in used]),
-            "peak_speed_m_s": _summary([row["peak_speed"] for row in used]),
-            "peak_time_normalized": _summary([row["peak_time_normalized"] for row in used]),
+            "duration_s": summary_statistics([row["duration"] for row in used]),
+            "peak_speed_m_s": summary_statistics([row["peak_speed"] for row in used]),
+            "peak_time_normalized": summary_statistics([row["peak_time_normalized"] for row in used]),
             "t_delay": delay,
             "t_delay_targets": targets,
             "repeat_duration_std_mean_s": float(np.mean(spreads)) if spreads else None,
@@ -253,15 +254,20 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
 
 
 def find_results(paths: list[Path]) -> list[Path]:
-    """Every ``result.h5`` under ``paths`` (run folders, sweep folders or result files)."""
+    """Every ``result.h5`` under ``paths`` (run folders, sweep folders or result files). Searching a folder
+    skips the repeats of an MPC run that has no ``summary.json`` (interrupted or failed: incomplete)."""
     found: list[Path] = []
     for path in paths:
         if not path.exists():
             raise FitInputError(f"{path}: no such file or folder")
         if path.is_file():
             found.append(path)
-        else:
-            found.extend(sorted(path.rglob(RESULT_FILE)))
+            continue
+        for result in sorted(path.rglob(RESULT_FILE)):
+            repeat = result.parent
+            incomplete = repeat.name.startswith(REPEAT_PREFIX) and repeat != path and not (repeat.parent / SUMMARY_FILE).is_file()
+            if not incomplete:
+                found.append(result)
     if not found:
         raise FitInputError(f"no run folders (result.h5) found under {', '.join(map(str, paths))}")
     return sorted(set(found))

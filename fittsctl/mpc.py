@@ -21,11 +21,13 @@ import h5py
 import numpy as np
 
 from fittsctl.config import TaskConfig
-from fittsctl.fitting import velocity_peak
+from fittsctl.fitting import summary_statistics, velocity_peak
 from fittsctl.ocp import PlanSolution, ReachingProblem
 from fittsctl.plan import HandTrajectory, plan_parameters, problem_for, write_plan_group, write_task_group
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
 from fittsctl.storage import (
+    REPEAT_PREFIX,
+    SUMMARY_FILE,
     dimension_scale,
     prepare_run_folder,
     write_dataset,
@@ -34,7 +36,6 @@ from fittsctl.storage import (
     write_trajectory,
 )
 
-SUMMARY_FILE = "summary.json"
 
 
 @dataclass(frozen=True)
@@ -177,9 +178,12 @@ def kinematics_summary(model, execution: Execution) -> dict:
     }
 
 
-def write_execution(path: Path, task: TaskConfig, problem: ReachingProblem, execution: Execution, repeat: int) -> None:
+def write_execution(
+    path: Path, task: TaskConfig, problem: ReachingProblem, execution: Execution, repeat: int, wall_time_s: float
+) -> None:
     """One repeat's run folder in the mpc layout of FORMAT.md."""
     attributes = {
+        "wall_time_s": wall_time_s,
         "mode": "mpc",
         "success": execution.reached,
         "status": execution.status,
@@ -236,10 +240,6 @@ class MpcRun:
         return all(execution.reached for execution in self.executions)
 
 
-def _mean_std(values: list[float]) -> dict:
-    return {"mean": float(np.mean(values)), "std": float(np.std(values, ddof=1)) if len(values) > 1 else 0.0}
-
-
 def run_mpc(task: TaskConfig, out_dir: Path, force: bool = False) -> MpcRun:
     """Run ``task.mpc.repeats`` noisy MPC reaches into ``out_dir/repeat-NNN/`` and ``out_dir/summary.json``.
 
@@ -254,10 +254,10 @@ def run_mpc(task: TaskConfig, out_dir: Path, force: bool = False) -> MpcRun:
     for repeat in range(task.mpc.first_repeat, task.mpc.first_repeat + task.mpc.repeats):
         repeat_started = time.perf_counter()
         execution = controller.execute(np.random.default_rng([task.mpc.seed, repeat]))
-        folder = out_dir / f"repeat-{repeat:03d}"
+        folder = out_dir / f"{REPEAT_PREFIX}{repeat:03d}"
         folder.mkdir(exist_ok=True)
         single = task.model_copy(update={"mpc": task.mpc.model_copy(update={"first_repeat": repeat, "repeats": 1})})
-        write_execution(folder, single, problem, execution, repeat)
+        write_execution(folder, single, problem, execution, repeat, time.perf_counter() - repeat_started)
         replan_records = execution.plans[1:]
         repeats.append(
             {
@@ -284,7 +284,7 @@ def run_mpc(task: TaskConfig, out_dir: Path, force: bool = False) -> MpcRun:
         "reached": len(reached),
         "success": len(reached) == len(repeats),
         **{
-            key: _mean_std([entry[key] for entry in reached]) if reached else None
+            key: summary_statistics([entry[key] for entry in reached])
             for key in ("duration", "peak_speed", "peak_speed_time_s", "peak_speed_time_normalized")
         },
         "build_time_s": problem.build_time_s,

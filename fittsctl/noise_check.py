@@ -35,7 +35,6 @@ class NoiseCheck:
 
     samples: int
     seed: int
-    time: np.ndarray
     empirical_state_mean: np.ndarray
     """(K, 4)."""
     empirical_state_covariance: np.ndarray
@@ -117,7 +116,6 @@ def check_noise(run_folder: Path, samples: int = 1000, seed: int = 0) -> NoiseCh
     return NoiseCheck(
         samples=samples,
         seed=seed,
-        time=trajectory.time,
         empirical_state_mean=states.mean(axis=0),
         empirical_state_covariance=_covariances(states),
         empirical_hand_mean=hands.mean(axis=0),

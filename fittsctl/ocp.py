@@ -223,11 +223,9 @@ class ReachingProblem:
             options["ipopt"] = {**options["ipopt"], **WARM_START_OPTIONS}
             cold = self._solvers[False]
             # reuse the derivative functions generated for the cold solver instead of generating them again
-            options.update(
-                hess_lag=cold.get_function("nlp_hess_l"),
-                jac_g=cold.get_function("nlp_jac_g"),
-                grad_f=cold.get_function("nlp_grad_f"),
-            )
+            options.update(jac_g=cold.get_function("nlp_jac_g"), grad_f=cold.get_function("nlp_grad_f"))
+            if self.settings.hessian == "exact":
+                options["hess_lag"] = cold.get_function("nlp_hess_l")
             self._solvers[warm] = self._ipopt("reaching_replan", options)
             self.warm_build_time_s = time.perf_counter() - started
         return self._solvers[warm]

@@ -26,6 +26,7 @@ from fittsctl.fitting import (  # noqa: E402
     find_results,
     fit_records,
     read_records,
+    velocity_peak,
 )
 from fittsctl.storage import RunData, atomic_path, load_run  # noqa: E402
 
@@ -142,15 +143,13 @@ def velocity_figure(curves: list[VelocityCurve], title: str) -> Figure:
     axes_by_mode = dict(zip(modes, figure.subplots(1, len(modes), squeeze=False)[0]))
     for index, curve in enumerate(curves):
         axes = axes_by_mode[curve.mode]
-        speed = np.linalg.norm(curve.hand_velocity, axis=1)
-        peak = int(np.argmax(speed))
+        peak_speed, peak_time = velocity_peak(curve.time, curve.hand_velocity)
         duration = curve.time[-1] - curve.time[0]
-        normalized_time = (curve.time - curve.time[0]) / duration
         colour = f"C{index % 10}"
-        axes.plot(normalized_time, speed / speed[peak], color=colour,
-                  label=f"{curve.label}: MD {duration:.3f} s, V_max {speed[peak]:.2f} m/s at t/MD = {normalized_time[peak]:.2f}")
-        axes.axvline(normalized_time[peak], color=colour, ls=":", lw=1)
-        axes.plot(normalized_time[peak], 1.0, "v", color=colour)
+        axes.plot((curve.time - curve.time[0]) / duration, np.linalg.norm(curve.hand_velocity, axis=1) / peak_speed,
+                  color=colour, label=f"{curve.label}: MD {duration:.3f} s, V_max {peak_speed:.2f} m/s at t/MD = {peak_time:.2f}")
+        axes.axvline(peak_time, color=colour, ls=":", lw=1)
+        axes.plot(peak_time, 1.0, "v", color=colour)
     for mode, axes in axes_by_mode.items():
         axes.set_title("offline plan" if mode == "plan" else "online MPC (executed)", fontsize=10)
         axes.set_xlabel("normalized time t / MD")
@@ -294,9 +293,11 @@ def _run_title(kind: str, run: RunData, note: str = "") -> str:
 
 
 def plot_runs(
-    paths: list[Path], kinds: list[str], out_dir: Path, file_format: str = "png", dpi: int = 150, id_formula: str = "fitts"
+    paths: list[Path], kinds: list[str], out_dir: Path, file_format: str = "png", dpi: int = 150,
+    fit_options: FitOptions = FitOptions(),
 ) -> list[Path]:
-    """Render ``kinds`` (or ``["all"]``) from the runs under ``paths`` into ``out_dir/KIND.FORMAT``.
+    """Render ``kinds`` (or ``["all"]``) from the runs under ``paths`` into ``out_dir/KIND.FORMAT``;
+    the fitts figure fits with ``fit_options``, as ``fittsctl fit`` with the same options would.
 
     ``all`` is every kind that applies: for one task velocity, activations, trajectory and states; for
     several tasks fitts and velocity. Raises :class:`PlotInputError` for a kind that does not apply.
@@ -314,7 +315,7 @@ def plot_runs(
             raise PlotInputError("kind 'fitts' needs several tasks (found one); give a sweep folder or several run folders")
         if kind in SINGLE_RUN_KINDS and not single:
             raise PlotInputError(f"kind '{kind}' draws one run; give one run folder (found {len(records)} tasks)")
-    report = fit_records(records, FitOptions(id_formula=id_formula))
+    report = fit_records(records, fit_options)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for kind in dict.fromkeys(kinds):
@@ -326,7 +327,7 @@ def plot_runs(
             figure = velocity_figure(*_velocity_curves(records, report, paths))
         else:
             record = records[0]
-            result = Path(record.results[0]) if record.results else find_results(paths)[0]
+            result = _first_result(record, paths)
             run = load_run(result, with_plans=True)
             note = f"[{result.parent.name} of {record.repeats} repeats] " if record.repeats > 1 else ""
             figure = SINGLE_RUN_FIGURES[kind](run, _run_title(kind, run, note))
@@ -339,9 +340,13 @@ def _where(paths: list[Path]) -> str:
     return str(paths[0]) if len(paths) == 1 else f"{len(paths)} run folders"
 
 
+def _first_result(record: TrialRecord, paths: list[Path]) -> Path:
+    """The run a one-run figure draws: the task's first reached (converged) run, else the first found."""
+    return Path(record.results[0]) if record.results else find_results(paths)[0]
+
+
 def _has_noise_check(record: TrialRecord, paths: list[Path]) -> bool:
-    result = Path(record.results[0]) if record.results else find_results(paths)[0]
-    return load_run(result, with_plans=False).check_noise is not None
+    return load_run(_first_result(record, paths)).check_noise is not None
 
 
 def _velocity_curves(records: list[TrialRecord], report: FitReport, paths: list[Path]) -> tuple[list[VelocityCurve], str]:

@@ -48,13 +48,9 @@ PAPER_KINEMATICS = {
     "mpc": {"fast": (2.04, 0.67), "slow": (0.76, 0.50)},
 }
 PAPER_ID_RANGE = (2.14, 3.22)
-# The seed's first guess and a covariance scaling ten times coarser: the local-optimum probe.
-SEED_LIKE = [
-    "initial_guess.state=hold",
-    "initial_guess.duration_s=0.8",
-    "solver.constr_mult_init_max=1000",
-    "solver.covariance_scale=[0.1, 0.1, 1.0, 1.0]",
-]
+# The local-optimum probe: the seed's first guess, alone and with covariance variables scaled ten times coarser.
+SEED_GUESS = ["initial_guess.state=hold", "initial_guess.duration_s=0.8", "solver.constr_mult_init_max=1000"]
+SEED_LIKE = [*SEED_GUESS, "solver.covariance_scale=[0.1, 0.1, 1.0, 1.0]"]
 PROBE_TARGETS = ((0.0, 0.35), (0.0, 0.45), (0.0, 0.60), (0.1, 0.45), (0.1, 0.60))
 
 
@@ -125,13 +121,13 @@ def reproduce(
         stage.note = f"{len(result.figures)} figures"
     with _Stage(result, "local-optimum probe") as stage:
         result.probe = _probe_local_optima(task_file)
-        stage.note = f"{len(result.probe)} tasks, solved twice"
+        stage.note = f"{len(result.probe)} tasks, solved three ways"
     with _Stage(result, "MPC replan covariance comparison") as stage:
         for choice in ("initial", "predicted"):
             folder = out_dir / f"mpc-{choice}"
             summary = run_mpc(load_task(task_file, overrides=[f"mpc.replan_covariance={choice}"]), folder, force=True).summary
             result.replan_covariance[choice] = summary
-        stage.note = "the example task, 3 repeats each"
+        stage.note = f"the example task, {summary['repeats']} repeats each"
     write_text_atomic(report_path, render(result, report_path))
     return result
 
@@ -140,7 +136,7 @@ def _probe_local_optima(task_file: Path) -> list[dict]:
     rows = []
     for target in PROBE_TARGETS:
         row = {"target": target}
-        for label, overrides in (("default", []), ("seed_like", SEED_LIKE)):
+        for label, overrides in (("default", []), ("seed_guess", SEED_GUESS), ("seed_like", SEED_LIKE)):
             task = load_task(task_file, overrides=[*overrides, f"target=[{target[0]}, {target[1]}]"])
             problem = problem_for(task)
             parameters = plan_parameters(task)
@@ -292,19 +288,29 @@ def _differences(result: Reproduction) -> list[str]:
                     for row in plan_rows for row_target in [(row["target_x"], row["target_y"])]]
     lines = []
     line_fitts, line_seed = fitts.fits.get("plan"), seed_formula.fits.get("plan")
-    lines.append(
-        "1. **The ID formula.** The paper writes `ID = log2(2A/W)`; its code computed `log2(D/(2r))`. With `W = 2r` and "
-        "`D = A` the two differ by exactly one bit for every task, so `b` is the same and `a` moves by `b`"
-        + (f" (plan: a = {_f(line_fitts.a)} s with the paper's formula, {_f(line_seed.a)} s with the code's), and "
-           f"{sum(not row['used'] for row in seed_formula.rows if row['mode'] == 'plan')} short reaches get ID <= 0 under the code's "
-           "formula and are skipped, as the seed skipped negative IDs." if line_fitts and line_seed else ".")
-        + f" The paper's ID range {PAPER_ID_RANGE[0]}–{PAPER_ID_RANGE[1]} bits matches neither with `A` measured from the start "
-        f"hand position (the table's ranges); with `D` measured from the shoulder, the code's formula gives "
-        f"{min(shoulder_ids):.2f}–{max(shoulder_ids):.2f} bits, close to the paper's: the seed plausibly measured the distance from the shoulder. "
-        "MODEL.md defines `A` from the start hand position, and so do we."
+    skipped_by_seed = sum(not row["used"] for row in seed_formula.rows if row["mode"] == "plan")
+    formula_text = (
+        "1. **The ID formula.** The paper writes `ID = log2(2A/W)`; its code computed `log2(D/(2r))`. With `W = 2r` "
+        "and `D = A` the two differ by exactly one bit for every task, so over the same trials `b` would be the same and "
+        "`a` would move by `b`."
     )
+    if line_fitts and line_seed:
+        formula_text += (
+            f" Under the code's formula {skipped_by_seed} short reaches get ID <= 0 and are skipped, as the seed skipped "
+            f"negative IDs, so the fits differ in more than `a`: plan a = {_f(line_fitts.a)} s, b = {_f(line_fitts.b)} s/bit "
+            f"with the paper's formula, a = {_f(line_seed.a)} s, b = {_f(line_seed.b)} s/bit with the code's."
+        )
+    formula_text += (
+        f" The paper's ID range {PAPER_ID_RANGE[0]}–{PAPER_ID_RANGE[1]} bits matches neither with `A` measured from the "
+        f"start hand position (the table's ranges); with `D` measured from the shoulder, the code's formula gives "
+        f"{min(shoulder_ids):.2f}–{max(shoulder_ids):.2f} bits, close to the paper's: the seed plausibly measured the "
+        "distance from the shoulder. MODEL.md defines `A` from the start hand position, and so do we."
+    )
+    lines.append(formula_text)
     probe = result.probe
     slower = [row for row in probe if row["seed_like"]["duration"] > 1.5 * row["default"]["duration"]]
+    same_from_seed_guess = [row for row in probe
+                            if abs(row["seed_guess"]["duration"] - row["default"]["duration"]) < 1e-3 * row["default"]["duration"]]
     probe_text = "; ".join(
         f"({row['target'][0]:g}, {row['target'][1]:g}): T = {row['default']['duration']:.3f} s, cost {row['default']['objective']:.1f} "
         f"vs T = {row['seed_like']['duration']:.3f} s, cost {row['seed_like']['objective']:.1f} ({row['seed_like']['status']})"
@@ -313,11 +319,13 @@ def _differences(result: Reproduction) -> list[str]:
     lines.append(
         f"2. **Movement durations.** Our planned durations are {min(durations):.3f}–{max(durations):.3f} s; the paper's fit "
         f"(a = 0.25, b = 0.19 over {PAPER_ID_RANGE[0]}–{PAPER_ID_RANGE[1]} bits) implies "
-        f"{0.25 + 0.19 * PAPER_ID_RANGE[0]:.2f}–{0.25 + 0.19 * PAPER_ID_RANGE[1]:.2f} s. The plan NLP has more than one local "
-        "optimum. Started from the seed's guess (the start state held, T = 0.8 s) with the covariance variables scaled ten "
-        "times coarser, IPOPT reports success at much slower and costlier optima on "
-        f"{len(slower)} of {len(probe)} probe tasks (default vs seed-like: {probe_text}). The paper's durations "
-        "resemble these slower optima; our default formulation reaches the cheaper optimum from either guess (same T to 3 digits)."
+        f"{0.25 + 0.19 * PAPER_ID_RANGE[0]:.2f}–{0.25 + 0.19 * PAPER_ID_RANGE[1]:.2f} s. From the seed's guess (the start "
+        f"state held, T = 0.8 s) our formulation reaches the same optimum as from our default guess on "
+        f"{len(same_from_seed_guess)} of {len(probe)} probe tasks (T equal to 0.1 %). With the covariance variables scaled "
+        f"ten times coarser as well, IPOPT reports a much slower optimum (T more than 1.5 times ours) on {len(slower)} of "
+        f"{len(probe)} (default vs seed guess and coarse scaling: {probe_text})."
+        + (" The plan NLP thus has more than one local optimum, and the paper's durations resemble the slower ones."
+           if slower else "")
     )
     lines.append(
         "3. **The noise Jacobian point.** The seed evaluated `df/dx` and `df/dw` at `w = diag(Sigma_w)` instead of `w = 0`. "
@@ -337,13 +345,14 @@ def _differences(result: Reproduction) -> list[str]:
         )
     mpc_fit, plan_fit = fitts.fits.get("mpc"), fitts.fits.get("plan")
     if mpc_fit and plan_fit:
+        mpc_mean, plan_mean = fitts.metrics["mpc"]["duration_s"]["mean"], fitts.metrics["plan"]["duration_s"]["mean"]
+        comparison = "shorter" if mpc_mean < plan_mean else "longer"
         lines.append(
-            f"5. **MPC against the plan.** The paper found MPC faster and less sensitive to ID (b 0.13 vs 0.19). Here MPC's slope "
-            f"is {mpc_fit.b:.3f} against the plan's {plan_fit.b:.3f} s/bit and its mean duration "
-            f"{fitts.metrics['mpc']['duration_s']['mean']:.3f} s against {fitts.metrics['plan']['duration_s']['mean']:.3f} s: "
-            "MPC ends early because its stop test accepts any point inside the target that is slower than the velocity "
-            "accuracy, and it checks that after every executed interval (the seed checked once per replan, rounding "
-            "durations up to t_iter)."
+            f"5. **MPC against the plan.** The paper found MPC faster and less sensitive to ID (b 0.13 vs 0.19). Here MPC's "
+            f"slope is {mpc_fit.b:.3f} against the plan's {plan_fit.b:.3f} s/bit and its mean duration {mpc_mean:.3f} s, "
+            f"{comparison} than the plan's {plan_mean:.3f} s. MPC may stop before its plan ends: the stop test (the seed's) "
+            "accepts any point inside the target that is slower than the velocity accuracy, and we check it after every "
+            "executed interval, where the seed checked it once per replan and so rounded durations up to t_iter."
         )
     delay = fitts.metrics.get("plan", {}).get("t_delay")
     if delay is not None:
@@ -352,12 +361,12 @@ def _differences(result: Reproduction) -> list[str]:
             by_target.setdefault((row["target_x"], row["target_y"]), {})[row["radius"]] = row["duration"]
         pairs = [values for values in by_target.values() if len(values) > 1]
         unchanged = sum(abs(values[max(values)] - values[min(values)]) < 0.01 * values[min(values)] for values in pairs)
+        later = "later" if delay > 0 else "earlier"
         lines.append(
-            f"6. **t_delay.** Ours is {delay:+.3f} (plan) against the paper's 0.18 and the human ~0.08: the model does not "
-            "move the normalized speed peak later for larger targets. On "
-            f"{unchanged} of {len(pairs)} targets the planned duration differs by less than 1 % between the smallest and the "
-            "largest radius: there the end-point variance bound is not what limits the movement, so the target size "
-            "hardly shapes the plan."
+            f"6. **t_delay.** Ours is {delay:+.3f} (plan): the normalized speed peak of the largest targets comes {later} "
+            f"than that of the smallest, against 0.18 in the paper and ~0.08 in human data. On {unchanged} of {len(pairs)} "
+            "targets the planned duration differs by less than 1 % between the smallest and the largest radius, so there the "
+            "target size hardly shapes the plan."
         )
     return lines
 

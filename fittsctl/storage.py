@@ -27,6 +27,9 @@ from fittsctl.model import STATE_NAMES, STATE_UNITS
 
 RESULT_FILE = "result.h5"
 CONFIG_FILE = "config.yaml"
+SUMMARY_FILE = "summary.json"
+ERROR_FILE = "error.json"
+REPEAT_PREFIX = "repeat-"
 AXIS_NAMES = ("x", "y")
 
 
@@ -41,17 +44,31 @@ FILE_MODE = _file_mode()
 
 
 def prepare_run_folder(path: Path, force: bool) -> None:
-    """Create ``path`` for a new run; refuse a non-empty folder unless ``force``."""
+    """Create ``path`` for a new run; refuse a non-empty folder unless ``force``, which removes what an
+    earlier run wrote there (result, config, summary, repeat folders, temporary files) and nothing else."""
     if path.exists() and not path.is_dir():
         raise ConfigError("--out", f"{path} exists and is not a folder")
-    if path.is_dir() and any(path.iterdir()) and not force:
-        raise ConfigError("--out", f"{path} exists and is not empty; pass --force to overwrite it")
+    if path.is_dir() and any(path.iterdir()):
+        if not force:
+            raise ConfigError("--out", f"{path} exists and is not empty; pass --force to overwrite it")
+        clear_run_outputs(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise ConfigError("--out", f"cannot create {path}: {error.strerror}") from None
     if not os.access(path, os.W_OK):
         raise ConfigError("--out", f"{path} is not writable")
+
+
+def clear_run_outputs(path: Path) -> None:
+    """Remove the files and repeat folders a fittsctl run writes in ``path``, so none of them outlives a rerun."""
+    for entry in path.iterdir():
+        if entry.is_dir() and entry.name.startswith(REPEAT_PREFIX):
+            shutil.rmtree(entry)
+        elif entry.name in (RESULT_FILE, CONFIG_FILE, SUMMARY_FILE, ERROR_FILE) or (
+            entry.name.startswith(".") and entry.name.endswith(".tmp")
+        ):
+            entry.unlink()
 
 
 @contextmanager

@@ -4,7 +4,7 @@ Trials are enumerated in a fixed order (modes, then the grid's keys in file orde
 fastest) with readable ids such as ``plan-0003-target_0_0.38-radius_0.03``. Each trial is one run
 folder under ``DIR/trials/``; a complete one is skipped, so an interrupted sweep resumes where it
 stopped. ``--shard I/N`` runs the trials with ``index % N == I``; shards share ``DIR`` without
-sharing a file. Trials run in worker processes (CasADi/IPOPT are not thread-safe), each of which
+sharing a result file (each rewrites ``sweep.yaml`` and ``index.csv`` atomically). Trials run in worker processes (CasADi/IPOPT are not thread-safe), each of which
 builds its NLP once. ``DIR/index.csv`` is rebuilt from the run folders after every run.
 """
 
@@ -32,14 +32,13 @@ import h5py
 import numpy as np
 
 from fittsctl.config import ConfigError, SweepConfig, TaskConfig, apply_overrides, validate_trial
-from fittsctl.mpc import SUMMARY_FILE, run_mpc
+from fittsctl.mpc import run_mpc
 from fittsctl.plan import run_plan
-from fittsctl.storage import RESULT_FILE, is_complete, write_text_atomic
+from fittsctl.storage import ERROR_FILE, RESULT_FILE, SUMMARY_FILE, is_complete, write_text_atomic
 
 TRIALS_DIR = "trials"
 SWEEP_FILE = "sweep.yaml"
 INDEX_FILE = "index.csv"
-ERROR_FILE = "error.json"
 SINGLE_THREADED = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
@@ -96,12 +95,22 @@ def parse_shard(text: str) -> tuple[int, int]:
 
 
 def default_shard(environ: dict[str, str] = os.environ) -> tuple[int, int]:
-    """The shard of a SLURM array task (``SLURM_ARRAY_TASK_ID`` counted from ``SLURM_ARRAY_TASK_MIN``
-    among ``SLURM_ARRAY_TASK_COUNT``), else the whole sweep."""
-    if "SLURM_ARRAY_TASK_ID" in environ and "SLURM_ARRAY_TASK_COUNT" in environ:
-        index = int(environ["SLURM_ARRAY_TASK_ID"]) - int(environ.get("SLURM_ARRAY_TASK_MIN", 0))
-        return parse_shard(f"{index}/{environ['SLURM_ARRAY_TASK_COUNT']}")
-    return 0, 1
+    """The shard of a SLURM array task: its position ``(SLURM_ARRAY_TASK_ID - SLURM_ARRAY_TASK_MIN) /
+    SLURM_ARRAY_TASK_STEP`` among ``SLURM_ARRAY_TASK_COUNT`` tasks; without those variables the whole sweep."""
+    if "SLURM_ARRAY_TASK_ID" not in environ or "SLURM_ARRAY_TASK_COUNT" not in environ:
+        return 0, 1
+    names = ("SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT", "SLURM_ARRAY_TASK_MIN", "SLURM_ARRAY_TASK_STEP")
+    defaults = {"SLURM_ARRAY_TASK_MIN": "0", "SLURM_ARRAY_TASK_STEP": "1"}
+    values = {name: environ.get(name, defaults.get(name, "")) for name in names}
+    if not all(value.isdigit() for value in values.values()) or int(values["SLURM_ARRAY_TASK_STEP"]) < 1:
+        shown = ", ".join(f"{name}={value!r}" for name, value in values.items())
+        raise ConfigError("environment", f"SLURM array variables are not whole numbers: {shown}")
+    offset = int(values["SLURM_ARRAY_TASK_ID"]) - int(values["SLURM_ARRAY_TASK_MIN"])
+    index, count = offset // int(values["SLURM_ARRAY_TASK_STEP"]), int(values["SLURM_ARRAY_TASK_COUNT"])
+    if offset % int(values["SLURM_ARRAY_TASK_STEP"]) or not 0 <= index < count:
+        shown = ", ".join(f"{name}={value}" for name, value in values.items())
+        raise ConfigError("environment", f"this SLURM array task is not one of {count} evenly spaced tasks ({shown}); pass --shard I/N")
+    return index, count
 
 
 def default_workers(environ: dict[str, str] = os.environ) -> int:
@@ -163,8 +172,9 @@ def run_trial(trial: Trial, folder: Path) -> TrialOutcome:
         return TrialOutcome(trial.trial_id, False, "error", time.perf_counter() - started, message)
 
 
-def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, force: bool) -> None:
-    """Create ``out_dir`` and write ``sweep.yaml``; refuse a folder that holds a different sweep."""
+def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, trials: list[Trial], force: bool) -> None:
+    """Create ``out_dir`` and write ``sweep.yaml``. A folder holding a different sweep is refused, or with
+    ``force`` taken over: the trial folders that are not trials of the new sweep are removed."""
     resolved = sweep.to_yaml()
     existing = out_dir / SWEEP_FILE
     try:
@@ -173,8 +183,13 @@ def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, force: bool) -> None
         raise ConfigError("--out", f"cannot create {out_dir}: {error.strerror}") from None
     if not os.access(out_dir, os.W_OK) or not os.access(out_dir / TRIALS_DIR, os.W_OK):
         raise ConfigError("--out", f"{out_dir} is not writable")
-    if existing.is_file() and existing.read_text() != resolved and not force:
-        raise ConfigError("--out", f"{out_dir} holds a different sweep (its sweep.yaml differs); use another --out or --force")
+    if existing.is_file() and existing.read_text() != resolved:
+        if not force:
+            raise ConfigError("--out", f"{out_dir} holds a different sweep (its sweep.yaml differs); use another --out or --force")
+        current = {trial.trial_id for trial in trials}
+        for folder in (out_dir / TRIALS_DIR).iterdir():
+            if folder.name not in current:
+                shutil.rmtree(folder)
     if not existing.is_file() or existing.read_text() != resolved:
         write_text_atomic(existing, resolved)
 
@@ -228,7 +243,7 @@ def run_sweep(
     also after Ctrl-C (the interrupted trials are then simply incomplete).
     """
     started = time.perf_counter()
-    prepare_sweep_folder(out_dir, sweep, force)
+    prepare_sweep_folder(out_dir, sweep, trials, force)
     selected = select_shard(trials, shard)
     pending = [trial for trial in selected if force or not trial_complete(trial_folder(out_dir, trial), trial)]
     pending_ids = {trial.trial_id for trial in pending}

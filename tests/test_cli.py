@@ -81,3 +81,12 @@ def test_subprocess_plan_and_malformed_yaml(tmp_path: Path):
     done = subprocess.run([sys.executable, "-m", "fittsctl", "plan", str(broken)], capture_output=True, text=True)
     assert done.returncode == 2 and done.stdout == ""
     assert done.stderr.strip().count("\n") == 0 and "broken.yaml:2: malformed YAML" in done.stderr
+
+
+def test_markup_like_text_in_an_error_is_printed_as_it_is(tmp_path: Path):
+    task = tmp_path / "task[red].yaml"
+    task.write_text((CONFIGS / "reach.yaml").read_text().replace("model: model.yaml", f"model: {CONFIGS / 'model.yaml'}")
+                    + '"[/x]": 1\n')
+    result = runner.invoke(app, ["plan", str(task), "--out", str(tmp_path / "run")])
+    assert result.exit_code == 2, result.output
+    assert "task[red].yaml:" in result.stderr and ": [/x]: unknown key" in result.stderr

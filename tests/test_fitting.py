@@ -219,3 +219,14 @@ def test_bad_inputs(tmp_path: Path, quick_sweep: Path):
     assert runner.invoke(app, ["fit", str(tmp_path / "missing")]).exit_code == 2
     shannon = runner.invoke(app, ["fit", str(quick_sweep), "--id-formula", "shannon", "--json"])
     assert json.loads(shannon.stdout)["id_formula"] == "shannon"
+
+
+def test_repeats_of_an_incomplete_mpc_run_are_not_read(tmp_path: Path, quick_sweep: Path):
+    from fittsctl.config import load_task
+    from fittsctl.mpc import run_mpc
+
+    run_mpc(load_task(CONFIGS / "reach.yaml", overrides=["mpc.repeats=2"]), tmp_path / "mpc")
+    (tmp_path / "mpc" / "summary.json").unlink()  # as if the run had been killed before its summary
+    assert read_records([tmp_path / "mpc" / "repeat-000"])[0].repeats == 1  # a repeat given explicitly is read
+    with pytest.raises(Exception, match="no run folders"):
+        read_records([tmp_path])

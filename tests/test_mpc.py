@@ -226,3 +226,21 @@ def test_integration_failure_of_the_executed_system_is_a_recorded_result(problem
     execution = controller.execute(np.random.default_rng(0))
     assert not execution.reached and execution.status.startswith("executed system: integration failed at t = ")
     assert "rootfinder did not converge" in execution.status and len(execution.time) == 5
+
+
+def test_replans_work_with_the_limited_memory_hessian(tmp_path: Path):
+    """The warm-start solver reuses only the derivative functions the cold one has (no exact Hessian here)."""
+    run = run_mpc(_task("solver.hessian=limited-memory", "mpc.repeats=1", "mpc.max_replans=1",
+                        "mpc.replan_interval=0.05"), tmp_path / "lbfgs")
+    execution = run.executions[0]
+    assert len(execution.plans) >= 2 and execution.plans[1].solution.iterations > 0
+
+
+def test_force_with_fewer_repeats_leaves_no_stale_repeat(tmp_path: Path):
+    from fittsctl.fitting import read_records
+
+    run_mpc(_task("mpc.repeats=2"), tmp_path / "run")
+    run_mpc(_task("mpc.repeats=1"), tmp_path / "run", force=True)
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["repeat-000", "summary.json"]
+    records = read_records([tmp_path / "run"])
+    assert len(records) == 1 and records[0].repeats == 1

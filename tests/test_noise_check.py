@@ -78,6 +78,8 @@ def test_bad_input(tmp_path: Path, plan_folder: Path):
     assert result.exit_code == 2 and "corrupt or incomplete" in result.stderr and "Traceback" not in result.output
     with pytest.raises(NoiseCheckInputError):
         check_noise(tmp_path / "nowhere")
+    result = runner.invoke(app, ["check-noise", str(tmp_path / "typo")])
+    assert result.exit_code == 2 and f"{tmp_path / 'typo'}: no such file or folder" in result.stderr
 
 
 def test_check_noise_figure(plan_folder: Path, tmp_path: Path):

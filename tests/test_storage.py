@@ -40,7 +40,12 @@ def test_non_empty_out_is_refused_without_force(tmp_path: Path):
     (tmp_path / "keep.txt").write_text("precious")
     with pytest.raises(ConfigError, match="not empty; pass --force"):
         prepare_run_folder(tmp_path, force=False)
+    for name in ("result.h5", "config.yaml", "summary.json", ".result.h5.x1.tmp"):
+        (tmp_path / name).write_text("old run")
+    (tmp_path / "repeat-004").mkdir()
+    (tmp_path / "repeat-004" / "result.h5").write_text("old repeat")
     prepare_run_folder(tmp_path, force=True)
+    assert [p.name for p in tmp_path.iterdir()] == ["keep.txt"]  # an earlier run's outputs go, nothing else
     prepare_run_folder(tmp_path / "new" / "nested", force=False)
     assert (tmp_path / "new" / "nested").is_dir()
 

@@ -78,6 +78,12 @@ def test_shard_and_workers_defaults_from_slurm():
     assert default_shard({}) == (0, 1)
     assert default_shard({"SLURM_ARRAY_TASK_ID": "2", "SLURM_ARRAY_TASK_COUNT": "4"}) == (2, 4)
     assert default_shard({"SLURM_ARRAY_TASK_ID": "3", "SLURM_ARRAY_TASK_COUNT": "3", "SLURM_ARRAY_TASK_MIN": "1"}) == (2, 3)
+    assert default_shard({"SLURM_ARRAY_TASK_ID": "6", "SLURM_ARRAY_TASK_COUNT": "4", "SLURM_ARRAY_TASK_MIN": "0",
+                          "SLURM_ARRAY_TASK_STEP": "2"}) == (3, 4)  # --array=0-7:2
+    with pytest.raises(ConfigError, match="not whole numbers: SLURM_ARRAY_TASK_ID='3a'"):
+        default_shard({"SLURM_ARRAY_TASK_ID": "3a", "SLURM_ARRAY_TASK_COUNT": "4"})
+    with pytest.raises(ConfigError, match="not one of 4 evenly spaced tasks"):
+        default_shard({"SLURM_ARRAY_TASK_ID": "9", "SLURM_ARRAY_TASK_COUNT": "4"})
     assert default_workers({"SLURM_CPUS_PER_TASK": "6"}) == 6
     assert default_workers({}) == len(os.sched_getaffinity(0))
 
@@ -241,3 +247,13 @@ def test_unwritable_out_and_a_different_sweep_in_out(tmp_path: Path):
     assert CliRunner().invoke(app, ["sweep", str(QUICK), "--out", str(out), "--set", "grid.radius=[0.03]"]).exit_code == 0
     result = CliRunner().invoke(app, ["sweep", str(QUICK), "--out", str(out)])
     assert result.exit_code == 2 and "holds a different sweep" in result.stderr
+
+
+def test_force_onto_a_different_sweep_removes_its_stale_trials(tmp_path: Path):
+    out = tmp_path / "out"
+    assert CliRunner().invoke(app, ["sweep", str(QUICK), "--out", str(out), "--set", "grid.radius=[0.03]"]).exit_code == 0
+    assert len(list((out / "trials").iterdir())) == 2
+    result = CliRunner().invoke(app, ["sweep", str(QUICK), "--out", str(out), "--set", "grid.radius=[0.035]", "--force"])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (out / "trials").iterdir()) == [
+        "plan-0000-target_0_0.4-radius_0.035", "plan-0001-target_0_0.55-radius_0.035"]

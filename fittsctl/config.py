@@ -250,6 +250,9 @@ class TaskConfig(_Settings):
         1e-7,
     )
     """Diagonal of the start state covariance P_0 (rad^2, rad^2, (rad/s)^2, (rad/s)^2)."""
+    noise_linearization: Literal["zero", "seed"] = "zero"
+    """Where the covariance propagation takes df/dx and df/dw: ``zero``, at w = 0 (the paper's equations,
+    MODEL.md); ``seed``, at w = sigma_m^2 / dt in every muscle (the seed code's), to measure that choice."""
     nodes: Annotated[int, Field(ge=2, le=1000)] = 40
     """Number N of collocation intervals (N + 1 nodes)."""
     k_u: NonNegativeFloat = 1.0

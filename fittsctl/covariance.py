@@ -7,6 +7,9 @@ linearized at ``w = 0``, maps the state covariance ``P`` to
 
 The optimal control problem imposes this in the inverse-free form ``DG_DZ P_next DG_DZ^T = (...)``
 (:attr:`CovariancePropagation.defect`); :meth:`CovariancePropagation.propagate` evaluates it forward.
+
+The Jacobians are taken at ``w = 0`` (the paper's equations, MODEL.md) or, to measure the seed code's
+choice, at ``w = diag(Sigma_w)``: every component ``sigma_m^2 / dt`` (:func:`linearization_noise`).
 """
 
 from __future__ import annotations
@@ -17,6 +20,18 @@ import casadi as ca
 import numpy as np
 
 from fittsctl.model import N_MUSCLES, N_STATES, ArmModel
+
+
+NOISE_LINEARIZATIONS = ("zero", "seed")
+
+
+def linearization_noise(linearization: str, motor_noise_std, dt):
+    """The noise value at which df/dx and df/dw are evaluated: 0, or the seed's diag(Sigma_w) = sigma_m^2 / dt."""
+    if linearization == "zero":
+        return ca.DM.zeros(N_MUSCLES)
+    if linearization == "seed":
+        return motor_noise_std**2 / dt * ca.DM.ones(N_MUSCLES)
+    raise ValueError(f"unknown noise linearization {linearization!r}; choose from {', '.join(NOISE_LINEARIZATIONS)}")
 
 
 def _interval_terms(a_start, c_start, a_end, c_end, covariance, dt, motor_noise_std):
@@ -35,13 +50,13 @@ class CovariancePropagation:
     """The covariance recursion of one arm, as CasADi functions built once."""
 
     step: ca.Function
-    """``(x, u, x_next, u_next, P, dt, sigma_m) -> P_next`` (explicit form)."""
+    """``(x, u, x_next, u_next, P, dt, sigma_m) -> P_next`` (explicit form, Jacobians at the build's linearization)."""
     defect: ca.Function
     """``(A, C, A_next, C_next, P, P_next, dt, sigma_m) -> DG_DZ P_next DG_DZ^T - (...)``, zero when ``P_next``
     follows from ``P``; takes the node Jacobians so that a caller computes each node's only once."""
 
     @classmethod
-    def build(cls, model: ArmModel) -> CovariancePropagation:
+    def build(cls, model: ArmModel, linearization: str = "zero") -> CovariancePropagation:
         x, x_next = ca.SX.sym("x", N_STATES), ca.SX.sym("x_next", N_STATES)
         u, u_next = ca.SX.sym("u", N_MUSCLES), ca.SX.sym("u_next", N_MUSCLES)
         a_start, a_end = ca.SX.sym("A", N_STATES, N_STATES), ca.SX.sym("A_next", N_STATES, N_STATES)
@@ -59,9 +74,9 @@ class CovariancePropagation:
             ["defect"],
         )
 
-        zero_noise = ca.DM.zeros(N_MUSCLES)
-        jacobians_start = model.dynamics_jacobians(x, u, zero_noise)
-        jacobians_end = model.dynamics_jacobians(x_next, u_next, zero_noise)
+        noise = linearization_noise(linearization, sigma, dt)
+        jacobians_start = model.dynamics_jacobians(x, u, noise)
+        jacobians_end = model.dynamics_jacobians(x_next, u_next, noise)
         dg_dz, spread = _interval_terms(*jacobians_start, *jacobians_end, covariance, dt, sigma)
         step_map = ca.solve(dg_dz, ca.DM.eye(N_STATES))
         step = ca.Function(

@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from fittsctl.config import ConfigError, InitialGuess, SolverSettings
-from fittsctl.covariance import CovariancePropagation
+from fittsctl.covariance import CovariancePropagation, linearization_noise
 from fittsctl.model import JOINT_LOWER_RAD, JOINT_UPPER_RAD, N_MUSCLES, N_STATES, ArmModel, inverse_kinematics
 
 ACTIVATION_MIN = 0.001
@@ -120,12 +120,13 @@ class ReachingProblem:
     :data:`WARM_START_OPTIONS` over the same NLP serves warm-started solves; it is built on first use.
     """
 
-    def __init__(self, model: ArmModel, nodes: int, solver: SolverSettings):
+    def __init__(self, model: ArmModel, nodes: int, solver: SolverSettings, noise_linearization: str = "zero"):
         started = time.perf_counter()
         self.model, self.nodes, self.settings = model, nodes, solver
+        self.noise_linearization = noise_linearization
         # P = D S D with D = diag(covariance_scale) puts the covariance variables S near order one
         self._covariance_scale = np.array(solver.covariance_scale)
-        self.propagation = CovariancePropagation.build(model)
+        self.propagation = CovariancePropagation.build(model, noise_linearization)
         self.warm_build_time_s = 0.0
         self._build_nlp()
         self.build_time_s = time.perf_counter() - started
@@ -155,7 +156,8 @@ class ReachingProblem:
         covariances += [scale @ _symmetric(scaled_covariances[:, i]) @ scale for i in range(intervals)]
 
         xdot = [model.dynamics(states[:, i], activations[:, i], zero_noise) for i in range(knots)]
-        jacobians = [model.dynamics_jacobians(states[:, i], activations[:, i], zero_noise) for i in range(knots)]
+        jacobian_noise = linearization_noise(self.noise_linearization, noise_std, dt)
+        jacobians = [model.dynamics_jacobians(states[:, i], activations[:, i], jacobian_noise) for i in range(knots)]
         dynamics_defects, covariance_defects = [], []
         for i in range(intervals):
             dynamics_defects.append(states[:, i + 1] - states[:, i] - dt / 2 * (xdot[i] + xdot[i + 1]))

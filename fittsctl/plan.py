@@ -18,10 +18,10 @@ _problems: dict[str, ReachingProblem] = {}
 
 
 def problem_for(task: TaskConfig) -> ReachingProblem:
-    """The NLP for this task's arm, node count and solver settings, built once per process."""
-    key = task.model.model_dump_json() + str(task.nodes) + task.solver.model_dump_json()
+    """The NLP for this task's arm, node count, noise linearization and solver settings, built once per process."""
+    key = task.model.model_dump_json() + str(task.nodes) + task.noise_linearization + task.solver.model_dump_json()
     if key not in _problems:
-        _problems[key] = ReachingProblem(ArmModel.build(task.model), task.nodes, task.solver)
+        _problems[key] = ReachingProblem(ArmModel.build(task.model), task.nodes, task.solver, task.noise_linearization)
     return _problems[key]
 
 
@@ -104,6 +104,7 @@ def write_task_group(result: h5py.File, task: TaskConfig, parameters: PlanParame
             "motor_noise_std": task.motor_noise_std,
             "initial_covariance": parameters.initial_covariance,
             "nodes": task.nodes,
+            "noise_linearization": task.noise_linearization,
             "k_u": task.k_u,
             "k_t": task.k_t,
         }

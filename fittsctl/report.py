@@ -67,6 +67,8 @@ class Reproduction:
     noise: dict = field(default_factory=dict)
     probe: list[dict] = field(default_factory=list)
     replan_covariance: dict[str, dict] = field(default_factory=dict)
+    linearization: dict[str, dict] = field(default_factory=dict)
+    """Per noise linearization: the example task's planned T and its Monte Carlo check."""
     sweep_radii: tuple[float, float] = (0.0, 0.0)
 
 
@@ -122,6 +124,12 @@ def reproduce(
     with _Stage(result, "local-optimum probe") as stage:
         result.probe = _probe_local_optima(task_file)
         stage.note = f"{len(result.probe)} tasks, solved three ways"
+    with _Stage(result, "noise linearization comparison") as stage:
+        for choice in ("zero", "seed"):
+            folder = out_dir / f"task-linearization-{choice}"
+            run = run_plan(load_task(task_file, overrides=[f"noise_linearization={choice}"]), folder, force=True)
+            result.linearization[choice] = {"duration": run.solution.duration, **check_noise(folder, samples, 0).summary()}
+        stage.note = f"the example task planned with w = 0 and with the seed's w, {samples} executions each"
     with _Stage(result, "MPC replan covariance comparison") as stage:
         for choice in ("initial", "predicted"):
             folder = out_dir / f"mpc-{choice}"
@@ -327,14 +335,22 @@ def _differences(result: Reproduction) -> list[str]:
         + (" The plan NLP thus has more than one local optimum, and the paper's durations resemble the slower ones."
            if slower else "")
     )
-    lines.append(
+    zero, seed = result.linearization.get("zero"), result.linearization.get("seed")
+    text = (
         "3. **The noise Jacobian point.** The seed evaluated `df/dx` and `df/dw` at `w = diag(Sigma_w)` instead of `w = 0`. "
         "The muscle force is linear in the excitation `u (1 + w)`, so `df/dw = (df/du_bar) diag(u)` is unchanged, but the "
-        "active-force terms of `df/dx` scale by `1 + w` (`w = sigma_m^2 / dt`, about 0.26 at dt = 5 ms), which changes the "
-        "covariance the seed propagated for the same plan (by an amount not measured here). We follow the paper's "
-        "equations (w = 0); the Monte Carlo check above, which simulates the noise as modelled, agrees with that "
-        "propagation to the percent."
+        "active-force terms of `df/dx` scale by `1 + w` (`w = sigma_m^2 / dt`, about 0.26 at dt = 5 ms)."
     )
+    if zero and seed:
+        text += (
+            f" Measured on the example task (`noise_linearization: seed`): the planned duration is {seed['duration']:.3f} s "
+            f"against {zero['duration']:.3f} s with w = 0 ({seed['duration'] / zero['duration'] - 1:+.1%}), so this choice "
+            "does not explain the durations of item 2; and against Monte Carlo of the noisy system the seed's propagation "
+            f"misses the end-point std by {seed['relative_error'][0]:+.1%} (x) and {seed['relative_error'][1]:+.1%} (y), "
+            f"where w = 0 misses by {zero['relative_error'][0]:+.1%} and {zero['relative_error'][1]:+.1%}. We follow the "
+            "paper's equations (w = 0)."
+        )
+    lines.append(text)
     initial, predicted = result.replan_covariance.get("initial"), result.replan_covariance.get("predicted")
     if initial and predicted and initial["duration"] and predicted["duration"]:
         lines.append(

@@ -89,6 +89,7 @@ BAD_TASKS = {
     "missing model file": (MINIMAL.replace("{model}", "nowhere.yaml"), "task.yaml:1: model: "),
     "unknown linear solver": (MINIMAL + "solver: {{linear_solver: superlu}}\n", "task.yaml:5: solver.linear_solver: 'superlu'"),
     "too few nodes": (MINIMAL + "nodes: 1\n", "task.yaml:5: nodes: 1: Input should be greater than or equal to 2"),
+    "unknown linearization": (MINIMAL + "noise_linearization: mean\n", "task.yaml:5: noise_linearization: 'mean'"),
 }
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from fittsctl.config import SolverSettings
+from fittsctl.covariance import CovariancePropagation
 from fittsctl.ocp import ACTIVATION_MAX, ACTIVATION_MIN, ReachingProblem
 from fittsctl.plan import plan_parameters
 from fittsctl.simulation import ArmSimulator
@@ -89,3 +90,16 @@ def test_hitting_the_iteration_limit_is_a_recorded_failure(arm, reach_task):
     parameters = plan_parameters(reach_task)
     plan = problem.solve(parameters, problem.initial_guess(parameters, reach_task.initial_guess))
     assert not plan.success and plan.return_status == "Maximum_Iterations_Exceeded" and plan.iterations == 3
+
+
+def test_seed_noise_linearization_is_consistent_and_different(arm, reach_task):
+    """With the seed's linearization point the NLP's covariances still follow the explicit recursion built
+    the same way, and they differ from the w = 0 propagation of the same trajectory."""
+    problem = ReachingProblem(arm, reach_task.nodes, reach_task.solver, noise_linearization="seed")
+    parameters = plan_parameters(reach_task)
+    plan = problem.solve(parameters, problem.initial_guess(parameters, reach_task.initial_guess))
+    assert plan.success
+    arguments = (plan.state, plan.activation, plan.duration, parameters.initial_covariance, parameters.motor_noise_std)
+    np.testing.assert_allclose(plan.covariance, problem.propagation.propagate(*arguments), rtol=1e-4, atol=1e-12)
+    at_zero = CovariancePropagation.build(arm, "zero").propagate(*arguments)
+    assert np.max(np.abs(at_zero[-1] - plan.covariance[-1]) / np.abs(plan.covariance[-1]).max()) > 1e-3

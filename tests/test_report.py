@@ -29,8 +29,10 @@ def test_report_of_a_small_sweep(tmp_path: Path):
     assert "- plan: 4 of 4 plans converged (100%)." in text and "4 of 4 executions reached the target" in text
     assert [name for name, _, _ in result.stage_times] == [
         "sweep (plan and mpc)", "fit (every ID formula)", "plan of the example task", "check-noise of the example task",
-        "plot", "local-optimum probe", "MPC replan covariance comparison",
+        "plot", "local-optimum probe", "noise linearization comparison", "MPC replan covariance comparison",
     ]
+    seed_error = result.linearization["seed"]["relative_error"]
+    assert f"misses the end-point std by {seed_error[0]:+.1%} (x)" in text
     assert "8 run, 0 already complete" in text
     for link in re.findall(r"\]\(([^)]+\.png)\)", text):
         assert (report_path.parent / link).stat().st_size > 5000, link

@@ -90,6 +90,13 @@ SetOption = Annotated[
 ]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON summary on stdout.")]
 ForceOption = Annotated[bool, typer.Option("--force", help="Overwrite a non-empty --out folder.")]
+RunPathsArgument = Annotated[
+    list[Path], typer.Argument(help="Sweep folders, run folders or result.h5 files (searched recursively).", show_default=False)
+]
+MinIdOption = Annotated[float, typer.Option("--min-id", help="Skip trials with ID <= this (bits).")]
+MaxDurationOption = Annotated[
+    Optional[float], typer.Option("--max-duration", help="Skip trials slower than this (s); the seed used 1.")
+]
 
 
 @app.command()
@@ -240,14 +247,14 @@ def _number(value: float | None, digits: int = 3) -> str:
 
 @app.command()
 def fit(
-    paths: Annotated[list[Path], typer.Argument(help="Sweep folders, run folders or result.h5 files (searched recursively).", show_default=False)],
+    paths: RunPathsArgument,
     id_formula: Annotated[
         Optional[list[str]],
         typer.Option("--id-formula", help="fitts: log2(2A/W); shannon: log2(A/W+1); seed: log2(A/(2r)). [default: fitts]"),
     ] = None,
     mode: Annotated[str, typer.Option("--mode", help="plan, mpc or all.")] = "all",
-    min_id: Annotated[float, typer.Option("--min-id", help="Skip trials with ID <= this (bits).")] = 0.0,
-    max_duration: Annotated[Optional[float], typer.Option("--max-duration", help="Skip trials slower than this (s); the seed used 1.")] = None,
+    min_id: MinIdOption = 0.0,
+    max_duration: MaxDurationOption = None,
     json_output: JsonOption = False,
     out: Annotated[Optional[Path], typer.Option("--out", help="Write the JSON report to this file.")] = None,
     csv_path: Annotated[Optional[Path], typer.Option("--csv", help="Write the per-trial table to this CSV file.")] = None,
@@ -330,7 +337,7 @@ def fit(
 
 @app.command()
 def plot(
-    paths: Annotated[list[Path], typer.Argument(help="Sweep folders, run folders or result.h5 files.", show_default=False)],
+    paths: RunPathsArgument,
     kind: Annotated[
         Optional[list[str]],
         typer.Option("--kind", help="fitts, velocity, activations, trajectory, states, check-noise or all (repeatable). [default: all]"),
@@ -339,8 +346,8 @@ def plot(
     file_format: Annotated[str, typer.Option("--format", help="png, pdf or svg.")] = "png",
     dpi: Annotated[int, typer.Option("--dpi", help="Resolution of raster output.")] = 150,
     id_formula: Annotated[str, typer.Option("--id-formula", help="ID formula of the fitts figure (as for fit).")] = "fitts",
-    min_id: Annotated[float, typer.Option("--min-id", help="As for fit: skip trials with ID <= this.")] = 0.0,
-    max_duration: Annotated[Optional[float], typer.Option("--max-duration", help="As for fit: skip slower trials (s).")] = None,
+    min_id: MinIdOption = 0.0,
+    max_duration: MaxDurationOption = None,
 ) -> None:
     """Draw the paper's figures from run folders (headless); prints the files written, one per line."""
     from fittsctl.fitting import ID_FORMULAS, FitInputError, FitOptions

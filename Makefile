@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup run test benchmark reproduce clean
+.PHONY: setup run test benchmark docs reproduce clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -25,10 +25,15 @@ run: setup
 test: setup
 	$(BIN)/python -m pytest
 
+# Each benchmark checks its targets and writes benchmarks/results/NAME.json; all four run, then it fails if one failed.
 benchmark: setup
-	$(BIN)/python benchmarks/plan_benchmark.py
-	$(BIN)/python benchmarks/mpc_benchmark.py
-	$(BIN)/python benchmarks/sweep_benchmark.py
+	status=0; \
+	for name in plan mpc sweep check_noise; do $(BIN)/python benchmarks/$${name}_benchmark.py || status=1; done; \
+	exit $$status
+
+# The README's config-key tables, from the field docstrings in fittsctl/config.py.
+docs: setup
+	$(BIN)/python -m fittsctl.config_reference
 
 # The full reproduction report (about 4 minutes on 2 cores): starts from an empty runs/reproduce/ so
 # that the stage times in docs/REPRODUCTION.md are those of a whole run. Not part of CI.

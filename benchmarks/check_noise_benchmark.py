@@ -1,29 +1,35 @@
 """Benchmark of `fittsctl check-noise` on the paper's example task (configs/reach.yaml).
 
 Target (2-core machine): 2000 Monte Carlo executions <= 10 s. The plan is solved first (not timed);
-the Monte Carlo run, the statistics and the atomic store into result.h5 are timed.
-Run: `python benchmarks/check_noise_benchmark.py [SAMPLES ...]` (default 1000 2000 5000).
+the Monte Carlo run, the statistics and the atomic store into result.h5 are timed. Columns: the
+end-point std's relative error (empirical / predicted - 1) per axis and the end points inside the circle.
+Run: `python benchmarks/check_noise_benchmark.py [SAMPLES ...]` (default 1000 2000 5000; the target's
+2000 is always run). Writes benchmarks/results/check_noise.json; exit code 0 when the target is met, 1 when not.
 """
 
 from __future__ import annotations
 
-import os
-import platform
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from benchmark_report import BenchmarkReport  # beside this script
 
 from fittsctl.config import load_task
 from fittsctl.noise_check import check_noise, store_noise_check
 from fittsctl.plan import run_plan
 
 REACH = Path(__file__).resolve().parents[1] / "configs" / "reach.yaml"
+TARGET_SAMPLES = 2000
+HEADER = f"{'samples':>7} {'time s':>6} {'std error x':>11} {'std error y':>11} {'in circle':>9}"
+ROW = "{samples:7d} {time_s:6.2f} {std_error_x:+11.2%} {std_error_y:+11.2%} {inside_target_fraction:9.1%}"
 
 
 def main() -> int:
-    sizes = [int(value) for value in sys.argv[1:]] or [1000, 2000, 5000]
-    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}")
+    sizes = sorted({TARGET_SAMPLES, *(int(value) for value in sys.argv[1:] or (1000, 5000))})
+    report = BenchmarkReport("check_noise", HEADER, ROW)
+    times = {}
     with tempfile.TemporaryDirectory() as folder:
         run = Path(folder) / "reach"
         run_plan(load_task(REACH), run)
@@ -31,11 +37,12 @@ def main() -> int:
             started = time.perf_counter()
             check = check_noise(run, samples=samples, seed=0)
             store_noise_check(run, check)
-            elapsed = time.perf_counter() - started
-            error = check.relative_error
-            print(f"{samples:6d} samples: {elapsed:6.2f} s; end-point std error x {error[0]:+.2%}, y {error[1]:+.2%}; "
-                  f"inside the circle {check.inside_target_fraction:.1%}")
-    return 0
+            times[samples] = time.perf_counter() - started
+            error_x, error_y = check.relative_error
+            report.row(samples=samples, time_s=times[samples], std_error_x=float(error_x), std_error_y=float(error_y),
+                       inside_target_fraction=check.inside_target_fraction)
+    report.target(f"time_{TARGET_SAMPLES}_samples", times[TARGET_SAMPLES], "<=", 10.0, "s")
+    return report.finish()
 
 
 if __name__ == "__main__":

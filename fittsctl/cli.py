@@ -20,7 +20,8 @@ import typer
 from rich.console import Console
 
 from fittsctl import __version__
-from fittsctl.config import ConfigError, load_sweep, load_task
+from fittsctl.config import load_sweep, load_task
+from fittsctl.errors import ConfigError, InputError
 
 EXIT_BAD_INPUT, EXIT_FAILURE = 2, 3
 
@@ -115,10 +116,10 @@ def plan(
         config = load_task(task, model, set_ or [])
         out_dir = out or default_out(task)
         if not json_output:
-            stderr.print(f"planning {config.name}: N = {config.nodes}, target {list(config.target)} m, radius {config.radius} m")
+            stderr.print(f"planning {config.name}: N = {config.intervals}, target {list(config.target)} m, radius {config.radius} m")
         with stdout_to_stderr(json_output):
             run = run_plan(config, out_dir, force)
-    except ConfigError as error:
+    except InputError as error:
         raise fail(str(error)) from None
     summary = run.summary()
     if json_output:
@@ -162,15 +163,15 @@ def mpc(
             )
         with stdout_to_stderr(json_output):
             run = run_mpc(config, out_dir, force)
-    except ConfigError as error:
+    except InputError as error:
         raise fail(str(error)) from None
     if json_output:
-        typer.echo(json.dumps(run.summary))
+        typer.echo(json.dumps(run.summary.to_json()))
     else:
-        for entry in run.summary["per_repeat"]:
+        for entry in run.summary.per_repeat:
             stderr.print(
-                f"repeat {entry['repeat']}: {entry['status']}, duration {entry['duration']:.3f} s, "
-                f"{entry['replans']} replans, peak speed {entry['peak_speed']:.2f} m/s"
+                f"repeat {entry.repeat}: {entry.status}, duration {entry.duration:.3f} s, "
+                f"{entry.replans} replans, peak speed {entry.peak_speed:.2f} m/s"
             )
         stderr.print(f"wrote {run.out_dir}/summary.json and {len(run.executions)} repeat folder(s)")
     if not run.reached:
@@ -222,7 +223,7 @@ def sweep(
 
         with progress, stdout_to_stderr(json_output):
             run = run_sweep(config, trials, out_dir, worker_count, chosen_shard, force, on_progress)
-    except ConfigError as error:
+    except InputError as error:
         raise fail(str(error)) from None
     except KeyboardInterrupt:
         raise fail("interrupted: complete trials are kept; run the same command again to resume", 130) from None
@@ -265,8 +266,8 @@ def fit(
 
     from rich.table import Table
 
-    from fittsctl.fitting import ID_FORMULAS, MODES, FitInputError, FitOptions, fit_records, read_records
-    from fittsctl.storage import RunFormatError, write_text_atomic
+    from fittsctl.fitting import ID_FORMULAS, MODES, FitOptions, fit_records, read_records
+    from fittsctl.storage import write_text_atomic
 
     formulas = sorted(set(id_formula or ["fitts"]))
     if len(formulas) > 1:
@@ -278,7 +279,7 @@ def fit(
     modes = MODES if mode == "all" else (mode,)
     try:
         records = read_records(paths, modes)
-    except (FitInputError, RunFormatError) as error:
+    except InputError as error:
         raise fail(str(error)) from None
     if not records:
         raise fail(f"no {' or '.join(modes)} runs found under {', '.join(map(str, paths))}")
@@ -350,9 +351,8 @@ def plot(
     max_duration: MaxDurationOption = None,
 ) -> None:
     """Draw the paper's figures from run folders (headless); prints the files written, one per line."""
-    from fittsctl.fitting import ID_FORMULAS, FitInputError, FitOptions
-    from fittsctl.plotting import FORMATS, KINDS, PlotInputError, plot_runs
-    from fittsctl.storage import RunFormatError
+    from fittsctl.fitting import ID_FORMULAS, FitOptions
+    from fittsctl.plotting import FORMATS, KINDS, plot_runs
 
     kinds = kind or ["all"]
     for name in kinds:
@@ -367,7 +367,7 @@ def plot(
     out_dir = out or ((paths[0] if paths[0].is_dir() else paths[0].parent) / "figures")
     try:
         written = plot_runs(paths, kinds, out_dir, file_format, dpi, FitOptions(id_formula, min_id, max_duration))
-    except (FitInputError, RunFormatError, PlotInputError) as error:
+    except InputError as error:
         raise fail(str(error)) from None
     except OSError as error:
         raise fail(f"--out: cannot create or write {out_dir}: {error.strerror}") from None
@@ -383,7 +383,7 @@ def check_noise(
     json_output: JsonOption = False,
 ) -> None:
     """Monte Carlo check of the propagated covariance of a plan; stores /check_noise in its result.h5."""
-    from fittsctl.noise_check import NoiseCheckInputError, check_noise as run_check, store_noise_check
+    from fittsctl.noise_check import check_noise as run_check, store_noise_check
 
     if samples < 2:
         raise fail(f"--samples: {samples} must be at least 2")
@@ -395,7 +395,7 @@ def check_noise(
     try:
         check = run_check(folder, samples, seed)
         store_noise_check(folder, check)
-    except NoiseCheckInputError as error:
+    except InputError as error:
         raise fail(str(error)) from None
     except OSError as error:
         raise fail(f"cannot write {folder / 'result.h5'}: {error.strerror}") from None
@@ -423,16 +423,12 @@ def reproduce(
     samples: Annotated[int, typer.Option("--samples", help="Monte Carlo executions of check-noise.")] = 2000,
 ) -> None:
     """Run the whole experiment, the checks and the figures, and write the reproduction report."""
-    from fittsctl.fitting import FitInputError
-    from fittsctl.noise_check import NoiseCheckInputError
-    from fittsctl.plotting import PlotInputError
     from fittsctl.report import reproduce as run_reproduction
-    from fittsctl.storage import RunFormatError
     from fittsctl.sweep import default_workers
 
     try:
         result = run_reproduction(sweep_file, task, out, report, workers or default_workers(), samples)
-    except (ConfigError, FitInputError, RunFormatError, NoiseCheckInputError, PlotInputError) as error:
+    except InputError as error:
         raise fail(str(error)) from None
     except OSError as error:
         raise fail(f"cannot write {error.filename or report}: {error.strerror}") from None

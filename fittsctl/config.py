@@ -8,13 +8,15 @@ against the schema, so a misspelt key is an error rather than a silent no-op.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from fittsctl.errors import ConfigError
+from fittsctl.kinematics import N_MUSCLES, UnreachableError, in_joint_range, inverse_kinematics
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -23,16 +25,6 @@ Point = tuple[FiniteFloat, FiniteFloat]
 
 MOMENT_ARM_COLUMNS = ["a_shoulder", "b_shoulder", "c_shoulder", "a_elbow", "b_elbow", "c_elbow"]
 FIBER_LENGTH_COLUMNS = ["base", "multiplier"]
-N_MUSCLES = 6
-
-
-class ConfigError(Exception):
-    """Bad input, reported as one line: ``source:line: key = value: problem``."""
-
-    def __init__(self, source: str | Path, message: str, key: str | None = None, line: int | None = None):
-        self.source, self.message, self.key, self.line = str(source), message, key, line
-        where = f"{self.source}:{line}" if line else self.source
-        super().__init__(f"{where}: {key}: {message}" if key else f"{where}: {message}")
 
 
 class _Settings(BaseModel):
@@ -158,9 +150,10 @@ class ArmModelConfig(_Settings):
 
 class Start(_Settings):
     hand: Point | None = None
-    """Start hand position (m); the posture is found by inverse kinematics with 0 < q < pi."""
+    """Start hand position ``[x, y]`` (m), at rest; the posture is found by inverse kinematics with 0 < q < pi.
+    Give exactly one of ``hand`` and ``joints``."""
     joints: Point | None = None
-    """Start joint angles (q_s, q_e) in rad, instead of ``hand``."""
+    """Start joint angles ``[q_s, q_e]`` (rad), at rest, instead of ``hand``."""
 
     @model_validator(mode="after")
     def _exactly_one(self) -> Start:
@@ -172,7 +165,7 @@ class Start(_Settings):
 class InitialGuess(_Settings):
     state: Literal["interpolate", "hold"] = "interpolate"
     """``interpolate``: a smooth joint-space path (3 s^2 - 2 s^3) from the start posture to the target's;
-    ``hold``: the start state at every node (the seed's guess). Both reach the same optimum here;
+    ``hold``: the start state at every point (the seed's guess). Both reach the same optimum here;
     ``interpolate`` in fewer iterations."""
     duration_s: PositiveFloat = 0.3
     """Movement duration T of the first guess (s); the seed used 0.8."""
@@ -185,15 +178,15 @@ LinearSolver = Literal["mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso
 
 class SolverSettings(_Settings):
     max_iter: Annotated[int, Field(gt=0)] = 3000
-    """IPOPT iteration limit; reaching it is a recorded failure."""
+    """IPOPT iteration limit; reaching it is a recorded failure (exit code 3)."""
     tol: PositiveFloat = 1e-3
-    """IPOPT overall convergence tolerance."""
+    """IPOPT overall convergence tolerance (the paper's)."""
     dual_inf_tol: PositiveFloat = 3e-4
-    """IPOPT dual infeasibility tolerance."""
+    """IPOPT dual infeasibility tolerance (the paper's)."""
     constr_viol_tol: PositiveFloat = 1e-7
-    """IPOPT constraint violation tolerance (the dynamics and covariance defects)."""
+    """IPOPT constraint violation tolerance on the dynamics and covariance defects (the paper's)."""
     print_level: Annotated[int, Field(ge=0, le=12)] = 0
-    """IPOPT output verbosity (0 silent, 5 the usual iteration table); printed on stderr."""
+    """IPOPT output verbosity, 0..12 (0 silent, 5 the usual iteration table); printed on stderr."""
     linear_solver: LinearSolver = "mumps"
     """IPOPT's linear solver; CasADi bundles MUMPS, the HSL solvers need a separate licence."""
     hessian: Literal["exact", "limited-memory"] = "exact"
@@ -215,9 +208,10 @@ class MpcSettings(_Settings):
     max_replans: Annotated[int, Field(ge=0)] = 50
     """Replans allowed after the first plan; a reach still outside the target then is ``reached = false``."""
     repeats: Annotated[int, Field(ge=1)] = 1
-    """Independent noisy executions of the task (3 in the paper), one run folder each."""
+    """Independent noisy executions of the task (3 in the paper and in ``configs/reach.yaml``), one run folder each."""
     first_repeat: Annotated[int, Field(ge=0)] = 0
-    """Index of the first repeat: repeat k draws its noise from the seed sequence (seed, k)."""
+    """Index of the first repeat: repeat k draws its noise from the seed sequence (seed, k). A repeat's own
+    ``config.yaml`` sets it, so that it reproduces that repeat alone."""
     seed: Annotated[int, Field(ge=0)] = 0
     """Seed of the motor noise."""
     integrator: Literal["trapezoid", "rk4"] = "trapezoid"
@@ -225,7 +219,7 @@ class MpcSettings(_Settings):
     Newton's method (the seed's), or explicit RK4 with 10 substeps; the noise is held over the interval."""
     replan_covariance: Literal["initial", "predicted"] = "initial"
     """P_0 of every replan: ``initial``, the task's P_0 (the seed's); ``predicted``, the previous plan's
-    covariance at the node where its execution stopped."""
+    covariance at the point where its execution stopped."""
 
 
 class TaskConfig(_Settings):
@@ -236,7 +230,7 @@ class TaskConfig(_Settings):
     start: Start
     """Start posture, at rest."""
     target: Point
-    """Target centre (m), in the shoulder frame."""
+    """Target centre ``[x, y]`` (m), in the shoulder frame."""
     radius: PositiveFloat
     """Target radius (m): the end-point position's per-axis 95 % bound, std <= radius / 2."""
     velocity_accuracy: PositiveFloat = 0.2
@@ -254,7 +248,7 @@ class TaskConfig(_Settings):
     """Where the covariance propagation takes df/dx and df/dw: ``zero``, at w = 0 (the paper's equations,
     MODEL.md); ``seed``, at w = sigma_m^2 / dt in every muscle (the seed code's), to measure that choice."""
     nodes: Annotated[int, Field(ge=2, le=1000)] = 40
-    """Number N of collocation intervals (N + 1 nodes)."""
+    """Number N of collocation intervals (a plan has N + 1 points)."""
     k_u: NonNegativeFloat = 1.0
     """Weight of the activation effort term k_u * 1e3 * sum(|u|^2) / 2 * dt."""
     k_t: NonNegativeFloat = 100.0
@@ -268,11 +262,9 @@ class TaskConfig(_Settings):
 
     @model_validator(mode="after")
     def _postures_in_range(self) -> TaskConfig:
-        from fittsctl.model import UnreachableError, inverse_kinematics
-
         lengths = (self.model.skeleton.l1, self.model.skeleton.l2)
         if self.start.joints is not None:
-            if not all(0.0 < q < math.pi for q in self.start.joints):
+            if not in_joint_range(self.start.joints):
                 raise _KeyedError(("start", "joints"), f"{list(self.start.joints)} is outside the joint range (0, pi)")
         else:
             try:
@@ -286,10 +278,13 @@ class TaskConfig(_Settings):
         return self
 
     @property
+    def intervals(self) -> int:
+        """N, the number of collocation intervals (the YAML key ``nodes``); a plan has N + 1 points."""
+        return self.nodes
+
+    @property
     def start_joints_rad(self) -> tuple[float, float]:
         """Start joint angles (rad), from ``start.joints`` or by inverse kinematics of ``start.hand``."""
-        from fittsctl.model import inverse_kinematics
-
         if self.start.joints is not None:
             return self.start.joints
         return inverse_kinematics(self.model.skeleton.l1, self.model.skeleton.l2, self.start.hand)
@@ -297,13 +292,13 @@ class TaskConfig(_Settings):
 
 class SweepConfig(_Settings):
     name: str = "sweep"
-    """Sweep name (defaults to the sweep file's name)."""
+    """Sweep name (defaults to the sweep file's name); the default output folder is ``runs/<name>``."""
     model: ArmModelConfig
     """The arm, for every trial: a path relative to the sweep file, or the parameters inline."""
     modes: list[Literal["plan", "mpc"]]
     """Which stages run each grid point: ``plan`` (offline plan) and/or ``mpc`` (online MPC, ``mpc.repeats`` each)."""
     base: dict[str, Any] = {}
-    """Task keys shared by every trial (any key of a task file but ``model`` and ``mpc``)."""
+    """Task keys shared by every trial (any key of a task file but ``model``, ``mpc`` and ``name``)."""
     mpc: MpcSettings = MpcSettings()
     """MPC settings of the mpc trials; each trial's noise seed is derived from ``mpc.seed`` and its index."""
     grid: dict[str, list[Any]]

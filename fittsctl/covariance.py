@@ -19,8 +19,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from fittsctl.model import N_MUSCLES, N_STATES, ArmModel
-
+from fittsctl import trapezoid
+from fittsctl.kinematics import N_MUSCLES, N_STATES
+from fittsctl.model import ArmModel
 
 NOISE_LINEARIZATIONS = ("zero", "seed")
 
@@ -35,12 +36,13 @@ def linearization_noise(linearization: str, motor_noise_std, dt):
 
 
 def _interval_terms(a_start, c_start, a_end, c_end, covariance, dt, motor_noise_std):
-    """``(DG_DZ, DG_DX P DG_DX^T + DG_DW Sigma_w DG_DW^T)`` of one interval from the node Jacobians
-    ``A = df/dx`` and ``C = df/dw`` (taken at ``w = 0``) at its two ends."""
+    """``(DG_DZ, DG_DX P DG_DX^T + DG_DW Sigma_w DG_DW^T)`` of one interval from the point Jacobians
+    ``A = df/dx`` and ``C = df/dw`` (taken at ``w = 0``) at its two ends: the trapezoid rule's Jacobians
+    with respect to the start state, the end state and the noise held over the interval."""
     identity = ca.DM.eye(N_STATES)
-    dg_dx = -(identity + dt / 2 * a_start)
-    dg_dz = identity - dt / 2 * a_end
-    dg_dw = -dt / 2 * (c_start + c_end)
+    dg_dx = trapezoid.defect(identity, 0, a_start, 0, dt)
+    dg_dz = trapezoid.defect(0, identity, 0, a_end, dt)
+    dg_dw = trapezoid.defect(0, 0, c_start, c_end, dt)
     noise_variance = motor_noise_std**2 / dt
     return dg_dz, dg_dx @ covariance @ dg_dx.T + noise_variance * (dg_dw @ dg_dw.T)
 
@@ -53,7 +55,7 @@ class CovariancePropagation:
     """``(x, u, x_next, u_next, P, dt, sigma_m) -> P_next`` (explicit form, Jacobians at the build's linearization)."""
     defect: ca.Function
     """``(A, C, A_next, C_next, P, P_next, dt, sigma_m) -> DG_DZ P_next DG_DZ^T - (...)``, zero when ``P_next``
-    follows from ``P``; takes the node Jacobians so that a caller computes each node's only once."""
+    follows from ``P``; takes the point Jacobians so that a caller computes each point's only once."""
 
     @classmethod
     def build(cls, model: ArmModel, linearization: str = "zero") -> CovariancePropagation:
@@ -96,12 +98,12 @@ class CovariancePropagation:
         initial_covariance: np.ndarray,
         motor_noise_std: float,
     ) -> np.ndarray:
-        """Covariances (K, 4, 4) along a trajectory of K nodes (``state`` (K, 4), ``activation`` (K, 6))."""
-        nodes = state.shape[0]
-        dt = duration_s / (nodes - 1)
-        covariances = np.empty((nodes, N_STATES, N_STATES))
+        """Covariances (K, 4, 4) along a trajectory of K points (``state`` (K, 4), ``activation`` (K, 6))."""
+        points = state.shape[0]
+        dt = duration_s / (points - 1)
+        covariances = np.empty((points, N_STATES, N_STATES))
         covariances[0] = initial_covariance
-        for i in range(nodes - 1):
+        for i in range(points - 1):
             covariances[i + 1] = np.array(
                 self.step(state[i], activation[i], state[i + 1], activation[i + 1], covariances[i], dt, motor_noise_std)
             )

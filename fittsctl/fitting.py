@@ -16,9 +16,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from fittsctl.storage import REPEAT_PREFIX, RESULT_FILE, SUMMARY_FILE, RunFormatError, load_run
+from fittsctl.errors import RunFormatError
+from fittsctl.metrics import summary_statistics, velocity_peak
+from fittsctl.storage import find_results, load_run, run_folder_of
 
 ID_FORMULAS = {
     "fitts": "log2(2A/W)",
@@ -33,20 +34,8 @@ HUMAN_T_DELAY = 0.08
 MODES = ("plan", "mpc")
 
 
-class FitInputError(ValueError):
-    """Run folders that cannot be read or fitted (exit code 2)."""
-
-
 class NotEnoughTrials(ValueError):
     """Fewer than two usable trials for a mode (exit code 3): there is no line to fit."""
-
-
-def velocity_peak(time_s: np.ndarray, hand_velocity: np.ndarray) -> tuple[float, float]:
-    """Peak hand speed (m/s) of a movement and its time normalized by the duration (time of the last node)."""
-    speed = np.linalg.norm(hand_velocity, axis=1)
-    peak = int(np.argmax(speed))
-    duration = time_s[-1] - time_s[0]
-    return float(speed[peak]), float((time_s[peak] - time_s[0]) / duration) if duration > 0 else math.nan
 
 
 def index_of_difficulty(formula: str, distance_m: float, radius_m: float) -> float:
@@ -149,13 +138,6 @@ class FitOptions:
     modes: tuple[str, ...] = MODES
 
 
-def summary_statistics(values: list[float]) -> dict | None:
-    """``{"mean", "std" (ddof = 1; 0 for one value), "n"}``, or None without values."""
-    if not values:
-        return None
-    return {"mean": float(np.mean(values)), "std": float(np.std(values, ddof=1)) if len(values) > 1 else 0.0, "n": len(values)}
-
-
 @dataclass
 class FitReport:
     """Everything ``fittsctl fit`` prints and stores."""
@@ -253,26 +235,6 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
 # --- reading run folders ---------------------------------------------------------------------
 
 
-def find_results(paths: list[Path]) -> list[Path]:
-    """Every ``result.h5`` under ``paths`` (run folders, sweep folders or result files). Searching a folder
-    skips the repeats of an MPC run that has no ``summary.json`` (interrupted or failed: incomplete)."""
-    found: list[Path] = []
-    for path in paths:
-        if not path.exists():
-            raise FitInputError(f"{path}: no such file or folder")
-        if path.is_file():
-            found.append(path)
-            continue
-        for result in sorted(path.rglob(RESULT_FILE)):
-            repeat = result.parent
-            incomplete = repeat.name.startswith(REPEAT_PREFIX) and repeat != path and not (repeat.parent / SUMMARY_FILE).is_file()
-            if not incomplete:
-                found.append(result)
-    if not found:
-        raise FitInputError(f"no run folders (result.h5) found under {', '.join(map(str, paths))}")
-    return sorted(set(found))
-
-
 @dataclass
 class _Run:
     path: Path
@@ -290,19 +252,19 @@ class _Run:
 
 def _read_run(path: Path) -> _Run:
     run = load_run(path)
+    peak_speed, peak_time = velocity_peak(run.trajectory.time, run.trajectory.hand_velocity)
     try:
-        config = yaml.safe_load(str(run.attrs["config"]))
-        peak_speed, peak_time = velocity_peak(run.trajectory.time, run.trajectory.hand_velocity)
-        return _Run(
-            path=path, mode=run.mode,
-            success=bool(run.attrs["reached"]) if run.mode == "mpc" else bool(run.attrs["success"]),
-            status=str(run.attrs["status"]), group=_task_identity(config, run.mode, path),
-            start=tuple(float(v) for v in run.trajectory.hand_position[0]),
-            target=(float(run.task["target"][0]), float(run.task["target"][1])), radius=float(run.task["radius"]),
-            duration=float(run.attrs["duration"]), peak_speed=peak_speed, peak_time=peak_time,
-        )
-    except (KeyError, ValueError, yaml.YAMLError) as error:
-        raise RunFormatError(f"{path}: incomplete fittsctl result ({type(error).__name__}: {error})") from None
+        success = bool(run.attrs["reached"]) if run.mode == "mpc" else bool(run.attrs["success"])
+        status, duration = str(run.attrs["status"]), float(run.attrs["duration"])
+    except KeyError as error:
+        raise RunFormatError(f"{path}: incomplete fittsctl result (no attribute {error})") from None
+    return _Run(
+        path=path, mode=run.mode, success=success, status=status,
+        group=_task_identity(run.config.model_dump(mode="json"), run.mode, path),
+        start=tuple(float(v) for v in run.trajectory.hand_position[0]),
+        target=tuple(float(v) for v in run.config.target), radius=run.config.radius,
+        duration=duration, peak_speed=peak_speed, peak_time=peak_time,
+    )
 
 
 def _task_identity(config: dict, mode: str, path: Path) -> str:
@@ -329,7 +291,7 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES) -> list[Tria
         failure = None
         if not reached:
             failure = "solver failure: " + first.status if first.mode == "plan" else f"not reached: {first.status}"
-        folder = first.path.parent.parent if first.mode == "mpc" and first.path.parent.name.startswith("repeat-") else first.path.parent
+        folder = run_folder_of(first.path, first.mode)
         records.append(
             TrialRecord(
                 path=str(folder), mode=first.mode, start=first.start, target=first.target, radius=first.radius,

@@ -9,25 +9,16 @@ inlines it, so the optimal control problem and the simulator share the same expr
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 from fittsctl.config import ArmModelConfig
+from fittsctl.kinematics import N_HAND_AXES, N_JOINTS, N_MUSCLES, N_STATES
 
-STATE_NAMES = ("shoulder_angle", "elbow_angle", "shoulder_velocity", "elbow_velocity")
-STATE_UNITS = ("rad", "rad", "rad/s", "rad/s")
-N_STATES = 4
-N_MUSCLES = 6
-JOINT_LOWER_RAD = 0.0
-JOINT_UPPER_RAD = math.pi
 # MODEL.md: the third Gaussian of the active force-length curve is fixed, not a published parameter.
 THIRD_FORCE_LENGTH_GAUSSIAN = (0.1, 1.0, 0.5 * math.sqrt(0.5), 0.0)
-
-
-class UnreachableError(ValueError):
-    """A hand position that no posture with 0 < q < pi reaches."""
 
 
 @dataclass(frozen=True)
@@ -54,8 +45,8 @@ class ArmModel:
         u = ca.SX.sym("u", N_MUSCLES)
         w = ca.SX.sym("w", N_MUSCLES)
         xdot = _state_derivative(config, x, u, w)
-        position = _hand_position(config, x[0:2])
-        velocity = ca.jtimes(position, x[0:2], x[2:4])
+        position = _hand_position(config, x[0:N_JOINTS])
+        velocity = ca.jtimes(position, x[0:N_JOINTS], x[N_JOINTS:N_STATES])
         return cls(
             config=config,
             dynamics=ca.Function("dynamics", [x, u, w], [xdot], ["x", "u", "w"], ["xdot"]),
@@ -77,26 +68,30 @@ class ArmModel:
         )
 
 
-def inverse_kinematics(l1: float, l2: float, hand_position_m: Sequence[float]) -> tuple[float, float]:
-    """Joint angles (rad) that put the hand of an arm with segments ``l1``, ``l2`` (m) at ``hand_position_m``.
+@dataclass(frozen=True)
+class HandTrajectory:
+    """Hand quantities along a state trajectory of K points."""
 
-    Of the two postures that reach a point, only the one with a positive elbow angle can lie in the
-    joint range (0, pi); raises :class:`UnreachableError` when it does not.
-    """
-    px, py = hand_position_m
-    cos_elbow = (px**2 + py**2 - l1**2 - l2**2) / (2 * l1 * l2)
-    if not -1.0 < cos_elbow < 1.0:
-        raise UnreachableError(
-            f"({px:g}, {py:g}) m is {math.hypot(px, py):.4g} m from the shoulder; "
-            f"the arm reaches {abs(l1 - l2):.4g} to {l1 + l2:.4g} m"
-        )
-    elbow = math.acos(cos_elbow)
-    shoulder = math.atan2(py, px) - math.atan2(l2 * math.sin(elbow), l1 + l2 * math.cos(elbow))
-    if not JOINT_LOWER_RAD < shoulder < JOINT_UPPER_RAD:
-        raise UnreachableError(
-            f"({px:g}, {py:g}) m needs a shoulder angle of {shoulder:.4g} rad, outside the joint range (0, pi)"
-        )
-    return shoulder, elbow
+    position: np.ndarray
+    """(K, 2), m."""
+    velocity: np.ndarray
+    """(K, 2), m/s."""
+    position_covariance: np.ndarray | None
+    """(K, 2, 2), m^2: ``H P H^T`` with ``H = dp/dx``; ``None`` without state covariances."""
+
+    @classmethod
+    def of(cls, model: ArmModel, state: np.ndarray, covariance: np.ndarray | None = None) -> HandTrajectory:
+        """The hand trajectory of ``state`` (K, 4) and, given state covariances (K, 4, 4), its position covariance."""
+        points = state.shape[0]
+        position = np.array(model.hand_position.map(points)(state.T)).T
+        velocity = np.array(model.hand_velocity.map(points)(state.T)).T
+        position_covariance = None
+        if covariance is not None:
+            # the mapped (2 x 4) Jacobians come side by side: (2, 4 points) -> (points, 2, 4)
+            mapped = np.array(model.hand_position_jacobian.map(points)(state.T))
+            jacobians = mapped.reshape(N_HAND_AXES, points, N_STATES).transpose(1, 0, 2)
+            position_covariance = jacobians @ covariance @ jacobians.transpose(0, 2, 1)
+        return cls(position, velocity, position_covariance)
 
 
 def _hand_position(config: ArmModelConfig, q: ca.SX) -> ca.SX:

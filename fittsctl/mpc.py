@@ -11,73 +11,21 @@ A replan that fails is recorded and the previous plan's next activations are exe
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from fittsctl.config import TaskConfig
-from fittsctl.fitting import summary_statistics, velocity_peak
-from fittsctl.ocp import PlanSolution, ReachingProblem
-from fittsctl.plan import HandTrajectory, plan_parameters, problem_for, write_plan_group, write_task_group
+from fittsctl.execution import Execution, PlanRecord
+from fittsctl.kinematics import N_MUSCLES
+from fittsctl.metrics import summary_statistics, velocity_peak
+from fittsctl.model import ArmModel, HandTrajectory
+from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
-from fittsctl.storage import (
-    REPEAT_PREFIX,
-    SUMMARY_FILE,
-    dimension_scale,
-    prepare_run_folder,
-    write_dataset,
-    write_run_folder,
-    write_text_atomic,
-    write_trajectory,
-)
-
-
-
-@dataclass(frozen=True)
-class PlanRecord:
-    """One solve of the MPC loop."""
-
-    start_time_s: float
-    """Simulation time at which the plan starts (s)."""
-    solution: PlanSolution
-    executed_intervals: int
-    """How many of its intervals were executed (0 for a failed replan)."""
-
-
-@dataclass(frozen=True)
-class Execution:
-    """One noisy MPC reach: the executed trajectory and every plan solved on the way."""
-
-    time: np.ndarray
-    """(K,), s."""
-    state: np.ndarray
-    """(K, 4): rad, rad/s."""
-    activation: np.ndarray
-    """(K, 6): the planned activations at the executed nodes (the muscles received ``u + u w``)."""
-    noise: np.ndarray
-    """(K - 1, 6): the motor noise sample ``w`` applied over each executed interval."""
-    plans: list[PlanRecord]
-    reached: bool
-    status: str
-
-    @property
-    def duration(self) -> float:
-        """Executed movement duration until the stop (s)."""
-        return float(self.time[-1])
-
-    @property
-    def replans(self) -> int:
-        """Plans solved after the first."""
-        return len(self.plans) - 1
-
-    @property
-    def failed_replans(self) -> int:
-        return sum(not record.solution.success for record in self.plans[1:])
+from fittsctl.storage import MpcSummary, RepeatSummary, prepare_run_folder, repeat_folder_name, write_execution
 
 
 class ModelPredictiveController:
@@ -95,7 +43,7 @@ class ModelPredictiveController:
 
     def execute(self, rng: np.random.Generator) -> Execution:
         problem, task, settings = self.problem, self.task, self.settings
-        intervals = problem.nodes
+        intervals = problem.intervals
         first_parameters = plan_parameters(task)
         current = problem.solve(first_parameters, problem.initial_guess(first_parameters, task.initial_guess))
         records = [[0.0, current, 0]]
@@ -160,14 +108,14 @@ class ModelPredictiveController:
             time=np.array(times),
             state=np.array(states),
             activation=np.array(activations),
-            noise=np.array(noises).reshape(-1, 6),
+            noise=np.array(noises).reshape(-1, N_MUSCLES),
             plans=[PlanRecord(start, solution, executed) for start, solution, executed in records],
             reached=reached,
             status=status,
         )
 
 
-def kinematics_summary(model, execution: Execution) -> dict:
+def kinematics_summary(model: ArmModel, execution: Execution) -> dict:
     """Duration, peak hand speed and its time (absolute and normalized by the duration) of one reach."""
     peak_speed, peak_time = velocity_peak(execution.time, HandTrajectory.of(model, execution.state).velocity)
     return {
@@ -178,62 +126,13 @@ def kinematics_summary(model, execution: Execution) -> dict:
     }
 
 
-def write_execution(
-    path: Path, task: TaskConfig, problem: ReachingProblem, execution: Execution, repeat: int, wall_time_s: float
-) -> None:
-    """One repeat's run folder in the mpc layout of FORMAT.md."""
-    attributes = {
-        "wall_time_s": wall_time_s,
-        "mode": "mpc",
-        "success": execution.reached,
-        "status": execution.status,
-        "reached": execution.reached,
-        "replans": execution.replans,
-        "failed_replans": execution.failed_replans,
-        "seed": task.mpc.seed,
-        "repeat": repeat,
-        "duration": execution.duration,
-    }
-
-    def fill(result: h5py.File) -> None:
-        write_task_group(result, task, plan_parameters(task))
-        hand = HandTrajectory.of(problem.model, execution.state)
-        write_trajectory(
-            result, execution.time, execution.state, execution.activation, hand.position, hand.velocity,
-            problem.model.config.muscles.names,
-        )
-        interval = dimension_scale(result, "interval", execution.time[:-1], "s")
-        write_dataset(
-            result, "noise", execution.noise, "1", [interval, result["muscle"]],
-            "motor noise w applied over each executed interval (indexed by its start time)",
-        )
-        mpc = result.create_group("mpc")
-        mpc.attrs.update(task.mpc.model_dump())
-        plans = result.create_group("plans")
-        for index, record in enumerate(execution.plans):
-            group = plans.create_group(f"{index:03d}")
-            write_plan_group(group, problem, record.solution, time_offset_s=record.start_time_s)
-            group.attrs.update(
-                {
-                    "start_time": record.start_time_s,
-                    "iterations": record.solution.iterations,
-                    "solve_time_s": record.solution.solve_time_s,
-                    "return_status": record.solution.return_status,
-                    "success": record.solution.success,
-                    "executed_intervals": record.executed_intervals,
-                }
-            )
-
-    write_run_folder(path, task.to_yaml(), attributes, fill)
-
-
 @dataclass(frozen=True)
 class MpcRun:
     """What ``run_mpc`` did."""
 
     out_dir: Path
     executions: list[Execution]
-    summary: dict
+    summary: MpcSummary
 
     @property
     def reached(self) -> bool:
@@ -254,44 +153,44 @@ def run_mpc(task: TaskConfig, out_dir: Path, force: bool = False) -> MpcRun:
     for repeat in range(task.mpc.first_repeat, task.mpc.first_repeat + task.mpc.repeats):
         repeat_started = time.perf_counter()
         execution = controller.execute(np.random.default_rng([task.mpc.seed, repeat]))
-        folder = out_dir / f"{REPEAT_PREFIX}{repeat:03d}"
+        folder = out_dir / repeat_folder_name(repeat)
         folder.mkdir(exist_ok=True)
         single = task.model_copy(update={"mpc": task.mpc.model_copy(update={"first_repeat": repeat, "repeats": 1})})
         write_execution(folder, single, problem, execution, repeat, time.perf_counter() - repeat_started)
         replan_records = execution.plans[1:]
         repeats.append(
-            {
-                "repeat": repeat,
-                "folder": folder.name,
-                "reached": execution.reached,
-                "status": execution.status,
-                "replans": execution.replans,
-                "failed_replans": execution.failed_replans,
-                "first_plan_iterations": execution.plans[0].solution.iterations,
-                "first_plan_solve_time_s": execution.plans[0].solution.solve_time_s,
-                "replan_iterations": [record.solution.iterations for record in replan_records],
-                "replan_solve_time_s": [record.solution.solve_time_s for record in replan_records],
-                "wall_time_s": time.perf_counter() - repeat_started,
+            RepeatSummary(
+                repeat=repeat,
+                folder=folder.name,
+                reached=execution.reached,
+                status=execution.status,
+                replans=execution.replans,
+                failed_replans=execution.failed_replans,
+                first_plan_iterations=execution.plans[0].solution.iterations,
+                first_plan_solve_time_s=execution.plans[0].solution.solve_time_s,
+                replan_iterations=[record.solution.iterations for record in replan_records],
+                replan_solve_time_s=[record.solution.solve_time_s for record in replan_records],
+                wall_time_s=time.perf_counter() - repeat_started,
                 **kinematics_summary(problem.model, execution),
-            }
+            )
         )
         executions.append(execution)
-    reached = [entry for entry in repeats if entry["reached"]]
-    summary = {
-        "task": task.name,
-        "seed": task.mpc.seed,
-        "repeats": len(repeats),
-        "reached": len(reached),
-        "success": len(reached) == len(repeats),
+    reached = [entry for entry in repeats if entry.reached]
+    summary = MpcSummary(
+        task=task.name,
+        seed=task.mpc.seed,
+        repeats=len(repeats),
+        reached=len(reached),
+        success=len(reached) == len(repeats),
         **{
-            key: summary_statistics([entry[key] for entry in reached])
+            key: summary_statistics([getattr(entry, key) for entry in reached])
             for key in ("duration", "peak_speed", "peak_speed_time_s", "peak_speed_time_normalized")
         },
-        "build_time_s": problem.build_time_s,
-        "warm_build_time_s": problem.warm_build_time_s,
-        "wall_time_s": time.perf_counter() - started,
-        "per_repeat": repeats,
-        "output": str(out_dir),
-    }
-    write_text_atomic(out_dir / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
+        build_time_s=problem.build_time_s,
+        warm_build_time_s=problem.warm_build_time_s,
+        wall_time_s=time.perf_counter() - started,
+        per_repeat=repeats,
+        output=str(out_dir),
+    )
+    summary.write(out_dir)
     return MpcRun(out_dir, executions, summary)

@@ -3,7 +3,7 @@
 N open-loop executions of the planned activations on the noisy arm, with the discrete noise model
 the propagation linearizes (start state drawn from P_0, one sample ``w ~ N(0, sigma_m^2 / dt)`` per
 interval held over it, the implicit trapezoid), vectorized over the samples by a CasADi ``map``.
-Their node-by-node mean and covariance are compared with the stored propagation, and stored as the
+Their point-by-point mean and covariance are compared with the stored propagation, and stored as the
 ``/check_noise`` group of the run's ``result.h5`` (rewritten atomically).
 """
 
@@ -12,21 +12,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import h5py
 import numpy as np
-import yaml
 
-from fittsctl.config import TaskConfig
-from fittsctl.model import ArmModel
-from fittsctl.plan import HandTrajectory
+from fittsctl.errors import RunFormatError
+from fittsctl.kinematics import N_HAND_AXES, N_STATES
+from fittsctl.model import ArmModel, HandTrajectory
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
-from fittsctl.storage import RESULT_FILE, RunFormatError, dimension_scale, load_run, update_result, write_dataset
-
-GROUP = "check_noise"
-
-
-class NoiseCheckInputError(ValueError):
-    """A run that cannot be checked (exit code 2)."""
+from fittsctl.storage import RESULT_FILE, load_run, write_check_noise
 
 
 @dataclass(frozen=True)
@@ -71,7 +63,7 @@ class NoiseCheck:
 
     @property
     def max_state_std_relative_error(self) -> float:
-        """Largest |empirical / predicted - 1| of the state std over nodes 1..K-1 and the four states."""
+        """Largest |empirical / predicted - 1| of the state std over points 1..K-1 and the four states."""
         predicted = np.sqrt(np.diagonal(self.predicted_state_covariance, axis1=1, axis2=2))[1:]
         empirical = np.sqrt(np.diagonal(self.empirical_state_covariance, axis1=1, axis2=2))[1:]
         return float(np.max(np.abs(empirical / predicted - 1)))
@@ -91,27 +83,22 @@ class NoiseCheck:
 
 def check_noise(run_folder: Path, samples: int = 1000, seed: int = 0) -> NoiseCheck:
     """Run the Monte Carlo check of the plan in ``run_folder`` (nothing is written)."""
-    path = run_folder / RESULT_FILE if run_folder.is_dir() else run_folder
-    try:
-        run = load_run(path)
-    except RunFormatError as error:
-        raise NoiseCheckInputError(str(error)) from None
+    run = load_run(run_folder)
     if run.mode != "plan":
-        raise NoiseCheckInputError(f"{path}: check-noise takes a plan run (this one is mode '{run.mode}')")
+        raise RunFormatError(f"{run.path}: check-noise takes a plan run (this one is mode '{run.mode}')")
     if run.trajectory.covariance is None:
-        raise NoiseCheckInputError(f"{path}: no propagated covariance to check")
-    task = TaskConfig.model_validate(yaml.safe_load(str(run.attrs["config"])))
-    model = ArmModel.build(task.model)
+        raise RunFormatError(f"{run.path}: no propagated covariance to check")
+    model = ArmModel.build(run.config.model)
     trajectory = run.trajectory
-    nodes = len(trajectory.time)
-    dt = float(trajectory.time[-1]) / (nodes - 1)
+    points = len(trajectory.time)
+    dt = float(trajectory.time[-1]) / (points - 1)
     rng = np.random.default_rng(seed)
     starts = rng.multivariate_normal(np.asarray(run.task["start_state"]), np.asarray(run.task["initial_covariance"]), size=samples)
-    noise = sample_motor_noise(rng, float(run.task["motor_noise_std"]), dt, (samples, nodes - 1))
+    noise = sample_motor_noise(rng, run.config.motor_noise_std, dt, (samples, points - 1))
     states = ArmSimulator(model).rollout(starts, trajectory.activation, noise, dt)
 
-    hand_of_all = model.hand_position.map(samples * nodes)
-    hands = np.array(hand_of_all(states.reshape(-1, 4).T)).T.reshape(samples, nodes, 2)
+    hand_of_all = model.hand_position.map(samples * points)
+    hands = np.array(hand_of_all(states.reshape(-1, N_STATES).T)).T.reshape(samples, points, N_HAND_AXES)
     predicted = HandTrajectory.of(model, trajectory.state, trajectory.covariance).position_covariance
     return NoiseCheck(
         samples=samples,
@@ -123,38 +110,20 @@ def check_noise(run_folder: Path, samples: int = 1000, seed: int = 0) -> NoiseCh
         end_points=hands[:, -1],
         predicted_hand_covariance=predicted,
         predicted_state_covariance=trajectory.covariance,
-        target=np.asarray(run.task["target"], dtype=float),
-        radius=float(run.task["radius"]),
+        target=np.asarray(run.config.target, dtype=float),
+        radius=run.config.radius,
     )
 
 
 def _covariances(values: np.ndarray) -> np.ndarray:
-    """Sample covariance per node of ``values`` (samples, K, d) -> (K, d, d)."""
+    """Sample covariance per point of ``values`` (samples, K, d) -> (K, d, d)."""
     centred = values - values.mean(axis=0)
     return np.einsum("skd,ske->kde", centred, centred) / (values.shape[0] - 1)
 
 
 def store_noise_check(run_folder: Path, check: NoiseCheck) -> None:
     """Write ``check`` as the ``/check_noise`` group of the run's ``result.h5`` (replacing an earlier one)."""
-
-    def add(result: h5py.File) -> None:
-        if GROUP in result:
-            del result[GROUP]
-        group = result.create_group(GROUP)
-        group.attrs.update({key: value for key, value in check.summary().items()})
-        time = result["time"]
-        sample = dimension_scale(group, "sample", np.arange(check.samples))
-        state, axis = result["state_variable"], result["hand/axis"]
-        write_dataset(group, "state_mean", check.empirical_state_mean, "rad, rad/s", [time, state], "empirical mean state")
-        write_dataset(
-            group, "state_covariance", check.empirical_state_covariance, "rad^2 ...",
-            [time, result["state_row"], result["state_column"]], "empirical state covariance",
-        )
-        write_dataset(group, "hand_mean", check.empirical_hand_mean, "m", [time, axis], "empirical mean hand position")
-        write_dataset(
-            group, "hand_covariance", check.empirical_hand_covariance, "m^2",
-            [time, result["hand/axis_row"], result["hand/axis_column"]], "empirical hand position covariance",
-        )
-        write_dataset(group, "end_points", check.end_points, "m", [sample, axis], "final hand position of every execution")
-
-    update_result(run_folder / RESULT_FILE, add)
+    write_check_noise(
+        run_folder / RESULT_FILE, check.summary(), check.empirical_state_mean, check.empirical_state_covariance,
+        check.empirical_hand_mean, check.empirical_hand_covariance, check.end_points,
+    )

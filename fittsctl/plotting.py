@@ -23,12 +23,12 @@ from fittsctl.fitting import (  # noqa: E402
     FitOptions,
     FitReport,
     TrialRecord,
-    find_results,
     fit_records,
     read_records,
-    velocity_peak,
 )
-from fittsctl.storage import RunData, atomic_path, load_run  # noqa: E402
+from fittsctl.errors import InputError  # noqa: E402
+from fittsctl.metrics import velocity_peak  # noqa: E402
+from fittsctl.storage import RunData, atomic_path, find_results, load_run  # noqa: E402
 
 FORMATS = ("png", "pdf", "svg")
 SINGLE_RUN_KINDS = ("activations", "trajectory", "states", "check-noise")
@@ -39,10 +39,6 @@ MODE_COLOURS = {"plan": "tab:blue", "mpc": "tab:orange"}
 CHI2_95_2DOF = 5.991464547107979
 MAX_CHOSEN_TASKS = 6
 STATE_LABELS = ("shoulder angle (rad)", "elbow angle (rad)", "shoulder velocity (rad/s)", "elbow velocity (rad/s)")
-
-
-class PlotInputError(ValueError):
-    """A kind that does not apply to the given runs (exit code 2)."""
 
 
 def _figure(size=FIGURE_SIZE_IN) -> Figure:
@@ -74,7 +70,7 @@ def fitts_figure(report: FitReport, title: str) -> Figure:
     human experimental band of slopes drawn through the data's centroid."""
     used = [row for row in report.rows if row["used"]]
     if not any(line is not None for line in report.fits.values()):
-        raise PlotInputError("kind 'fitts' needs at least two usable trials with different IDs in one mode")
+        raise InputError("kind 'fitts' needs at least two usable trials with different IDs in one mode")
     figure = _figure()
     axes = figure.add_subplot()
     ids = np.array([row["id"] for row in used])
@@ -226,9 +222,9 @@ def trajectory_figure(run: RunData, title: str, ellipses: int = 8) -> Figure:
         label = f"plan {number}" if run.mode == "mpc" else "planned mean path"
         axes.plot(plan.hand_position[:, 0], plan.hand_position[:, 1], style, color=colour, lw=1.2, label=label)
         if plan.hand_position_covariance is not None:
-            nodes = np.unique(np.linspace(0, len(plan.time) - 1, ellipses).round().astype(int))
-            for k, node in enumerate(nodes):
-                axes.add_patch(_ellipse(plan.hand_position[node], plan.hand_position_covariance[node], color=colour,
+            points = np.unique(np.linspace(0, len(plan.time) - 1, ellipses).round().astype(int))
+            for k, point in enumerate(points):
+                axes.add_patch(_ellipse(plan.hand_position[point], plan.hand_position_covariance[point], color=colour,
                                         lw=0.8, label="95 % ellipse of the hand position" if number == 0 and k == 0 else None))
     if run.mode == "mpc":
         executed = run.trajectory.hand_position
@@ -261,7 +257,7 @@ def check_noise_figure(run: RunData, title: str) -> Figure:
     """The Monte Carlo end points of ``fittsctl check-noise`` with the predicted (propagated) and the
     empirical 95 % ellipses of the final hand position, and the target circle."""
     if run.check_noise is None:
-        raise PlotInputError(f"{run.path}: no /check_noise results; run 'fittsctl check-noise {run.path.parent}' first")
+        raise InputError(f"{run.path}: no /check_noise results; run 'fittsctl check-noise {run.path.parent}' first")
     check = run.check_noise
     figure = _figure((6.4, 6.0))
     axes = figure.add_subplot()
@@ -300,11 +296,11 @@ def plot_runs(
     the fitts figure fits with ``fit_options``, as ``fittsctl fit`` with the same options would.
 
     ``all`` is every kind that applies: for one task velocity, activations, trajectory and states; for
-    several tasks fitts and velocity. Raises :class:`PlotInputError` for a kind that does not apply.
+    several tasks fitts and velocity. Raises :class:`InputError` for a kind that does not apply.
     """
     records = read_records(paths)
     if not records:
-        raise PlotInputError(f"no runs found under {', '.join(map(str, paths))}")
+        raise InputError(f"no runs found under {', '.join(map(str, paths))}")
     single = len(records) == 1
     if "all" in kinds:
         kinds = ["velocity", "activations", "trajectory", "states"] if single else ["fitts", "velocity"]
@@ -312,9 +308,9 @@ def plot_runs(
             kinds.append("check-noise")
     for kind in kinds:
         if kind == "fitts" and single:
-            raise PlotInputError("kind 'fitts' needs several tasks (found one); give a sweep folder or several run folders")
+            raise InputError("kind 'fitts' needs several tasks (found one); give a sweep folder or several run folders")
         if kind in SINGLE_RUN_KINDS and not single:
-            raise PlotInputError(f"kind '{kind}' draws one run; give one run folder (found {len(records)} tasks)")
+            raise InputError(f"kind '{kind}' draws one run; give one run folder (found {len(records)} tasks)")
     report = fit_records(records, fit_options)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
@@ -364,7 +360,7 @@ def _velocity_curves(records: list[TrialRecord], report: FitReport, paths: list[
                   for speed, record in select_extremes(records, report)]
         title = f"velocity profiles of the fastest and slowest trials (peak hand speed) — {where}"
     if not chosen:
-        raise PlotInputError("kind 'velocity' needs at least one converged (or reached) run")
+        raise InputError("kind 'velocity' needs at least one converged (or reached) run")
     curves = []
     for label, record, result in chosen:
         run = load_run(Path(result))

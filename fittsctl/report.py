@@ -37,7 +37,8 @@ from fittsctl.fitting import (
 )
 from fittsctl.mpc import run_mpc
 from fittsctl.noise_check import check_noise, store_noise_check
-from fittsctl.plan import plan_parameters, problem_for, run_plan
+from fittsctl.ocp import plan_parameters, problem_for
+from fittsctl.plan import run_plan
 from fittsctl.plotting import plot_runs, select_extremes
 from fittsctl.storage import write_text_atomic
 from fittsctl.sweep import enumerate_trials, run_sweep
@@ -133,7 +134,7 @@ def reproduce(
     with _Stage(result, "MPC replan covariance comparison") as stage:
         for choice in ("initial", "predicted"):
             folder = out_dir / f"mpc-{choice}"
-            summary = run_mpc(load_task(task_file, overrides=[f"mpc.replan_covariance={choice}"]), folder, force=True).summary
+            summary = run_mpc(load_task(task_file, overrides=[f"mpc.replan_covariance={choice}"]), folder, force=True).summary.to_json()
             result.replan_covariance[choice] = summary
         stage.note = f"the example task, {summary['repeats']} repeats each"
     write_text_atomic(report_path, render(result, report_path))

@@ -16,7 +16,9 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from fittsctl.model import N_MUSCLES, N_STATES, ArmModel
+from fittsctl import trapezoid
+from fittsctl.kinematics import N_MUSCLES, N_STATES
+from fittsctl.model import ArmModel
 
 NEWTON_TOLERANCE = 1e-12
 RK4_SUBSTEPS = 10
@@ -29,7 +31,7 @@ def sample_motor_noise(rng: np.random.Generator, motor_noise_std: float, dt: flo
 
 def _trapezoid_step(model: ArmModel, x, u, u_next, w, dt):
     x_next = ca.SX.sym("x_next", N_STATES)
-    residual = x_next - x - dt / 2 * (model.dynamics(x, u, w) + model.dynamics(x_next, u_next, w))
+    residual = trapezoid.defect(x, x_next, model.dynamics(x, u, w), model.dynamics(x_next, u_next, w), dt)
     inputs = ca.vertcat(x, u, u_next, w, dt)
     implicit = ca.Function("trapezoid_residual", [x_next, inputs], [residual])
     newton = ca.rootfinder(
@@ -82,13 +84,13 @@ class ArmSimulator:
 
         ``initial_states`` (S, 4), ``activation`` (K, 6), ``noise`` (S, K - 1, 6) -> states (S, K, 4).
         """
-        samples, nodes = initial_states.shape[0], activation.shape[0]
+        samples, points = initial_states.shape[0], activation.shape[0]
         if samples not in self._mapped:
             self._mapped[samples] = self._step.map(samples)
         mapped = self._mapped[samples]
-        states = np.empty((samples, nodes, N_STATES))
+        states = np.empty((samples, points, N_STATES))
         states[:, 0] = initial_states
-        for i in range(nodes - 1):
+        for i in range(points - 1):
             states[:, i + 1] = np.array(
                 mapped(states[:, i].T, activation[i], activation[i + 1], noise[:, i].T, dt)
             ).T

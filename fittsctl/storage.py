@@ -1,12 +1,16 @@
-"""Run folders: ``config.yaml`` (the resolved config) and ``result.h5``, both written atomically.
+"""The run format, written and read here only: ``config.yaml``, ``result.h5`` and ``summary.json``.
 
 A file is written under a temporary name in its final folder, flushed to disk and renamed into
 place, so an interrupted run never leaves a half-written file; a ``result.h5`` that exists is complete.
-The layout is public and documented in ``docs/FORMAT.md``.
+The layout is public and documented in ``docs/FORMAT.md``; every stage (plan, mpc, sweep's index,
+fit, plot, check-noise) reads runs through :func:`load_run`, :func:`read_result_attributes`,
+:meth:`MpcSummary.read` and :func:`find_results`.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import platform
 import shutil
@@ -20,17 +24,23 @@ from pathlib import Path
 import casadi as ca
 import h5py
 import numpy as np
+import yaml
 
 from fittsctl import __version__
-from fittsctl.config import ConfigError
-from fittsctl.model import STATE_NAMES, STATE_UNITS
+from fittsctl.config import TaskConfig
+from fittsctl.errors import ConfigError, RunFormatError
+from fittsctl.execution import Execution
+from fittsctl.kinematics import HAND_AXES, STATE_NAMES, STATE_UNITS
+from fittsctl.model import HandTrajectory
+from fittsctl.ocp import ReachingProblem, plan_parameters
+from fittsctl.transcription import PlanParameters, PlanSolution
 
 RESULT_FILE = "result.h5"
 CONFIG_FILE = "config.yaml"
 SUMMARY_FILE = "summary.json"
 ERROR_FILE = "error.json"
 REPEAT_PREFIX = "repeat-"
-AXIS_NAMES = ("x", "y")
+CHECK_NOISE_GROUP = "check_noise"
 
 
 def _file_mode() -> int:
@@ -173,7 +183,7 @@ def write_trajectory(
     write_dataset(group, "state", state, state_units, [time_scale, state_scale], "joint angles and velocities")
     write_dataset(group, "activation", activation, "1", [time_scale, muscle_scale], "muscle activations u")
     hand = group.create_group("hand")
-    axis_scale = dimension_scale(hand, "axis", list(AXIS_NAMES))
+    axis_scale = dimension_scale(hand, "axis", list(HAND_AXES))
     write_dataset(hand, "position", hand_position, "m", [time_scale, axis_scale], "hand position p(q)")
     write_dataset(hand, "velocity", hand_velocity, "m/s", [time_scale, axis_scale], "hand velocity J(q) dq")
     if covariance is not None:
@@ -183,11 +193,245 @@ def write_trajectory(
             [time_scale, row, column], "state covariance P from the propagation",
         )
     if hand_position_covariance is not None:
-        row, column = dimension_scale(hand, "axis_row", list(AXIS_NAMES)), dimension_scale(hand, "axis_column", list(AXIS_NAMES))
+        row, column = dimension_scale(hand, "axis_row", list(HAND_AXES)), dimension_scale(hand, "axis_column", list(HAND_AXES))
         write_dataset(
             hand, "position_covariance", hand_position_covariance, "m^2",
             [time_scale, row, column], "hand position covariance H P H^T",
         )
+
+
+# --- the layouts of FORMAT.md ------------------------------------------------------------------
+
+
+def repeat_folder_name(repeat: int) -> str:
+    return f"{REPEAT_PREFIX}{repeat:03d}"
+
+
+def write_task_group(result: h5py.File, task: TaskConfig, parameters: PlanParameters) -> None:
+    """The ``/task`` attributes: what was asked, with the start state and ``P_0`` resolved."""
+    group = result.create_group("task")
+    group.attrs.update(
+        {
+            "name": task.name,
+            "start_state": parameters.start_state,
+            "target": parameters.target,
+            "radius": task.radius,
+            "velocity_accuracy": task.velocity_accuracy,
+            "motor_noise_std": task.motor_noise_std,
+            "initial_covariance": parameters.initial_covariance,
+            "nodes": task.intervals,
+            "noise_linearization": task.noise_linearization,
+            "k_u": task.k_u,
+            "k_t": task.k_t,
+        }
+    )
+
+
+def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: PlanSolution, time_offset_s: float = 0.0) -> None:
+    """One plan in the FORMAT.md plan layout, with its ``/solver`` attributes, into ``group``."""
+    hand = HandTrajectory.of(problem.model, solution.state, solution.covariance)
+    write_trajectory(
+        group, solution.time + time_offset_s, solution.state, solution.activation, hand.position, hand.velocity,
+        problem.model.config.muscles.names, solution.covariance, hand.position_covariance,
+    )
+    solver = group.create_group("solver")
+    solver.attrs.update(
+        {
+            "return_status": solution.return_status,
+            "success": solution.success,
+            "iterations": solution.iterations,
+            "solve_time_s": solution.solve_time_s,
+            "build_time_s": problem.build_time_s,
+            "objective": solution.objective,
+            "linear_solver": problem.settings.linear_solver,
+            "hessian": problem.settings.hessian,
+        }
+    )
+
+
+def write_plan_run(folder: Path, task: TaskConfig, problem: ReachingProblem, solution: PlanSolution, wall_time_s: float) -> None:
+    """A plan run folder: the plan of ``task`` at the root of ``result.h5``, and its config."""
+    attributes = {
+        "mode": "plan",
+        "success": solution.success,
+        "status": solution.return_status,
+        "duration": solution.duration,
+        "wall_time_s": wall_time_s,
+    }
+
+    def fill(result: h5py.File) -> None:
+        write_task_group(result, task, plan_parameters(task))
+        write_plan_group(result, problem, solution)
+
+    write_run_folder(folder, task.to_yaml(), attributes, fill)
+
+
+def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, execution: Execution, repeat: int,
+                    wall_time_s: float) -> None:
+    """One MPC repeat's run folder: the executed reach at the root, its noise, and every plan under ``/plans``."""
+    attributes = {
+        "wall_time_s": wall_time_s,
+        "mode": "mpc",
+        "success": execution.reached,
+        "status": execution.status,
+        "reached": execution.reached,
+        "replans": execution.replans,
+        "failed_replans": execution.failed_replans,
+        "seed": task.mpc.seed,
+        "repeat": repeat,
+        "duration": execution.duration,
+    }
+
+    def fill(result: h5py.File) -> None:
+        write_task_group(result, task, plan_parameters(task))
+        hand = HandTrajectory.of(problem.model, execution.state)
+        write_trajectory(
+            result, execution.time, execution.state, execution.activation, hand.position, hand.velocity,
+            problem.model.config.muscles.names,
+        )
+        interval = dimension_scale(result, "interval", execution.time[:-1], "s")
+        write_dataset(
+            result, "noise", execution.noise, "1", [interval, result["muscle"]],
+            "motor noise w applied over each executed interval (indexed by its start time)",
+        )
+        mpc = result.create_group("mpc")
+        mpc.attrs.update(task.mpc.model_dump())
+        plans = result.create_group("plans")
+        for index, record in enumerate(execution.plans):
+            group = plans.create_group(f"{index:03d}")
+            write_plan_group(group, problem, record.solution, time_offset_s=record.start_time_s)
+            group.attrs.update(
+                {
+                    "start_time": record.start_time_s,
+                    "iterations": record.solution.iterations,
+                    "solve_time_s": record.solution.solve_time_s,
+                    "return_status": record.solution.return_status,
+                    "success": record.solution.success,
+                    "executed_intervals": record.executed_intervals,
+                }
+            )
+
+    write_run_folder(folder, task.to_yaml(), attributes, fill)
+
+
+def write_check_noise(result_path: Path, attributes: dict, state_mean: np.ndarray, state_covariance: np.ndarray,
+                      hand_mean: np.ndarray, hand_covariance: np.ndarray, end_points: np.ndarray) -> None:
+    """The ``/check_noise`` group of a plan's ``result.h5`` (replacing an earlier one), rewritten atomically.
+    Arrays: (K, 4), (K, 4, 4), (K, 2), (K, 2, 2) over the plan's points, and (samples, 2)."""
+
+    def add(result: h5py.File) -> None:
+        if CHECK_NOISE_GROUP in result:
+            del result[CHECK_NOISE_GROUP]
+        group = result.create_group(CHECK_NOISE_GROUP)
+        group.attrs.update(attributes)
+        time = result["time"]
+        sample = dimension_scale(group, "sample", np.arange(end_points.shape[0]))
+        state, axis = result["state_variable"], result["hand/axis"]
+        write_dataset(group, "state_mean", state_mean, "rad, rad/s", [time, state], "empirical mean state")
+        write_dataset(
+            group, "state_covariance", state_covariance, "rad^2 ...",
+            [time, result["state_row"], result["state_column"]], "empirical state covariance",
+        )
+        write_dataset(group, "hand_mean", hand_mean, "m", [time, axis], "empirical mean hand position")
+        write_dataset(
+            group, "hand_covariance", hand_covariance, "m^2",
+            [time, result["hand/axis_row"], result["hand/axis_column"]], "empirical hand position covariance",
+        )
+        write_dataset(group, "end_points", end_points, "m", [sample, axis], "final hand position of every execution")
+
+    update_result(result_path, add)
+
+
+def write_error(folder: Path, trial_id: str, message: str, traceback_text: str) -> None:
+    """``error.json``: an exception that ended a sweep trial (the trial is retried on resume)."""
+    record = {"trial_id": trial_id, "error": message, "traceback": traceback_text}
+    write_text_atomic(folder / ERROR_FILE, json.dumps(record, indent=2) + "\n")
+
+
+def read_error(folder: Path) -> str | None:
+    """The one-line message of a trial's ``error.json``, or None without one."""
+    try:
+        return str(json.loads((folder / ERROR_FILE).read_text())["error"])
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        return f"unreadable {ERROR_FILE} ({type(error).__name__})"
+
+
+# --- summary.json of an MPC run ----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RepeatSummary:
+    """One repeat of an MPC run, as listed in ``summary.json``."""
+
+    repeat: int
+    folder: str
+    reached: bool
+    status: str
+    replans: int
+    failed_replans: int
+    first_plan_iterations: int
+    first_plan_solve_time_s: float
+    replan_iterations: list[int]
+    replan_solve_time_s: list[float]
+    wall_time_s: float
+    duration: float
+    """Executed duration until the stop (s)."""
+    peak_speed: float
+    """Peak hand speed (m/s)."""
+    peak_speed_time_s: float
+    peak_speed_time_normalized: float
+
+    @property
+    def iterations(self) -> int:
+        """IPOPT iterations of every solve of the repeat."""
+        return self.first_plan_iterations + sum(self.replan_iterations)
+
+    @property
+    def solve_time_s(self) -> float:
+        return self.first_plan_solve_time_s + sum(self.replan_solve_time_s)
+
+
+@dataclass(frozen=True)
+class MpcSummary:
+    """``summary.json`` of an MPC run folder; written last, so its presence marks a complete run."""
+
+    task: str
+    seed: int
+    repeats: int
+    reached: int
+    success: bool
+    """Every repeat reached the target."""
+    duration: dict | None
+    """Statistics (mean, std, n) over the reached repeats, as the three below."""
+    peak_speed: dict | None
+    peak_speed_time_s: dict | None
+    peak_speed_time_normalized: dict | None
+    build_time_s: float
+    warm_build_time_s: float
+    wall_time_s: float
+    per_repeat: list[RepeatSummary]
+    output: str
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def write(self, folder: Path) -> None:
+        write_text_atomic(folder / SUMMARY_FILE, json.dumps(self.to_json(), indent=2) + "\n")
+
+    @classmethod
+    def read(cls, folder: Path) -> MpcSummary:
+        path = folder / SUMMARY_FILE
+        try:
+            document = json.loads(path.read_text())
+            repeats = [RepeatSummary(**entry) for entry in document.pop("per_repeat")]
+            return cls(**document, per_repeat=repeats)
+        except (OSError, ValueError, TypeError, KeyError, AttributeError) as error:
+            raise RunFormatError(f"{path}: not a complete fittsctl summary ({type(error).__name__}: {error})") from None
+
+
+# --- reading -------------------------------------------------------------------------------------
 
 
 def is_complete(run_folder: Path) -> bool:
@@ -199,13 +443,47 @@ def is_complete(run_folder: Path) -> bool:
         return False
 
 
-class RunFormatError(ValueError):
-    """A file that is not a complete fittsctl ``result.h5``."""
+def mpc_run_complete(folder: Path, first_repeat: int, repeats: int) -> bool:
+    """An MPC run is complete when its ``summary.json`` and every repeat's ``result.h5`` are."""
+    if not (folder / SUMMARY_FILE).is_file():
+        return False
+    return all(is_complete(folder / repeat_folder_name(k)) for k in range(first_repeat, first_repeat + repeats))
+
+
+@dataclass(frozen=True)
+class ResultAttributes:
+    """The root attributes of a ``result.h5`` and, for a plan, its solver's (no datasets read)."""
+
+    mode: str
+    success: bool
+    status: str
+    duration: float
+    wall_time_s: float
+    iterations: int | None
+    """IPOPT iterations of a plan; None for an MPC repeat (see its summary)."""
+    solve_time_s: float | None
+
+
+def read_result_attributes(path: Path) -> ResultAttributes:
+    """The attributes of the ``result.h5`` at ``path`` (a file, or a run folder holding one)."""
+    path = path / RESULT_FILE if path.is_dir() else path
+    try:
+        with h5py.File(path, "r") as result:
+            attrs = result.attrs
+            solver = result["solver"].attrs if "solver" in result else {}
+            return ResultAttributes(
+                mode=str(attrs["mode"]), success=bool(attrs["success"]), status=str(attrs["status"]),
+                duration=float(attrs["duration"]), wall_time_s=float(attrs.get("wall_time_s", np.nan)),
+                iterations=int(solver["iterations"]) if "iterations" in solver else None,
+                solve_time_s=float(solver["solve_time_s"]) if "solve_time_s" in solver else None,
+            )
+    except (OSError, KeyError, ValueError) as error:
+        raise RunFormatError(f"{path}: corrupt or incomplete result.h5 ({type(error).__name__}: {error})") from None
 
 
 @dataclass(frozen=True)
 class Trajectory:
-    """The trajectory datasets of one group of a ``result.h5`` (K nodes)."""
+    """The trajectory datasets of one group of a ``result.h5`` (K points)."""
 
     time: np.ndarray
     state: np.ndarray
@@ -224,6 +502,8 @@ class RunData:
     path: Path
     mode: str
     attrs: dict
+    config: TaskConfig
+    """The resolved task config that made the run, parsed and validated once."""
     task: dict
     muscle_names: list[str]
     trajectory: Trajectory
@@ -245,23 +525,53 @@ def _trajectory(group: h5py.Group) -> Trajectory:
 
 
 def load_run(path: Path, with_plans: bool = False) -> RunData:
-    """Read ``path`` (a ``result.h5``); with ``with_plans`` also every plan of an mpc run."""
+    """Read ``path`` (a ``result.h5`` or the run folder holding one); with ``with_plans`` also every plan of
+    an mpc run."""
+    path = path / RESULT_FILE if path.is_dir() else path
     try:
         with h5py.File(path, "r") as result:
             attrs = dict(result.attrs)
             if "fittsctl_version" not in attrs or "mode" not in attrs:
                 raise RunFormatError(f"{path}: not a fittsctl result (no fittsctl_version/mode attributes)")
+            config = TaskConfig.model_validate(yaml.safe_load(str(attrs["config"])))
             plans = [_trajectory(result["plans"][name]) for name in sorted(result["plans"])] if with_plans and "plans" in result else []
             check = None
-            if "check_noise" in result:
-                group = result["check_noise"]
+            if CHECK_NOISE_GROUP in result:
+                group = result[CHECK_NOISE_GROUP]
                 check = {**group.attrs, **{name: group[name][:] for name in group}}
             return RunData(
-                path=path, mode=str(attrs["mode"]), attrs=attrs, task=dict(result["task"].attrs),
+                path=path, mode=str(attrs["mode"]), attrs=attrs, config=config, task=dict(result["task"].attrs),
                 muscle_names=[name.decode() if isinstance(name, bytes) else str(name) for name in result["muscle"][:]],
                 trajectory=_trajectory(result), plans=plans, check_noise=check,
             )
     except RunFormatError:
         raise
-    except (OSError, KeyError, ValueError) as error:
-        raise RunFormatError(f"{path}: corrupt or incomplete result.h5 ({type(error).__name__}: {error})") from None
+    except (OSError, KeyError, ValueError, yaml.YAMLError) as error:
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        raise RunFormatError(f"{path}: corrupt or incomplete result.h5 ({type(error).__name__}: {reason})") from None
+
+
+def find_results(paths: list[Path]) -> list[Path]:
+    """Every ``result.h5`` under ``paths`` (run folders, sweep folders or result files). Searching a folder
+    skips the repeats of an MPC run that has no ``summary.json`` (interrupted or failed: incomplete)."""
+    found: list[Path] = []
+    for path in paths:
+        if not path.exists():
+            raise RunFormatError(f"{path}: no such file or folder")
+        if path.is_file():
+            found.append(path)
+            continue
+        for result in sorted(path.rglob(RESULT_FILE)):
+            repeat = result.parent
+            incomplete = repeat.name.startswith(REPEAT_PREFIX) and repeat != path and not (repeat.parent / SUMMARY_FILE).is_file()
+            if not incomplete:
+                found.append(result)
+    if not found:
+        raise RunFormatError(f"no run folders (result.h5) found under {', '.join(map(str, paths))}")
+    return sorted(set(found))
+
+
+def run_folder_of(result_path: Path, mode: str) -> Path:
+    """The run folder a result belongs to: an MPC repeat's parent, else the result's own folder."""
+    folder = result_path.parent
+    return folder.parent if mode == "mpc" and folder.name.startswith(REPEAT_PREFIX) else folder

@@ -28,13 +28,21 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 
-from fittsctl.config import ConfigError, SweepConfig, TaskConfig, apply_overrides, validate_trial
+from fittsctl.config import SweepConfig, TaskConfig, apply_overrides, validate_trial
+from fittsctl.errors import ConfigError
 from fittsctl.mpc import run_mpc
 from fittsctl.plan import run_plan
-from fittsctl.storage import ERROR_FILE, RESULT_FILE, SUMMARY_FILE, is_complete, write_text_atomic
+from fittsctl.storage import (
+    MpcSummary,
+    is_complete,
+    mpc_run_complete,
+    read_error,
+    read_result_attributes,
+    write_error,
+    write_text_atomic,
+)
 
 TRIALS_DIR = "trials"
 SWEEP_FILE = "sweep.yaml"
@@ -134,10 +142,7 @@ def trial_complete(folder: Path, trial: Trial) -> bool:
     repeat's ``result.h5`` are."""
     if trial.mode == "plan":
         return is_complete(folder)
-    if not (folder / SUMMARY_FILE).is_file():
-        return False
-    first = trial.task.mpc.first_repeat
-    return all(is_complete(folder / f"repeat-{k:03d}") for k in range(first, first + trial.task.mpc.repeats))
+    return mpc_run_complete(folder, trial.task.mpc.first_repeat, trial.task.mpc.repeats)
 
 
 @dataclass(frozen=True)
@@ -162,13 +167,12 @@ def run_trial(trial: Trial, folder: Path) -> TrialOutcome:
         else:
             run = run_mpc(trial.task, folder)
             success = run.reached
-            status = f"{run.summary['reached']}/{run.summary['repeats']} reached"
+            status = f"{run.summary.reached}/{run.summary.repeats} reached"
         return TrialOutcome(trial.trial_id, success, status, time.perf_counter() - started)
     except Exception as error:  # noqa: BLE001 - a trial's failure must never end the sweep
         message = f"{type(error).__name__}: {error}".strip().splitlines()[0]
         folder.mkdir(parents=True, exist_ok=True)
-        record = {"trial_id": trial.trial_id, "error": message, "traceback": traceback.format_exc()}
-        write_text_atomic(folder / ERROR_FILE, json.dumps(record, indent=2) + "\n")
+        write_error(folder, trial.trial_id, message, traceback.format_exc())
         return TrialOutcome(trial.trial_id, False, "error", time.perf_counter() - started, message)
 
 
@@ -292,9 +296,8 @@ def _run_parallel(pending: list[Trial], out_dir: Path, workers: int, report: Cal
 
 def _recorded_success(folder: Path, trial: Trial) -> bool:
     if trial.mode == "plan":
-        with h5py.File(folder / RESULT_FILE, "r") as result:
-            return bool(result.attrs["success"])
-    return bool(json.loads((folder / SUMMARY_FILE).read_text())["success"])
+        return read_result_attributes(folder).success
+    return MpcSummary.read(folder).success
 
 
 INDEX_COLUMNS = [
@@ -310,27 +313,25 @@ def _index_row(out_dir: Path, trial: Trial) -> dict:
     if trial_complete(folder, trial):
         row["state"] = "complete"
         if trial.mode == "plan":
-            with h5py.File(folder / RESULT_FILE, "r") as result:
-                solver = result["solver"].attrs
-                row.update(
-                    success=bool(result.attrs["success"]), status=str(result.attrs["status"]),
-                    duration_s=float(result.attrs["duration"]), iterations=int(solver["iterations"]),
-                    solve_time_s=float(solver["solve_time_s"]), wall_time_s=float(result.attrs.get("wall_time_s", math.nan)),
-                )
-        else:
-            summary = json.loads((folder / SUMMARY_FILE).read_text())
-            repeats = summary["per_repeat"]
+            result = read_result_attributes(folder)
             row.update(
-                success=summary["success"],
-                status="; ".join(sorted({entry["status"] for entry in repeats})),
-                duration_s=summary["duration"]["mean"] if summary["duration"] else math.nan,
-                iterations=sum(entry["first_plan_iterations"] + sum(entry["replan_iterations"]) for entry in repeats),
-                solve_time_s=sum(entry["first_plan_solve_time_s"] + sum(entry["replan_solve_time_s"]) for entry in repeats),
-                wall_time_s=summary["wall_time_s"],
-                repeats_reached=summary["reached"],
+                success=result.success, status=result.status, duration_s=result.duration,
+                iterations=result.iterations, solve_time_s=result.solve_time_s, wall_time_s=result.wall_time_s,
             )
-    elif (folder / ERROR_FILE).is_file():
-        row.update(state="error", success=False, status=json.loads((folder / ERROR_FILE).read_text())["error"])
+        else:
+            summary = MpcSummary.read(folder)
+            repeats = summary.per_repeat
+            row.update(
+                success=summary.success,
+                status="; ".join(sorted({entry.status for entry in repeats})),
+                duration_s=summary.duration["mean"] if summary.duration else math.nan,
+                iterations=sum(entry.iterations for entry in repeats),
+                solve_time_s=sum(entry.solve_time_s for entry in repeats),
+                wall_time_s=summary.wall_time_s,
+                repeats_reached=summary.reached,
+            )
+    elif (error := read_error(folder)) is not None:
+        row.update(state="error", success=False, status=error)
     else:
         row["state"] = "missing"
     return row

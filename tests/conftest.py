@@ -1,19 +1,22 @@
-"""Shared fixtures: the shipped configs, one arm model and one plan NLP per test session."""
+"""Shared fixtures: the shipped configs, one arm model, one plan NLP and one quick sweep per test session."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+import yaml
 
-from fittsctl.config import TaskConfig, load_task
+from fittsctl.config import SweepConfig, TaskConfig, load_sweep, load_task
 from fittsctl.model import ArmModel
-from fittsctl.ocp import ReachingProblem
-from fittsctl.plan import problem_for
+from fittsctl.ocp import ReachingProblem, problem_for
+from fittsctl.sweep import SweepRun, Trial, enumerate_trials, run_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
 DATA = Path(__file__).resolve().parent / "data"
+QUICK = CONFIGS / "fitts-quick.yaml"
 
 
 @pytest.fixture(scope="session")
@@ -29,3 +32,34 @@ def arm(reach_task: TaskConfig) -> ArmModel:
 @pytest.fixture(scope="session")
 def problem(reach_task: TaskConfig) -> ReachingProblem:
     return problem_for(reach_task)
+
+
+@dataclass(frozen=True)
+class QuickSweep:
+    """``configs/fitts-quick.yaml`` in both modes (4 plans, 4 MPC tasks of 2 repeats), run once on 2 workers."""
+
+    out: Path
+    sweep_file: Path
+    sweep: SweepConfig
+    trials: list[Trial]
+    run: SweepRun
+    progress: list[tuple[int, int, int]]
+
+    @property
+    def plan_folders(self) -> list[Path]:
+        """The four plan trial folders (a plan-only view of the sweep)."""
+        return sorted((self.out / "trials").glob("plan-*"))
+
+
+@pytest.fixture(scope="session")
+def quick_sweep(tmp_path_factory) -> QuickSweep:
+    root = tmp_path_factory.mktemp("quick-sweep")
+    data = yaml.safe_load(QUICK.read_text())
+    data.update(model=str(CONFIGS / "model.yaml"), modes=["plan", "mpc"], mpc={"repeats": 2})
+    sweep_file = root / "fitts-quick.yaml"
+    sweep_file.write_text(yaml.safe_dump(data))
+    sweep = load_sweep(sweep_file)
+    trials = enumerate_trials(sweep, sweep_file)
+    progress: list[tuple[int, int, int]] = []
+    run = run_sweep(sweep, trials, root / "sweep", workers=2, on_progress=lambda *state: progress.append(state))
+    return QuickSweep(root / "sweep", sweep_file, sweep, trials, run, progress)

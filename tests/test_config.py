@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fittsctl.config import ConfigError, TaskConfig, load_task
+from fittsctl.config import TaskConfig, load_task
+from fittsctl.errors import ConfigError
 from tests.conftest import CONFIGS
 
 MINIMAL = "model: {model}\nstart: {{hand: [0.0, 0.30]}}\ntarget: [0.0, 0.45]\nradius: 0.03\n"

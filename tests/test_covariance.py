@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from fittsctl.covariance import CovariancePropagation
-from fittsctl.model import N_MUSCLES
-from fittsctl.plan import plan_parameters
+from fittsctl.kinematics import N_MUSCLES
+from fittsctl.ocp import plan_parameters
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
 
 SIGMA = 0.036
@@ -89,7 +89,7 @@ def test_monte_carlo_of_the_noisy_simulator_matches_the_propagation(problem, rea
 def test_monte_carlo_over_the_whole_plan_matches_the_propagated_hand_covariance(problem, reach_task):
     """Open-loop executions of a whole plan: the hand's end-point std (where the accuracy bound is active)
     and the mid-movement std agree with H P H^T of the propagation."""
-    from fittsctl.plan import HandTrajectory
+    from fittsctl.model import HandTrajectory
 
     parameters = plan_parameters(reach_task)
     plan = problem.solve(parameters, problem.initial_guess(parameters, reach_task.initial_guess))

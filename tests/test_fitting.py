@@ -13,7 +13,6 @@ import pytest
 from typer.testing import CliRunner
 
 from fittsctl.cli import app
-from fittsctl.config import load_sweep
 from fittsctl.fitting import (
     FitOptions,
     NotEnoughTrials,
@@ -25,18 +24,12 @@ from fittsctl.fitting import (
     read_records,
     velocity_peak,
 )
-from fittsctl.sweep import enumerate_trials, run_sweep
 from tests.conftest import CONFIGS
 
-QUICK = CONFIGS / "fitts-quick.yaml"
-
-
-@pytest.fixture(scope="module")
-def quick_sweep(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("fit") / "quick"
-    sweep = load_sweep(QUICK)
-    run_sweep(sweep, enumerate_trials(sweep, QUICK), out, workers=1)
-    return out
+@pytest.fixture()
+def plan_runs(quick_sweep) -> list[str]:
+    """The quick sweep's four plan trials, as fit arguments (a plan-only set of run folders)."""
+    return [str(folder) for folder in quick_sweep.plan_folders]
 
 
 def _record(mode="plan", target=(0.0, 0.45), radius=0.03, durations=(0.3,), peak_times=(0.5,), failure=None, path=None):
@@ -153,9 +146,9 @@ def test_t_delay_from_constructed_velocity_profiles():
     assert targets == 2 and delay == pytest.approx(np.mean([0.60 - 0.40, 0.55 - 0.45]), abs=2e-3)
 
 
-def test_json_schema_of_a_real_sweep_fit(quick_sweep: Path, tmp_path: Path):
+def test_json_schema_of_a_real_sweep_fit(plan_runs: list[str], tmp_path: Path):
     out, table = tmp_path / "fit.json", tmp_path / "trials.csv"
-    result = CliRunner().invoke(app, ["fit", str(quick_sweep), "--json", "--out", str(out), "--csv", str(table)])
+    result = CliRunner().invoke(app, ["fit", *plan_runs, "--json", "--out", str(out), "--csv", str(table)])
     assert result.exit_code == 0, result.output
     document = json.loads(result.stdout)
     assert json.loads(out.read_text()) == document
@@ -168,15 +161,16 @@ def test_json_schema_of_a_real_sweep_fit(quick_sweep: Path, tmp_path: Path):
     assert len(table.read_text().splitlines()) == 5
 
 
-def test_fit_over_run_folders_matches_an_independent_reading(quick_sweep: Path):
+def test_fit_over_run_folders_matches_an_independent_reading(quick_sweep):
     ids, durations = [], []
-    for result_path in sorted(quick_sweep.glob("trials/*/result.h5")):
+    for result_path in sorted(quick_sweep.out.glob("trials/*/result.h5")):
         with h5py.File(result_path) as result:
             distance = np.linalg.norm(result["task"].attrs["target"] - result["hand/position"][0])
             ids.append(math.log2(2 * distance / (2 * result["task"].attrs["radius"])))
             durations.append(result.attrs["duration"])
     slope, intercept = np.polyfit(ids, durations, 1)
-    fit = fit_records(read_records([quick_sweep]), FitOptions()).fits["plan"]
+    assert len(ids) == 4
+    fit = fit_records(read_records([quick_sweep.out]), FitOptions()).fits["plan"]
     assert (fit.a, fit.b) == pytest.approx((intercept, slope), rel=1e-9)
     assert fit.b > 0  # farther and smaller targets take longer
 
@@ -188,11 +182,11 @@ def test_mpc_run_folder_repeats_form_one_task(tmp_path: Path):
     run = run_mpc(load_task(CONFIGS / "reach.yaml", overrides=["mpc.repeats=3"]), tmp_path / "mpc")
     records = read_records([tmp_path])
     assert len(records) == 1 and records[0].mode == "mpc" and records[0].repeats == 3
-    assert records[0].duration == pytest.approx(run.summary["duration"]["mean"])
+    assert records[0].duration == pytest.approx(run.summary.duration["mean"])
     assert Path(records[0].path) == tmp_path / "mpc"
 
 
-def test_bad_inputs(tmp_path: Path, quick_sweep: Path):
+def test_bad_inputs(tmp_path: Path, plan_runs: list[str]):
     runner = CliRunner()
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -209,19 +203,18 @@ def test_bad_inputs(tmp_path: Path, quick_sweep: Path):
         other.create_dataset("x", data=[1, 2])
     result = runner.invoke(app, ["fit", str(foreign.parent)])
     assert result.exit_code == 2 and "not a fittsctl result" in result.stderr
-    single = next(quick_sweep.glob("trials/*"))
-    result = runner.invoke(app, ["fit", str(single), "--json"])
+    result = runner.invoke(app, ["fit", plan_runs[0], "--json"])
     assert result.exit_code == 3 and "cannot fit plan" in result.stderr
     assert "error" in json.loads(result.stdout)["fits"]["plan"]
-    result = runner.invoke(app, ["fit", str(quick_sweep), "--id-formula", "fitts", "--id-formula", "shannon"])
+    result = runner.invoke(app, ["fit", *plan_runs, "--id-formula", "fitts", "--id-formula", "shannon"])
     assert result.exit_code == 2 and "one formula per fit" in result.stderr
-    assert runner.invoke(app, ["fit", str(quick_sweep), "--mode", "mpc"]).exit_code == 2
+    assert runner.invoke(app, ["fit", *plan_runs, "--mode", "mpc"]).exit_code == 2
     assert runner.invoke(app, ["fit", str(tmp_path / "missing")]).exit_code == 2
-    shannon = runner.invoke(app, ["fit", str(quick_sweep), "--id-formula", "shannon", "--json"])
+    shannon = runner.invoke(app, ["fit", *plan_runs, "--id-formula", "shannon", "--json"])
     assert json.loads(shannon.stdout)["id_formula"] == "shannon"
 
 
-def test_repeats_of_an_incomplete_mpc_run_are_not_read(tmp_path: Path, quick_sweep: Path):
+def test_repeats_of_an_incomplete_mpc_run_are_not_read(tmp_path: Path):
     from fittsctl.config import load_task
     from fittsctl.mpc import run_mpc
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from fittsctl.model import UnreachableError, inverse_kinematics
+from fittsctl.kinematics import UnreachableError, inverse_kinematics
 from tests.conftest import DATA
 
 CASES = json.loads((DATA / "dynamics_cases.json").read_text())["cases"]

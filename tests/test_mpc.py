@@ -13,7 +13,8 @@ import pytest
 from typer.testing import CliRunner
 
 from fittsctl.cli import app
-from fittsctl.config import ConfigError, load_task
+from fittsctl.config import load_task
+from fittsctl.errors import ConfigError
 from fittsctl.mpc import ModelPredictiveController, run_mpc
 from fittsctl.simulation import ArmSimulator
 from tests.conftest import CONFIGS
@@ -228,6 +229,7 @@ def test_integration_failure_of_the_executed_system_is_a_recorded_result(problem
     assert "rootfinder did not converge" in execution.status and len(execution.time) == 5
 
 
+@pytest.mark.slow
 def test_replans_work_with_the_limited_memory_hessian(tmp_path: Path):
     """The warm-start solver reuses only the derivative functions the cold one has (no exact Hessian here)."""
     run = run_mpc(_task("solver.hessian=limited-memory", "mpc.repeats=1", "mpc.max_replans=1",

@@ -13,7 +13,8 @@ from typer.testing import CliRunner
 from fittsctl.cli import app
 from fittsctl.config import load_task
 from fittsctl.mpc import run_mpc
-from fittsctl.noise_check import NoiseCheckInputError, check_noise, store_noise_check
+from fittsctl.errors import RunFormatError
+from fittsctl.noise_check import check_noise, store_noise_check
 from fittsctl.plan import run_plan
 from tests.conftest import CONFIGS
 
@@ -76,7 +77,7 @@ def test_bad_input(tmp_path: Path, plan_folder: Path):
     (broken / "result.h5").write_bytes(b"not hdf5")
     result = runner.invoke(app, ["check-noise", str(broken)])
     assert result.exit_code == 2 and "corrupt or incomplete" in result.stderr and "Traceback" not in result.output
-    with pytest.raises(NoiseCheckInputError):
+    with pytest.raises(RunFormatError):
         check_noise(tmp_path / "nowhere")
     result = runner.invoke(app, ["check-noise", str(tmp_path / "typo")])
     assert result.exit_code == 2 and f"{tmp_path / 'typo'}: no such file or folder" in result.stderr

@@ -9,8 +9,10 @@ import pytest
 
 from fittsctl.config import SolverSettings
 from fittsctl.covariance import CovariancePropagation
-from fittsctl.ocp import ACTIVATION_MAX, ACTIVATION_MIN, ReachingProblem
-from fittsctl.plan import plan_parameters
+from fittsctl.formulations import OpenLoopFormulation
+from fittsctl.ocp import ReachingProblem
+from fittsctl.transcription import ACTIVATION_MAX, ACTIVATION_MIN
+from fittsctl.ocp import plan_parameters
 from fittsctl.simulation import ArmSimulator
 
 
@@ -38,7 +40,7 @@ def test_plan_converges_to_a_feasible_reach(paper_plan, problem):
 
 def test_end_point_variance_bounds_hold_for_the_independently_propagated_covariance(paper_plan, problem):
     parameters, plan = paper_plan
-    propagated = problem.propagation.propagate(
+    propagated = problem.formulation.propagation.propagate(
         plan.state, plan.activation, plan.duration, parameters.initial_covariance, parameters.motor_noise_std
     )
     # the NLP's covariance variables satisfy the explicit recursion
@@ -58,9 +60,9 @@ def test_end_point_variance_bounds_hold_for_the_independently_propagated_covaria
 def test_planned_states_are_the_noise_free_trapezoid_integration(paper_plan, problem):
     _, plan = paper_plan
     simulator = ArmSimulator(problem.model)
-    dt = plan.duration / problem.nodes
+    dt = plan.duration / problem.intervals
     state = plan.state[0]
-    for i in range(problem.nodes):
+    for i in range(problem.intervals):
         state = simulator.step(state, plan.activation[i], plan.activation[i + 1], np.zeros(6), dt)
     np.testing.assert_allclose(state, plan.state[-1], atol=1e-6)
 
@@ -95,11 +97,12 @@ def test_hitting_the_iteration_limit_is_a_recorded_failure(arm, reach_task):
 def test_seed_noise_linearization_is_consistent_and_different(arm, reach_task):
     """With the seed's linearization point the NLP's covariances still follow the explicit recursion built
     the same way, and they differ from the w = 0 propagation of the same trajectory."""
-    problem = ReachingProblem(arm, reach_task.nodes, reach_task.solver, noise_linearization="seed")
+    formulation = OpenLoopFormulation(arm, "seed", reach_task.solver.covariance_scale)
+    problem = ReachingProblem(arm, reach_task.intervals, reach_task.solver, formulation)
     parameters = plan_parameters(reach_task)
     plan = problem.solve(parameters, problem.initial_guess(parameters, reach_task.initial_guess))
     assert plan.success
     arguments = (plan.state, plan.activation, plan.duration, parameters.initial_covariance, parameters.motor_noise_std)
-    np.testing.assert_allclose(plan.covariance, problem.propagation.propagate(*arguments), rtol=1e-4, atol=1e-12)
+    np.testing.assert_allclose(plan.covariance, problem.formulation.propagation.propagate(*arguments), rtol=1e-4, atol=1e-12)
     at_zero = CovariancePropagation.build(arm, "zero").propagate(*arguments)
     assert np.max(np.abs(at_zero[-1] - plan.covariance[-1]) / np.abs(plan.covariance[-1]).max()) > 1e-3

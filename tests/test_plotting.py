@@ -7,33 +7,27 @@ import struct
 from pathlib import Path
 
 import pytest
-import yaml
 from typer.testing import CliRunner
 
 from fittsctl.cli import app
-from fittsctl.config import load_sweep, load_task
+from fittsctl.config import load_task
 from fittsctl.fitting import FitOptions, fit_records, read_records
 from fittsctl.mpc import run_mpc
 from fittsctl.plan import run_plan
 from fittsctl.plotting import FIGURE_SIZE_IN, fit_label, fitts_figure
-from fittsctl.sweep import enumerate_trials, run_sweep
 from tests.conftest import CONFIGS
 
 runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, quick_sweep):
+    """A plan run, an MPC run of 2 repeats, and (linked) the session's quick sweep of both modes."""
     root = tmp_path_factory.mktemp("plots")
     task = load_task(CONFIGS / "reach.yaml", overrides=["mpc.repeats=2"])
     run_plan(task, root / "plan")
     run_mpc(task, root / "mpc")
-    data = yaml.safe_load((CONFIGS / "fitts-quick.yaml").read_text())
-    data.update(model=str(CONFIGS / "model.yaml"), modes=["plan", "mpc"], mpc={"repeats": 2})
-    sweep_file = root / "sweep.yaml"
-    sweep_file.write_text(yaml.safe_dump(data))
-    sweep = load_sweep(sweep_file)
-    run_sweep(sweep, enumerate_trials(sweep, sweep_file), root / "sweep", workers=1)
+    (root / "sweep").symlink_to(quick_sweep.out, target_is_directory=True)
     return root
 
 

@@ -5,12 +5,14 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
 import yaml
 
 from fittsctl.report import reproduce
 from tests.conftest import CONFIGS
 
 
+@pytest.mark.slow
 def test_report_of_a_small_sweep(tmp_path: Path):
     data = yaml.safe_load((CONFIGS / "fitts-quick.yaml").read_text())
     data.update(model=str(CONFIGS / "model.yaml"), modes=["plan", "mpc"], mpc={"repeats": 1})

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fittsctl.plan import plan_parameters
+from fittsctl.ocp import plan_parameters
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
 
 
@@ -20,8 +20,8 @@ def test_noise_free_open_loop_execution_reproduces_the_plan(problem, plan, integ
     """The trapezoid is the plan's own discretization (exact to solver tolerance); RK4 with substeps
     integrates the same activations more finely, so it differs by the plan's discretization error."""
     simulator = ArmSimulator(problem.model, integrator)
-    dt = plan.duration / problem.nodes
-    states = simulator.rollout(plan.state[:1], plan.activation, np.zeros((1, problem.nodes, 6)), dt)[0]
+    dt = plan.duration / problem.intervals
+    states = simulator.rollout(plan.state[:1], plan.activation, np.zeros((1, problem.intervals, 6)), dt)[0]
     assert np.max(np.abs(states[:, :2] - plan.state[:, :2])) < tolerance
     final_hand = np.array(problem.model.hand_position(states[-1])).ravel()
     assert np.linalg.norm(final_hand - np.array(problem.model.hand_position(plan.state[-1])).ravel()) < tolerance
@@ -29,7 +29,7 @@ def test_noise_free_open_loop_execution_reproduces_the_plan(problem, plan, integ
 
 def test_rollout_matches_single_steps(problem, plan):
     simulator = ArmSimulator(problem.model)
-    dt = plan.duration / problem.nodes
+    dt = plan.duration / problem.intervals
     rng = np.random.default_rng(3)
     noise = sample_motor_noise(rng, 0.036, dt, (2, 5))
     starts = np.tile(plan.state[0], (2, 1))

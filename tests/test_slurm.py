@@ -130,6 +130,7 @@ def _jobs_left(env: dict, job_ids: list[str]) -> list[str]:
     return [line for line in listing.stdout.splitlines() if line.split()[0].split("_")[0] in job_ids]
 
 
+@pytest.mark.slow
 def test_sbatch_example_runs_the_sweep_in_shards_then_the_dependent_fit(slurm, tmp_path: Path):
     out = tmp_path / "fitts-quick"
     env = {

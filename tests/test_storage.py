@@ -8,7 +8,8 @@ import h5py
 import numpy as np
 import pytest
 
-from fittsctl.config import ConfigError, load_task
+from fittsctl.config import load_task
+from fittsctl.errors import ConfigError
 from fittsctl.plan import run_plan
 from fittsctl.storage import is_complete, prepare_run_folder, write_result, write_text_atomic
 

@@ -18,7 +18,8 @@ from typer.testing import CliRunner
 
 from fittsctl import sweep as sweep_module
 from fittsctl.cli import app
-from fittsctl.config import ConfigError, load_sweep
+from fittsctl.config import load_sweep
+from fittsctl.errors import ConfigError
 from fittsctl.storage import is_complete
 from fittsctl.sweep import (
     default_shard,
@@ -30,7 +31,7 @@ from fittsctl.sweep import (
     trial_complete,
     trial_folder,
 )
-from tests.conftest import CONFIGS, REPO
+from tests.conftest import CONFIGS
 
 QUICK = CONFIGS / "fitts-quick.yaml"
 
@@ -103,27 +104,27 @@ def test_malformed_shard(text):
         parse_shard(text)
 
 
-def test_two_workers_run_the_quick_sweep_then_resume_skips_everything(tmp_path: Path):
-    sweep = load_sweep(QUICK)
-    trials = enumerate_trials(sweep, QUICK)
-    out = tmp_path / "quick"
-    progress = []
-    run = run_sweep(sweep, trials, out, workers=2, on_progress=lambda *state: progress.append(state))
-    assert len(run.outcomes) == 4
-    assert run.failed == 0 and progress[-1] == (4, 0, 4)
+def test_two_workers_run_the_quick_sweep_then_resume_skips_everything(quick_sweep):
+    run, trials, out = quick_sweep.run, quick_sweep.trials, quick_sweep.out
+    assert len(run.outcomes) == 8
+    assert run.failed == 0 and quick_sweep.progress[-1] == (8, 0, 8)
     rows = _index(out)
-    assert [row["state"] for row in rows] == ["complete"] * 4 and all(row["success"] == "True" for row in rows)
+    assert [row["state"] for row in rows] == ["complete"] * 8 and all(row["success"] == "True" for row in rows)
+    assert [row["repeats_reached"] for row in rows] == [""] * 4 + ["2"] * 4
     assert yaml.safe_load((out / "sweep.yaml").read_text())["name"] == "fitts-quick"
     for trial in trials:
         folder = trial_folder(out, trial)
-        with h5py.File(folder / "result.h5") as result:
-            assert result.attrs["mode"] == "plan" and tuple(result["task"].attrs["target"]) == tuple(trial.values["target"])
-    again = run_sweep(sweep, trials, out, workers=2)
-    assert again.skipped == 4 and again.outcomes == []
-    forced = run_sweep(sweep, trials, out, workers=1, force=True)
-    assert len(forced.outcomes) == 4
+        result_path = folder / "result.h5" if trial.mode == "plan" else folder / "repeat-001" / "result.h5"
+        with h5py.File(result_path) as result:
+            assert result.attrs["mode"] == trial.mode and tuple(result["task"].attrs["target"]) == tuple(trial.values["target"])
+    again = run_sweep(quick_sweep.sweep, trials, out, workers=2)
+    assert again.skipped == 8 and again.outcomes == []
+    forced = run_sweep(quick_sweep.sweep, trials, out, workers=1, shard=(0, 4), force=True)
+    assert [outcome.trial_id for outcome in forced.outcomes] == [trials[0].trial_id, trials[4].trial_id]
+    assert forced.skipped == 0 and forced.failed == 0
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_loses_nothing(tmp_path: Path):
     path = _sweep_file(tmp_path, grid={"target": [[0.0, 0.36], [0.0, 0.4], [0.0, 0.45], [0.0, 0.5], [0.0, 0.55], [0.0, 0.6]],
                                        "radius": [0.03, 0.04]})
@@ -249,6 +250,7 @@ def test_unwritable_out_and_a_different_sweep_in_out(tmp_path: Path):
     assert result.exit_code == 2 and "holds a different sweep" in result.stderr
 
 
+@pytest.mark.slow
 def test_force_onto_a_different_sweep_removes_its_stale_trials(tmp_path: Path):
     out = tmp_path / "out"
     assert CliRunner().invoke(app, ["sweep", str(QUICK), "--out", str(out), "--set", "grid.radius=[0.03]"]).exit_code == 0

@@ -1,0 +1,109 @@
+"""The paper's open-loop stochastic plan (MODEL.md, "Offline plan").
+
+The activations are planned without feedback. The covariances ``P_1..P_N`` are decision variables
+(symmetric, 10 entries each, scaled ``P = D S D``) tied to each other by the covariance propagation in
+its inverse-free form; imposing the recursion as constraints, with the exact Hessian, is what makes
+IPOPT converge in tens of iterations (MODEL.md). The end-point position and velocity variances are
+bounded by the target radius and the velocity accuracy.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from fittsctl.covariance import CovariancePropagation, linearization_noise
+from fittsctl.kinematics import N_STATES
+from fittsctl.model import ArmModel
+from fittsctl.transcription import Formulation, PlanParameters, TrajectoryGuess, TrapezoidalTranscription
+
+_UPPER = np.triu_indices(N_STATES)
+N_COVARIANCE_ENTRIES = len(_UPPER[0])
+DEFAULT_COVARIANCE_SCALE = (1e-2, 1e-2, 1e-1, 1e-1)
+
+
+def symmetric(entries) -> ca.SX:
+    """4x4 symmetric SX matrix from its 10 upper-triangular entries (row by row)."""
+    matrix = ca.SX.zeros(N_STATES, N_STATES)
+    for k, (row, col) in enumerate(zip(*_UPPER)):
+        matrix[row, col] = entries[k]
+        matrix[col, row] = entries[k]
+    return matrix
+
+
+def upper(matrix) -> ca.SX:
+    """The 10 upper-triangular entries of a symmetric 4x4 SX matrix, row by row."""
+    return ca.vertcat(*(matrix[row, col] for row, col in zip(*_UPPER)))
+
+
+def upper_entries(matrix: np.ndarray) -> np.ndarray:
+    """The 10 upper-triangular entries of symmetric 4x4 arrays (..., 4, 4), row by row."""
+    return np.asarray(matrix)[..., _UPPER[0], _UPPER[1]]
+
+
+def from_upper_entries(entries: np.ndarray) -> np.ndarray:
+    """Symmetric (..., 4, 4) arrays from their upper-triangular entries (..., 10)."""
+    entries = np.asarray(entries)
+    matrices = np.zeros((*entries.shape[:-1], N_STATES, N_STATES))
+    matrices[..., _UPPER[0], _UPPER[1]] = entries
+    matrices[..., _UPPER[1], _UPPER[0]] = entries
+    return matrices
+
+
+class OpenLoopFormulation(Formulation):
+    """Open-loop activations; covariance propagation as constraints; bounded end-point variances."""
+
+    name = "open_loop"
+
+    def __init__(self, model: ArmModel, noise_linearization: str = "zero",
+                 covariance_scale: tuple[float, ...] = DEFAULT_COVARIANCE_SCALE):
+        self.noise_linearization = noise_linearization
+        self.covariance_scale = np.asarray(covariance_scale, dtype=float)
+        """``D`` of ``P = D S D`` (rad, rad, rad/s, rad/s): it conditions the NLP, not its solution."""
+        self.propagation = CovariancePropagation.build(model, noise_linearization)
+
+    def key(self) -> str:
+        return f"{self.name}:{self.noise_linearization}:{self.covariance_scale.tolist()}"
+
+    def declare(self, nlp: TrapezoidalTranscription) -> None:
+        model = nlp.model
+        radius = nlp.parameter("radius", 1, lambda p: p.radius)
+        velocity_accuracy = nlp.parameter("velocity_accuracy", 1, lambda p: p.velocity_accuracy)
+        noise_std = nlp.parameter("motor_noise_std", 1, lambda p: p.motor_noise_std)
+        initial_entries = nlp.parameter(
+            "initial_covariance", N_COVARIANCE_ENTRIES, lambda p: upper_entries(p.initial_covariance)
+        )
+        entry_scale = self.covariance_scale[_UPPER[0]] * self.covariance_scale[_UPPER[1]]
+        entries = nlp.variable("covariance", N_COVARIANCE_ENTRIES, nlp.intervals, scale=entry_scale)
+        covariances = [symmetric(initial_entries)] + [symmetric(entries[:, i]) for i in range(nlp.intervals)]
+
+        jacobian_noise = linearization_noise(self.noise_linearization, noise_std, nlp.dt)
+        jacobians = [
+            model.dynamics_jacobians(nlp.states[:, i], nlp.activations[:, i], jacobian_noise) for i in range(nlp.points)
+        ]
+        inverse_scale = ca.DM(np.diag(1 / self.covariance_scale))
+        defects = []
+        for i in range(nlp.intervals):
+            defect = self.propagation.defect(
+                *jacobians[i], *jacobians[i + 1], covariances[i], covariances[i + 1], nlp.dt, noise_std
+            )
+            defects.append(upper(inverse_scale @ defect @ inverse_scale))
+        nlp.path_constraint("covariance", ca.vertcat(*defects))
+
+        final_state, final_covariance = nlp.states[:, nlp.intervals], covariances[nlp.intervals]
+        position_jacobian = model.hand_position_jacobian(final_state)
+        velocity_jacobian = model.hand_velocity_jacobian(final_state)
+        position_variance = ca.diag(position_jacobian @ final_covariance @ position_jacobian.T)
+        velocity_variance = ca.diag(velocity_jacobian @ final_covariance @ velocity_jacobian.T)
+        nlp.terminal_constraint("position_variance", position_variance / (radius / 2) ** 2 - 1, -np.inf, 0.0)
+        nlp.terminal_constraint("velocity_variance", velocity_variance / (velocity_accuracy / 2) ** 2 - 1, -np.inf, 0.0)
+
+    def guess(self, nlp: TrapezoidalTranscription, trajectory: TrajectoryGuess, parameters: PlanParameters) -> dict[str, np.ndarray]:
+        covariance = self.propagation.propagate(
+            trajectory.state, trajectory.activation, trajectory.duration,
+            parameters.initial_covariance, parameters.motor_noise_std,
+        )
+        return {"covariance": upper_entries(covariance[1:])}
+
+    def covariance(self, nlp: TrapezoidalTranscription, values: dict[str, np.ndarray], parameters: PlanParameters) -> np.ndarray:
+        return np.concatenate([parameters.initial_covariance[None], from_upper_entries(values["covariance"])])

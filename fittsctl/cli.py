@@ -132,6 +132,7 @@ def plan(
             f"solve {solution.solve_time_s:.2f} s, build {run.build_time_s:.2f} s"
         )
         stderr.print(f"wrote {summary['output']}")
+        _say_kept(run.out_dir, run.kept)
     if not run.solution.success:
         raise typer.Exit(EXIT_FAILURE)
 
@@ -174,6 +175,7 @@ def mpc(
                 f"{entry.replans} replans, peak speed {entry.peak_speed:.2f} m/s"
             )
         stderr.print(f"wrote {run.out_dir}/summary.json and {len(run.executions)} repeat folder(s)")
+        _say_kept(run.out_dir, run.kept)
     if not run.reached:
         raise typer.Exit(EXIT_FAILURE)
 
@@ -197,7 +199,8 @@ def sweep(
     """Run a grid of tasks (plan and/or mpc) as resumable, shardable, parallel run folders."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from fittsctl.sweep import default_shard, default_workers, enumerate_trials, parse_shard, run_sweep, select_shard
+    from fittsctl.sweep import run_sweep
+    from fittsctl.trials import default_shard, default_workers, enumerate_trials, parse_shard, select_shard
 
     try:
         config = load_sweep(sweep_file, set_ or [])
@@ -235,11 +238,26 @@ def sweep(
             f"{summary['selected']} trials in shard {summary['shard']} ({summary['trials']} in the sweep): "
             f"{summary['skipped_complete']} already complete, {summary['ran']} run, {summary['failed']} failed"
         )
+        if summary["elsewhere"]:
+            stderr.print(f"{summary['elsewhere']} trial(s) were being run or finished by another run over this folder")
         for error in summary["errors"]:
             stderr.print(f"error in {error['trial_id']}: {error['error']}")
+        _say_kept(run.out_dir, run.kept)
         stderr.print(f"results: {summary['out']}/trials/, index {summary['index']}")
     if run.failed:
         raise typer.Exit(EXIT_FAILURE)
+
+
+def _say_kept(folder: Path, kept: list[str]) -> None:
+    """Name what ``--force`` left in place because fittsctl did not write it."""
+    if kept:
+        shown = ", ".join(kept[:5]) + (f" and {len(kept) - 5} more" if len(kept) > 5 else "")
+        stderr.print(f"kept in {folder} (not written by fittsctl): {shown}")
+
+
+def _percent(value: float | None, signed: bool = True) -> str:
+    """A ratio as a percentage; ``n/a`` where it is undefined (a zero-noise plan's relative errors)."""
+    return "n/a" if value is None else f"{value:{'+' if signed else ''}.1%}"
 
 
 def _number(value: float | None, digits: int = 3) -> str:
@@ -267,7 +285,7 @@ def fit(
     from rich.table import Table
 
     from fittsctl.fitting import ID_FORMULAS, MODES, FitOptions, fit_records, read_records
-    from fittsctl.storage import write_text_atomic
+    from fittsctl.outputs import write_text_atomic
 
     formulas = sorted(set(id_formula or ["fitts"]))
     if len(formulas) > 1:
@@ -326,8 +344,8 @@ def fit(
             writer.writeheader()
             writer.writerows(report.rows)
             write_text_atomic(csv_path, buffer.getvalue())
-    except OSError as error:
-        raise fail(f"cannot write {error.filename}: {error.strerror}") from None
+    except InputError as error:
+        raise fail(str(error)) from None
     if json_output:
         typer.echo(json.dumps(document))
     if report.errors:
@@ -345,14 +363,14 @@ def plot(
     ] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Folder for the figures [default: PATH/figures].")] = None,
     file_format: Annotated[str, typer.Option("--format", help="png, pdf or svg.")] = "png",
-    dpi: Annotated[int, typer.Option("--dpi", help="Resolution of raster output.")] = 150,
+    dpi: Annotated[int, typer.Option("--dpi", help="Resolution of raster output, 10 to 1200.")] = 150,
     id_formula: Annotated[str, typer.Option("--id-formula", help="ID formula of the fitts figure (as for fit).")] = "fitts",
     min_id: MinIdOption = 0.0,
     max_duration: MaxDurationOption = None,
 ) -> None:
     """Draw the paper's figures from run folders (headless); prints the files written, one per line."""
     from fittsctl.fitting import ID_FORMULAS, FitOptions
-    from fittsctl.plotting import FORMATS, KINDS, plot_runs
+    from fittsctl.plotting import DPI_RANGE, FORMATS, KINDS, plot_runs
 
     kinds = kind or ["all"]
     for name in kinds:
@@ -360,8 +378,8 @@ def plot(
             raise fail(f"--kind: {name!r} is not one of {', '.join((*KINDS, 'all'))}")
     if file_format not in FORMATS:
         raise fail(f"--format: {file_format!r} is not one of {', '.join(FORMATS)}")
-    if dpi < 10:
-        raise fail(f"--dpi: {dpi} is too small (at least 10)")
+    if not DPI_RANGE[0] <= dpi <= DPI_RANGE[1]:
+        raise fail(f"--dpi: {dpi} is out of range ({DPI_RANGE[0]} to {DPI_RANGE[1]})")
     if id_formula not in ID_FORMULAS:
         raise fail(f"--id-formula: {id_formula!r} is not one of {', '.join(ID_FORMULAS)}")
     out_dir = out or ((paths[0] if paths[0].is_dir() else paths[0].parent) / "figures")
@@ -385,10 +403,6 @@ def check_noise(
     """Monte Carlo check of the propagated covariance of a plan; stores /check_noise in its result.h5."""
     from fittsctl.noise_check import check_noise as run_check, store_noise_check
 
-    if samples < 2:
-        raise fail(f"--samples: {samples} must be at least 2")
-    if seed < 0:
-        raise fail(f"--seed: {seed} must be non-negative")
     if not run.exists():
         raise fail(f"{run}: no such file or folder")
     folder = run if run.is_dir() else run.parent
@@ -406,9 +420,9 @@ def check_noise(
         predicted, empirical, error = summary["predicted_endpoint_std"], summary["empirical_endpoint_std"], summary["relative_error"]
         stderr.print(
             f"{samples} executions: end-point std x {empirical[0] * 1e3:.2f} mm (predicted {predicted[0] * 1e3:.2f}, "
-            f"{error[0]:+.1%}), y {empirical[1] * 1e3:.2f} mm (predicted {predicted[1] * 1e3:.2f}, {error[1]:+.1%}); "
+            f"{_percent(error[0])}), y {empirical[1] * 1e3:.2f} mm (predicted {predicted[1] * 1e3:.2f}, {_percent(error[1])}); "
             f"inside the target circle {summary['inside_target_fraction']:.1%}; "
-            f"largest state std error along the plan {summary['max_state_std_relative_error']:.1%}"
+            f"largest state std error along the plan {_percent(summary['max_state_std_relative_error'], signed=False)}"
         )
         stderr.print(f"stored /check_noise in {folder / 'result.h5'}")
 
@@ -424,10 +438,10 @@ def reproduce(
 ) -> None:
     """Run the whole experiment, the checks and the figures, and write the reproduction report."""
     from fittsctl.report import reproduce as run_reproduction
-    from fittsctl.sweep import default_workers
+    from fittsctl.trials import default_workers
 
     try:
-        result = run_reproduction(sweep_file, task, out, report, workers or default_workers(), samples)
+        result = run_reproduction(sweep_file, task, out, report, default_workers() if workers is None else workers, samples)
     except InputError as error:
         raise fail(str(error)) from None
     except OSError as error:

@@ -8,7 +8,10 @@ against the schema, so a misspelt key is an error rather than a silent no-op.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import codecs
+import os
+import re
+from collections.abc import Hashable, Iterable, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
@@ -22,6 +25,17 @@ PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Point = tuple[FiniteFloat, FiniteFloat]
+
+MAX_HDF5_INT = 2**63 - 1
+"""Largest integer an HDF5 int64 attribute holds: every integer MPC setting and seed is stored as one."""
+MAX_IPOPT_INT = 2**31 - 1
+"""Largest integer IPOPT takes (a C int): a larger ``max_iter`` is refused by IPOPT or wraps around."""
+MAX_TASK_NAME_CHARS = 200
+"""Longest task name; a sweep names its trials' tasks by their trial ids (up to 160 characters)."""
+MAX_SWEEP_NAME_CHARS = 100
+"""Longest sweep name (it is the default output folder ``runs/<name>``)."""
+TASK_NAME = re.compile(rf"[A-Za-z0-9][A-Za-z0-9._+-]{{0,{MAX_TASK_NAME_CHARS - 1}}}")
+SWEEP_NAME = re.compile(rf"[A-Za-z0-9][A-Za-z0-9._-]{{0,{MAX_SWEEP_NAME_CHARS - 1}}}")
 
 MOMENT_ARM_COLUMNS = ["a_shoulder", "b_shoulder", "c_shoulder", "a_elbow", "b_elbow", "c_elbow"]
 FIBER_LENGTH_COLUMNS = ["base", "multiplier"]
@@ -177,7 +191,7 @@ LinearSolver = Literal["mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso
 
 
 class SolverSettings(_Settings):
-    max_iter: Annotated[int, Field(gt=0)] = 3000
+    max_iter: Annotated[int, Field(gt=0, le=MAX_IPOPT_INT)] = 3000
     """IPOPT iteration limit; reaching it is a recorded failure (exit code 3)."""
     tol: PositiveFloat = 1e-3
     """IPOPT overall convergence tolerance (the paper's)."""
@@ -201,18 +215,26 @@ class SolverSettings(_Settings):
     ipopt: dict[str, Union[int, float, str]] = {}
     """Further IPOPT options, passed as they are (e.g. ``mu_strategy: adaptive``)."""
 
+    @field_validator("ipopt")
+    @classmethod
+    def _integers_fit_ipopt(cls, options: dict[str, Union[int, float, str]]) -> dict[str, Union[int, float, str]]:
+        for name, value in options.items():
+            if isinstance(value, int) and not isinstance(value, bool) and abs(value) > MAX_IPOPT_INT:
+                raise _KeyedError(("solver", "ipopt", name), f"{value} does not fit IPOPT's integers (at most {MAX_IPOPT_INT})")
+        return options
+
 
 class MpcSettings(_Settings):
     replan_interval: PositiveFloat = 0.1
     """t_iter (s): each plan executes min(ceil(t_iter / dt), N) of its intervals before the next replan."""
-    max_replans: Annotated[int, Field(ge=0)] = 50
+    max_replans: Annotated[int, Field(ge=0, le=MAX_HDF5_INT)] = 50
     """Replans allowed after the first plan; a reach still outside the target then is ``reached = false``."""
-    repeats: Annotated[int, Field(ge=1)] = 1
+    repeats: Annotated[int, Field(ge=1, le=MAX_HDF5_INT)] = 1
     """Independent noisy executions of the task (3 in the paper and in ``configs/reach.yaml``), one run folder each."""
-    first_repeat: Annotated[int, Field(ge=0)] = 0
+    first_repeat: Annotated[int, Field(ge=0, le=MAX_HDF5_INT)] = 0
     """Index of the first repeat: repeat k draws its noise from the seed sequence (seed, k). A repeat's own
     ``config.yaml`` sets it, so that it reproduces that repeat alone."""
-    seed: Annotated[int, Field(ge=0)] = 0
+    seed: Annotated[int, Field(ge=0, le=MAX_HDF5_INT)] = 0
     """Seed of the motor noise."""
     integrator: Literal["trapezoid", "rk4"] = "trapezoid"
     """Integration of the executed system over each interval: the implicit trapezoid of the plan, solved by
@@ -220,6 +242,23 @@ class MpcSettings(_Settings):
     replan_covariance: Literal["initial", "predicted"] = "initial"
     """P_0 of every replan: ``initial``, the task's P_0 (the seed's); ``predicted``, the previous plan's
     covariance at the point where its execution stopped."""
+
+    @model_validator(mode="after")
+    def _last_repeat_fits(self) -> MpcSettings:
+        """Each repeat's index is stored as an HDF5 int64 attribute, like the seed."""
+        if self.first_repeat + self.repeats - 1 > MAX_HDF5_INT:
+            raise ValueError(f"the last repeat, first_repeat + repeats - 1, is more than {MAX_HDF5_INT}")
+        return self
+
+
+def _plain_name(name: str, pattern: re.Pattern, allowed: str, max_chars: int, use: str) -> str:
+    """``name`` if ``pattern`` matches all of it, else a ValueError that says what a name may hold."""
+    if not pattern.fullmatch(name):
+        raise ValueError(
+            f"{_shown(name)} is not a plain name ({use}): at most {max_chars} letters, digits or {allowed}, "
+            "starting with a letter or digit"
+        )
+    return name
 
 
 class TaskConfig(_Settings):
@@ -244,6 +283,9 @@ class TaskConfig(_Settings):
         1e-7,
     )
     """Diagonal of the start state covariance P_0 (rad^2, rad^2, (rad/s)^2, (rad/s)^2)."""
+    formulation: Literal["open_loop"] = "open_loop"
+    """How the plan treats the noise: ``open_loop``, the paper's plan, activations without feedback and the
+    covariance propagated open loop (MODEL.md, "Offline plan")."""
     noise_linearization: Literal["zero", "seed"] = "zero"
     """Where the covariance propagation takes df/dx and df/dw: ``zero``, at w = 0 (the paper's equations,
     MODEL.md); ``seed``, at w = sigma_m^2 / dt in every muscle (the seed code's), to measure that choice."""
@@ -260,22 +302,32 @@ class TaskConfig(_Settings):
     mpc: MpcSettings = MpcSettings()
     """Online MPC settings, used by ``fittsctl mpc`` and the mpc mode of a sweep."""
 
+    @field_validator("name")
+    @classmethod
+    def _plain_task_name(cls, name: str) -> str:
+        return _plain_name(name, TASK_NAME, "'.', '_', '+', '-'", MAX_TASK_NAME_CHARS, "it is recorded in the run folder")
+
     @model_validator(mode="after")
     def _postures_in_range(self) -> TaskConfig:
-        lengths = (self.model.skeleton.l1, self.model.skeleton.l2)
         if self.start.joints is not None:
             if not in_joint_range(self.start.joints):
                 raise _KeyedError(("start", "joints"), f"{list(self.start.joints)} is outside the joint range (0, pi)")
         else:
-            try:
-                inverse_kinematics(*lengths, self.start.hand)
-            except UnreachableError as error:
-                raise _KeyedError(("start", "hand"), str(error)) from None
-        try:
-            inverse_kinematics(*lengths, self.target)
-        except UnreachableError as error:
-            raise _KeyedError(("target",), f"out of the arm's reach: {error}") from None
+            self._check_reach(("start", "hand"), self.start.hand, "")
+        self._check_reach(("target",), self.target, "out of the arm's reach: ")
         return self
+
+    def _check_reach(self, key: tuple[str, ...], hand_position_m: Point, prefix: str) -> None:
+        """Raise a :class:`_KeyedError` at ``key`` unless a posture in the joint range puts the hand there."""
+        l1, l2 = self.model.skeleton.l1, self.model.skeleton.l2
+        try:
+            inverse_kinematics(l1, l2, hand_position_m)
+        except UnreachableError as error:
+            raise _KeyedError(key, f"{prefix}{error}") from None
+        except ArithmeticError:  # squares of huge, or products of tiny, lengths and coordinates
+            raise _KeyedError(
+                key, f"{prefix}{list(hand_position_m)} m for segments of {l1:g} and {l2:g} m is beyond floating point"
+            ) from None
 
     @property
     def intervals(self) -> int:
@@ -304,6 +356,11 @@ class SweepConfig(_Settings):
     grid: dict[str, list[Any]]
     """Task keys (dotted for nested ones, e.g. ``solver.max_iter``) with lists of values; the trials are their
     Cartesian product, for each mode."""
+
+    @field_validator("name")
+    @classmethod
+    def _plain_sweep_name(cls, name: str) -> str:
+        return _plain_name(name, SWEEP_NAME, "'.', '_', '-'", MAX_SWEEP_NAME_CHARS, "the default output folder is runs/<name>")
 
     @field_validator("modes")
     @classmethod
@@ -350,41 +407,177 @@ class _KeyedError(ValueError):
 # --- loading ---------------------------------------------------------------------------------
 
 
-class _YamlFile:
-    """A YAML mapping with the line of every key, for error messages."""
+MAX_CONFIG_BYTES = 1024 * 1024
+"""Largest config file read (bytes, 1 MiB); a task, sweep or model file is a few kB."""
+MAX_NESTING_DEPTH = 32
+"""Deepest nesting of mappings and lists in a YAML document; a config needs five levels."""
+MAX_CONFIG_ENTRIES = 100_000
+"""Most keys and list items in a YAML document, an alias counted at every use (bounds what aliases expand to)."""
+YAML_MERGE_TAG = "tag:yaml.org,2002:merge"
+YAML_LINE_BREAK = re.compile("\r\n|[\r\n\x85\u2028\u2029]")
 
-    def __init__(self, path: Path):
-        self.path = path
-        try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise ConfigError(path, "file not found") from None
-        except OSError as error:
-            raise ConfigError(path, f"cannot read: {error.strerror}") from None
-        try:
-            node = yaml.compose(text, Loader=yaml.SafeLoader)
-            self.data = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            mark = getattr(error, "problem_mark", None)
-            problem = getattr(error, "problem", None) or str(error)
-            raise ConfigError(path, f"malformed YAML: {problem}", line=mark.line + 1 if mark else None) from None
-        if not isinstance(self.data, dict):
-            raise ConfigError(path, "must be a YAML mapping of keys to values")
-        self.lines: dict[tuple, int] = {}
-        self._index(node, ())
 
-    def _index(self, node: yaml.Node, prefix: tuple) -> None:
-        if isinstance(node, yaml.MappingNode):
-            for key_node, value_node in node.value:
-                key = prefix + (key_node.value,)
-                self.lines[key] = key_node.start_mark.line + 1
-                self._index(value_node, key)
+class _RefusedYaml(yaml.MarkedYAMLError):
+    """Well-formed YAML that a config may not be: a duplicate key, too deep, too many entries."""
+
+    def __init__(self, problem: str, mark: yaml.Mark):
+        super().__init__(problem=problem, problem_mark=mark)
+
+
+class _ConfigLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, but a key given twice in a mapping is an error (not: the last one wins),
+    the nesting is bounded (the composer recurses) and a scalar its constructor fails on is a YAML error."""
+
+    def __init__(self, text: str):
+        super().__init__(text)
+        self._depth = 0
+        self._checked: set[yaml.MappingNode] = set()
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node:
+        """One node of the tree, refused past :data:`MAX_NESTING_DEPTH` levels (before Python's recursion limit)."""
+        if self._depth == MAX_NESTING_DEPTH:
+            raise _RefusedYaml(f"nested more than {MAX_NESTING_DEPTH} levels deep", self.peek_event().start_mark)
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
+        """The value of ``node``; a scalar that PyYAML's constructor fails on with a plain Python error
+        (``!!int abc``, ``2001-02-30``, an integer of more than 4300 digits) is a YAML error at its line."""
+        if not isinstance(node, yaml.ScalarNode):
+            return super().construct_object(node, deep)
+        try:
+            return super().construct_object(node, deep)
+        except yaml.YAMLError:
+            raise
+        except Exception as error:  # noqa: BLE001 - ValueError, KeyError, IndexError, AttributeError, by tag
+            tag = node.tag.replace("tag:yaml.org,2002:", "!!")
+            raise yaml.constructor.ConstructorError(
+                None, None, f"{_shown(node.value)} is not a valid {tag} ({type(error).__name__}: {error})", node.start_mark
+            ) from None
+
+    def flatten_mapping(self, node: yaml.MappingNode) -> None:
+        """Refuse a duplicate key in ``node`` before merge keys (``<<``) are expanded into it, once per node:
+        a key that overrides a merged one is no duplicate."""
+        if node not in self._checked:
+            self._checked.add(node)
+            first_lines: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                if key_node.tag == YAML_MERGE_TAG:
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                if not isinstance(key, Hashable):
+                    continue  # the mapping's construction refuses it ("found unhashable key")
+                if key in first_lines:
+                    raise _RefusedYaml(f"duplicate key {_shown(key)} (first at line {first_lines[key]})", key_node.start_mark)
+                first_lines[key] = key_node.start_mark.line + 1
+        super().flatten_mapping(node)
+
+
+def _parse_yaml(text: str) -> tuple[Any, dict[tuple, int]]:
+    """The data of the YAML document ``text``, composed once and constructed from that node tree, and the
+    line (1-based) of every key and list item by its path. Any problem is a :class:`yaml.YAMLError`."""
+    loader = _ConfigLoader(text)
+    try:
+        node = loader.get_single_node()
+        data = loader.construct_document(node) if node is not None else None
+    finally:
+        loader.dispose()
+    return data, _line_index(node)
+
+
+def _line_index(root: yaml.Node | None) -> dict[tuple, int]:
+    """The line of every key and list item under ``root`` by its path, through aliases: a document that
+    expands past :data:`MAX_NESTING_DEPTH` or :data:`MAX_CONFIG_ENTRIES` (an alias of itself, nested
+    aliases) is refused here, before anything walks its data."""
+    lines: dict[tuple, int] = {}
+    entries = 0
+
+    def visit(node: yaml.Node, path: tuple) -> None:
+        nonlocal entries
+        if len(path) > MAX_NESTING_DEPTH:
+            raise _RefusedYaml(f"nested more than {MAX_NESTING_DEPTH} levels deep (through aliases)", node.start_mark)
+        if isinstance(node, yaml.MappingNode):  # keys are scalars: the construction refused any other
+            children = [(path + (key.value,), key, value) for key, value in node.value]
         elif isinstance(node, yaml.SequenceNode):
-            for index, item in enumerate(node.value):
-                self.lines[prefix + (index,)] = item.start_mark.line + 1
-                self._index(item, prefix + (index,))
+            children = [(path + (index,), item, item) for index, item in enumerate(node.value)]
+        else:
+            return
+        for child_path, marked, child in children:
+            entries += 1
+            if entries > MAX_CONFIG_ENTRIES:
+                raise _RefusedYaml(f"more than {MAX_CONFIG_ENTRIES} keys and list items (aliases counted at every use)",
+                                   marked.start_mark)
+            lines[child_path] = marked.start_mark.line + 1
+            visit(child, child_path)
+
+    if root is not None:
+        visit(root, ())
+    return lines
+
+
+def _yaml_problem(error: yaml.YAMLError, text: str) -> tuple[str, int | None]:
+    """``error`` as one line of text, and the line (1-based) of ``text`` it points at."""
+    if isinstance(error, yaml.reader.ReaderError):
+        line = len(YAML_LINE_BREAK.findall(text, 0, error.position)) + 1
+        return f"malformed YAML: unacceptable character #x{error.character:04x} ({error.reason})", line
+    if not isinstance(error, yaml.MarkedYAMLError):
+        return f"malformed YAML: {' '.join(str(error).split())}", None
+    mark = error.problem_mark or error.context_mark
+    line = mark.line + 1 if mark else None
+    message = error.problem or ""
+    if error.context:
+        context_line = error.context_mark.line + 1 if error.context_mark else line
+        where = f" (line {context_line})" if context_line != line else ""
+        message = f"{error.context}{where}: {message}" if message else error.context
+    message = " ".join(message.split())
+    return (message if isinstance(error, _RefusedYaml) else f"malformed YAML: {message}"), line
+
+
+def _read_text(path: Path, kind: str) -> str:
+    """The text of the config file ``path``: at most :data:`MAX_CONFIG_BYTES` of UTF-8, a byte-order mark allowed."""
+    source = _shown_path(path)
+    try:
+        with path.open("rb") as stream:
+            raw = stream.read(MAX_CONFIG_BYTES + 1)
+            size = os.fstat(stream.fileno()).st_size
+    except FileNotFoundError:
+        raise ConfigError(source, "file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(source, f"is a folder, not a {kind}") from None
+    except OSError as error:
+        raise ConfigError(source, f"cannot read: {error.strerror or type(error).__name__}") from None
+    except ValueError:
+        raise ConfigError(source, "cannot read: the file name holds a NUL character") from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        measured = f"is {size} bytes, more than" if size > MAX_CONFIG_BYTES else "is longer than"
+        raise ConfigError(source, f"file {measured} the limit of {MAX_CONFIG_BYTES} bytes")
+    bom = len(codecs.BOM_UTF8) if raw.startswith(codecs.BOM_UTF8) else 0
+    try:
+        return raw[bom:].decode("utf-8")
+    except UnicodeDecodeError as error:
+        offset = bom + error.start
+        raise ConfigError(source, f"not UTF-8 text (byte {offset})", line=raw.count(b"\n", 0, offset) + 1) from None
+
+
+class _YamlFile:
+    """One config file, read and parsed once: its data (a mapping) and the line of every key."""
+
+    def __init__(self, path: Path, kind: str = "config file"):
+        self.source = _shown_path(path)  # as error messages show it
+        text = _read_text(path, kind)
+        try:
+            self.data, self.lines = _parse_yaml(text)
+        except yaml.YAMLError as error:
+            message, line = _yaml_problem(error, text)
+            raise ConfigError(self.source, message, line=line) from None
+        if not isinstance(self.data, dict):
+            raise ConfigError(self.source, "must be a YAML mapping of keys to values")
 
     def line_of(self, key: Sequence) -> int | None:
+        """The line of ``key``, or of its closest enclosing key that has one."""
         for end in range(len(key), 0, -1):
             if tuple(key[:end]) in self.lines:
                 return self.lines[tuple(key[:end])]
@@ -396,21 +589,23 @@ def parse_override(text: str) -> tuple[tuple[str, ...], Any]:
     key, sep, value = text.partition("=")
     if not sep or not key.strip():
         raise ConfigError("--set", f"{text!r} is not KEY=VALUE")
+    parts = tuple(key.strip().split("."))
     try:
-        parsed = yaml.safe_load(value) if value.strip() else None
-    except yaml.YAMLError:
-        raise ConfigError("--set", f"value {value!r} is not valid YAML", key=key) from None
-    return tuple(key.strip().split(".")), parsed
+        parsed, _ = _parse_yaml(value)
+    except yaml.YAMLError as error:
+        message, _ = _yaml_problem(error, value)
+        raise ConfigError("--set", f"value {_shown(value)}: {message}", key=_dotted(parts)) from None
+    return parts, parsed
 
 
 def check_key_path(schema: type[BaseModel], key: Sequence[str]) -> None:
     """Raise :class:`ConfigError` unless ``key`` names a field of ``schema`` (descending into sections)."""
     current: Any = schema
-    for depth, part in enumerate(key):
+    for part in key:
         if _is_mapping(current):
             return
         if not (isinstance(current, type) and issubclass(current, BaseModel)) or part not in current.model_fields:
-            raise ConfigError("--set", "no such key", key=".".join(key))
+            raise ConfigError("--set", "no such key", key=_dotted(key))
         current = _settings_type(current.model_fields[part].annotation)
 
 
@@ -460,18 +655,23 @@ def _load(schema: type[BaseModel], path: Path, model_path: str | Path | None, ov
     parsed_overrides = [parse_override(text) for text in overrides]
     for key, _ in parsed_overrides:
         check_key_path(schema, key)
+    named_by_file = "name" not in data
     data.setdefault("name", path.stem)
 
     model_file = None
     if model_path is not None:
-        model_file = _YamlFile(Path(model_path))
+        model_file = _YamlFile(Path(model_path), "model file")
     elif isinstance(data.get("model"), str):
         model_path = path.parent / data["model"]
-        if not model_path.is_file():
-            raise ConfigError(path, f"{model_path}: file not found", key="model", line=config_file.line_of(["model"]))
-        model_file = _YamlFile(model_path)
+        line = config_file.line_of(["model"])
+        shown = _shown_path(model_path)
+        if model_path.is_dir():
+            raise ConfigError(config_file.source, f"{shown} is a folder, not a model file", key="model", line=line)
+        if not model_path.exists():
+            raise ConfigError(config_file.source, f"{shown}: file not found", key="model", line=line)
+        model_file = _YamlFile(model_path, "model file")
     elif "model" not in data:
-        raise ConfigError(path, "required: a path to a model file, or pass --model", key="model")
+        raise ConfigError(config_file.source, "required: a path to a model file, or pass --model", key="model")
     if model_file is not None:
         data["model"] = model_file.data
     apply_overrides(data, parsed_overrides)
@@ -480,14 +680,14 @@ def _load(schema: type[BaseModel], path: Path, model_path: str | Path | None, ov
         return schema.model_validate(data)
     except ValidationError as error:
         key, message = _described(error)
-        dotted = ".".join(str(part) for part in key) or "(top level)"
         for override, _ in parsed_overrides:
             if key[: len(override)] == override:
-                raise ConfigError("--set", message, key=dotted) from None
+                raise ConfigError("--set", message, key=_dotted(key)) from None
         if key[:1] == ("model",) and model_file is not None:
-            inner = ".".join(map(str, key[1:]))
-            raise ConfigError(model_file.path, message, key=inner, line=model_file.line_of(key[1:])) from None
-        raise ConfigError(path, message, key=dotted, line=config_file.line_of(key)) from None
+            raise ConfigError(model_file.source, message, key=_dotted(key[1:]), line=model_file.line_of(key[1:])) from None
+        if key == ("name",) and named_by_file:
+            message += "; the name defaults to the file's, so set 'name:' in the file"
+        raise ConfigError(config_file.source, message, key=_dotted(key), line=config_file.line_of(key)) from None
 
 
 def validate_trial(sweep_path: Path, data: dict, trial_id: str, grid_keys: Sequence[str]) -> TaskConfig:
@@ -497,11 +697,10 @@ def validate_trial(sweep_path: Path, data: dict, trial_id: str, grid_keys: Seque
         return TaskConfig.model_validate(data)
     except ValidationError as error:
         key, message = _described(error)
-        dotted = ".".join(str(part) for part in key) or "(top level)"
         sweep_file = _YamlFile(sweep_path)
-        grid_key = next((grid for grid in grid_keys if dotted == grid or dotted.startswith(grid + ".")), None)
+        grid_key = next((grid for grid in grid_keys if key[: len(grid.split("."))] == tuple(grid.split("."))), None)
         line = sweep_file.line_of(("grid", grid_key)) if grid_key else sweep_file.line_of(("base", *key))
-        raise ConfigError(sweep_path, f"trial {trial_id}: {message}", key=dotted, line=line) from None
+        raise ConfigError(sweep_file.source, f"trial {trial_id}: {message}", key=_dotted(key), line=line) from None
 
 
 def _described(error: ValidationError) -> tuple[tuple, str]:
@@ -527,5 +726,18 @@ def _described(error: ValidationError) -> tuple[tuple, str]:
 
 
 def _shown(value: Any) -> str:
+    """A value as it reads in a one-line message: strings quoted (so escaped), at most 60 characters."""
     text = repr(value) if isinstance(value, str) else str(value)
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _shown_path(path: str | Path) -> str:
+    """A path as it reads in a one-line message: quoted (so escaped) if it holds an unprintable character."""
+    text = str(path)
+    return text if text.isprintable() else repr(text)
+
+
+def _dotted(key: Sequence) -> str:
+    """A key path as ``a.b.0``; a part with an unprintable character is quoted, so the message stays one line."""
+    parts = [str(part) if str(part).isprintable() else repr(part) for part in key]
+    return ".".join(parts) or "(top level)"

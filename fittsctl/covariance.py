@@ -24,6 +24,37 @@ from fittsctl.kinematics import N_MUSCLES, N_STATES
 from fittsctl.model import ArmModel
 
 NOISE_LINEARIZATIONS = ("zero", "seed")
+UPPER_TRIANGLE = np.triu_indices(N_STATES)
+"""Row and column indices of the 10 entries that a symmetric 4x4 covariance is stored by, row by row."""
+N_COVARIANCE_ENTRIES = len(UPPER_TRIANGLE[0])
+
+
+def symmetric(entries) -> ca.SX:
+    """4x4 symmetric SX matrix from its 10 upper-triangular entries (row by row)."""
+    matrix = ca.SX.zeros(N_STATES, N_STATES)
+    for k, (row, col) in enumerate(zip(*UPPER_TRIANGLE)):
+        matrix[row, col] = entries[k]
+        matrix[col, row] = entries[k]
+    return matrix
+
+
+def upper(matrix) -> ca.SX:
+    """The 10 upper-triangular entries of a symmetric 4x4 SX matrix, row by row."""
+    return ca.vertcat(*(matrix[row, col] for row, col in zip(*UPPER_TRIANGLE)))
+
+
+def upper_entries(matrix: np.ndarray) -> np.ndarray:
+    """The 10 upper-triangular entries of symmetric 4x4 arrays (..., 4, 4), row by row."""
+    return np.asarray(matrix)[..., UPPER_TRIANGLE[0], UPPER_TRIANGLE[1]]
+
+
+def from_upper_entries(entries: np.ndarray) -> np.ndarray:
+    """Symmetric (..., 4, 4) arrays from their upper-triangular entries (..., 10)."""
+    entries = np.asarray(entries)
+    matrices = np.zeros((*entries.shape[:-1], N_STATES, N_STATES))
+    matrices[..., UPPER_TRIANGLE[0], UPPER_TRIANGLE[1]] = entries
+    matrices[..., UPPER_TRIANGLE[1], UPPER_TRIANGLE[0]] = entries
+    return matrices
 
 
 def linearization_noise(linearization: str, motor_noise_std, dt):

@@ -23,3 +23,7 @@ class ConfigError(InputError):
 
 class RunFormatError(InputError):
     """A file or folder that is not a complete fittsctl run of the kind asked for."""
+
+
+class OutputError(InputError):
+    """A path fittsctl cannot write: a full disk, a read-only file system, missing permission."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +24,9 @@ from fittsctl.kinematics import N_MUSCLES
 from fittsctl.metrics import summary_statistics, velocity_peak
 from fittsctl.model import ArmModel, HandTrajectory
 from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for
+from fittsctl.outputs import undone_on_bad_input
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
-from fittsctl.storage import MpcSummary, RepeatSummary, prepare_run_folder, repeat_folder_name, write_execution
+from fittsctl.storage import MpcSummary, RepeatSummary, prepare_mpc_folder, prepare_repeat_folder, write_execution
 
 
 class ModelPredictiveController:
@@ -133,6 +134,8 @@ class MpcRun:
     out_dir: Path
     executions: list[Execution]
     summary: MpcSummary
+    kept: list[str] = field(default_factory=list)
+    """Entries of ``out_dir`` that fittsctl did not write, left in place by ``--force``."""
 
     @property
     def reached(self) -> bool:
@@ -146,35 +149,35 @@ def run_mpc(task: TaskConfig, out_dir: Path, force: bool = False) -> MpcRun:
     repeats are independent. Every repeat is written, reached or not.
     """
     started = time.perf_counter()
-    prepare_run_folder(out_dir, force)
     problem = problem_for(task)
-    controller = ModelPredictiveController(problem, task)
-    executions, repeats = [], []
-    for repeat in range(task.mpc.first_repeat, task.mpc.first_repeat + task.mpc.repeats):
-        repeat_started = time.perf_counter()
-        execution = controller.execute(np.random.default_rng([task.mpc.seed, repeat]))
-        folder = out_dir / repeat_folder_name(repeat)
-        folder.mkdir(exist_ok=True)
-        single = task.model_copy(update={"mpc": task.mpc.model_copy(update={"first_repeat": repeat, "repeats": 1})})
-        write_execution(folder, single, problem, execution, repeat, time.perf_counter() - repeat_started)
-        replan_records = execution.plans[1:]
-        repeats.append(
-            RepeatSummary(
-                repeat=repeat,
-                folder=folder.name,
-                reached=execution.reached,
-                status=execution.status,
-                replans=execution.replans,
-                failed_replans=execution.failed_replans,
-                first_plan_iterations=execution.plans[0].solution.iterations,
-                first_plan_solve_time_s=execution.plans[0].solution.solve_time_s,
-                replan_iterations=[record.solution.iterations for record in replan_records],
-                replan_solve_time_s=[record.solution.solve_time_s for record in replan_records],
-                wall_time_s=time.perf_counter() - repeat_started,
-                **kinematics_summary(problem.model, execution),
+    with undone_on_bad_input(out_dir):
+        kept = prepare_mpc_folder(out_dir, task.mpc.first_repeat, task.mpc.repeats, force)
+        controller = ModelPredictiveController(problem, task)
+        executions, repeats = [], []
+        for repeat in range(task.mpc.first_repeat, task.mpc.first_repeat + task.mpc.repeats):
+            repeat_started = time.perf_counter()
+            execution = controller.execute(np.random.default_rng([task.mpc.seed, repeat]))
+            folder = prepare_repeat_folder(out_dir, repeat)
+            single = task.model_copy(update={"mpc": task.mpc.model_copy(update={"first_repeat": repeat, "repeats": 1})})
+            write_execution(folder, single, problem, execution, repeat, time.perf_counter() - repeat_started)
+            replan_records = execution.plans[1:]
+            repeats.append(
+                RepeatSummary(
+                    repeat=repeat,
+                    folder=folder.name,
+                    reached=execution.reached,
+                    status=execution.status,
+                    replans=execution.replans,
+                    failed_replans=execution.failed_replans,
+                    first_plan_iterations=execution.plans[0].solution.iterations,
+                    first_plan_solve_time_s=execution.plans[0].solution.solve_time_s,
+                    replan_iterations=[record.solution.iterations for record in replan_records],
+                    replan_solve_time_s=[record.solution.solve_time_s for record in replan_records],
+                    wall_time_s=time.perf_counter() - repeat_started,
+                    **kinematics_summary(problem.model, execution),
+                )
             )
-        )
-        executions.append(execution)
+            executions.append(execution)
     reached = [entry for entry in repeats if entry.reached]
     summary = MpcSummary(
         task=task.name,
@@ -193,4 +196,4 @@ def run_mpc(task: TaskConfig, out_dir: Path, force: bool = False) -> MpcRun:
         output=str(out_dir),
     )
     summary.write(out_dir)
-    return MpcRun(out_dir, executions, summary)
+    return MpcRun(out_dir, executions, summary, kept)

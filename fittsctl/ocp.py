@@ -15,7 +15,7 @@ import numpy as np
 
 from fittsctl.config import InitialGuess, SolverSettings, TaskConfig
 from fittsctl.errors import ConfigError
-from fittsctl.formulations import OpenLoopFormulation
+from fittsctl.formulations import FORMULATIONS
 from fittsctl.model import ArmModel
 from fittsctl.transcription import Formulation, PlanParameters, PlanSolution, TrapezoidalTranscription, WarmStart
 
@@ -36,10 +36,9 @@ class ReachingProblem:
     warm-started solves; it is built on first use and reuses the first one's derivative functions.
     """
 
-    def __init__(self, model: ArmModel, intervals: int, solver: SolverSettings, formulation: Formulation | None = None):
+    def __init__(self, model: ArmModel, intervals: int, solver: SolverSettings, formulation: Formulation):
         started = time.perf_counter()
-        self.model, self.intervals, self.settings = model, intervals, solver
-        self.formulation = formulation or OpenLoopFormulation(model, covariance_scale=solver.covariance_scale)
+        self.model, self.intervals, self.settings, self.formulation = model, intervals, solver, formulation
         self.transcription = TrapezoidalTranscription(model, intervals, self.formulation)
         self.n_variables, self.n_constraints = self.transcription.n_variables, self.transcription.n_constraints
         self._solvers = {False: self._ipopt("reaching_plan", self._ipopt_options())}
@@ -152,13 +151,13 @@ _problems: dict[str, ReachingProblem] = {}
 
 def problem_for(task: TaskConfig) -> ReachingProblem:
     """The problem for this task's arm, intervals, formulation and solver settings, built once per process."""
+    formulation_type = FORMULATIONS[task.formulation]
     key = "|".join(
-        (task.model.model_dump_json(), str(task.intervals), task.noise_linearization, task.solver.model_dump_json())
+        (task.model.model_dump_json(), str(task.intervals), formulation_type.task_key(task), task.solver.model_dump_json())
     )
     if key not in _problems:
         model = ArmModel.build(task.model)
-        formulation = OpenLoopFormulation(model, task.noise_linearization, task.solver.covariance_scale)
-        _problems[key] = ReachingProblem(model, task.intervals, task.solver, formulation)
+        _problems[key] = ReachingProblem(model, task.intervals, task.solver, formulation_type.for_task(model, task))
     return _problems[key]
 
 

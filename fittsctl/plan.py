@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from fittsctl.config import TaskConfig
 from fittsctl.ocp import plan_parameters, problem_for
-from fittsctl.storage import RESULT_FILE, prepare_run_folder, write_plan_run
+from fittsctl.outputs import undone_on_bad_input
+from fittsctl.storage import RESULT_FILE, prepare_plan_folder, write_plan_run
 from fittsctl.transcription import PlanSolution
 
 
@@ -21,6 +22,8 @@ class PlanRun:
     build_time_s: float
     """One-off build time of the NLP this process used (s)."""
     wall_time_s: float
+    kept: list[str] = field(default_factory=list)
+    """Entries of ``out_dir`` that fittsctl did not write, left in place by ``--force``."""
 
     def summary(self) -> dict:
         """The ``--json`` document of ``fittsctl plan``."""
@@ -34,18 +37,21 @@ class PlanRun:
             "build_time_s": self.build_time_s,
             "objective": solution.objective,
             "output": str(self.out_dir / RESULT_FILE),
+            "kept": self.kept,
         }
 
 
 def run_plan(task: TaskConfig, out_dir: Path, force: bool = False) -> PlanRun:
     """Solve the offline plan of ``task`` and write its run folder ``out_dir``.
 
-    A solve that does not converge is still written, with ``success = false`` and IPOPT's status.
+    A solve that does not converge is still written, with ``success = false`` and IPOPT's status. The NLP
+    is built (and the solver options checked) before the folder is touched.
     """
     started = time.perf_counter()
-    prepare_run_folder(out_dir, force)
     problem = problem_for(task)
-    parameters = plan_parameters(task)
-    solution = problem.solve(parameters, problem.initial_guess(parameters, task.initial_guess))
+    with undone_on_bad_input(out_dir):
+        kept = prepare_plan_folder(out_dir, force)
+        parameters = plan_parameters(task)
+        solution = problem.solve(parameters, problem.initial_guess(parameters, task.initial_guess))
     write_plan_run(out_dir, task, problem, solution, time.perf_counter() - started)
-    return PlanRun(out_dir, solution, problem.build_time_s, time.perf_counter() - started)
+    return PlanRun(out_dir, solution, problem.build_time_s, time.perf_counter() - started, kept)

@@ -27,10 +27,14 @@ from fittsctl.fitting import (  # noqa: E402
     read_records,
 )
 from fittsctl.errors import InputError  # noqa: E402
+from fittsctl.kinematics import STATE_NAMES, STATE_UNITS  # noqa: E402
 from fittsctl.metrics import velocity_peak  # noqa: E402
-from fittsctl.storage import RunData, atomic_path, find_results, load_run  # noqa: E402
+from fittsctl.outputs import atomic_path  # noqa: E402
+from fittsctl.storage import RunData, find_results, load_run  # noqa: E402
 
 FORMATS = ("png", "pdf", "svg")
+DPI_RANGE = (10, 1200)
+"""Raster resolutions allowed: a 7 x 4.8 in figure at 1200 dpi is 8400 x 5760 pixels."""
 SINGLE_RUN_KINDS = ("activations", "trajectory", "states", "check-noise")
 KINDS = ("fitts", "velocity", *SINGLE_RUN_KINDS)
 FIGURE_SIZE_IN = (7.0, 4.8)
@@ -38,7 +42,7 @@ MODE_COLOURS = {"plan": "tab:blue", "mpc": "tab:orange"}
 # chi-square quantile with 2 degrees of freedom at 95 %: the 2-D 95 % ellipse is sqrt(5.991) std wide
 CHI2_95_2DOF = 5.991464547107979
 MAX_CHOSEN_TASKS = 6
-STATE_LABELS = ("shoulder angle (rad)", "elbow angle (rad)", "shoulder velocity (rad/s)", "elbow velocity (rad/s)")
+STATE_LABELS = tuple(f"{name.replace('_', ' ')} ({unit})" for name, unit in zip(STATE_NAMES, STATE_UNITS))
 
 
 def _figure(size=FIGURE_SIZE_IN) -> Figure:

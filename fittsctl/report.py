@@ -36,12 +36,14 @@ from fittsctl.fitting import (
     read_records,
 )
 from fittsctl.mpc import run_mpc
-from fittsctl.noise_check import check_noise, store_noise_check
+from fittsctl.errors import ConfigError
+from fittsctl.noise_check import MAX_SAMPLES, check_noise, store_noise_check
 from fittsctl.ocp import plan_parameters, problem_for
 from fittsctl.plan import run_plan
 from fittsctl.plotting import plot_runs, select_extremes
-from fittsctl.storage import write_text_atomic
-from fittsctl.sweep import enumerate_trials, run_sweep
+from fittsctl.outputs import make_folder, write_text_atomic
+from fittsctl.sweep import run_sweep
+from fittsctl.trials import enumerate_trials
 
 # The paper's captions of Figs. 4-5: peak hand speed (m/s) at normalized time.
 PAPER_KINEMATICS = {
@@ -91,16 +93,22 @@ class _Stage:
 def reproduce(
     sweep_file: Path, task_file: Path, out_dir: Path, report_path: Path, workers: int, samples: int = 2000, dpi: int = 80
 ) -> Reproduction:
-    """Run every stage into ``out_dir`` and write the report to ``report_path`` (figures beside it)."""
+    """Run every stage into ``out_dir`` and write the report to ``report_path`` (figures beside it).
+    Every input (the sweep, the task, ``workers``, ``samples``) is validated before the first solve."""
+    if workers < 1:
+        raise ConfigError("--workers", f"{workers} must be at least 1")
+    if not 2 <= samples <= MAX_SAMPLES:
+        raise ConfigError("--samples", f"{samples} must be between 2 and {MAX_SAMPLES}")
+    sweep = load_sweep(sweep_file)
+    trials = enumerate_trials(sweep, sweep_file)
+    task = load_task(task_file)
     result = Reproduction(out_dir / "sweep", out_dir / "task")
     figures_dir = report_path.parent / "figures"
-    figures_dir.mkdir(parents=True, exist_ok=True)
+    make_folder(figures_dir)
 
     with _Stage(result, "sweep (plan and mpc)") as stage:
-        sweep = load_sweep(sweep_file)
-        trials = enumerate_trials(sweep, sweep_file)
         run = run_sweep(sweep, trials, result.sweep_dir, workers)
-        stage.note = f"{len(trials)} trials on {workers} workers; {len(run.outcomes)} run, {run.skipped} already complete"
+        stage.note = f"{len(trials)} trials on {workers} workers; {len(run.ran)} run, {run.skipped} already complete"
         radii = sweep.grid.get("radius", [])
         result.sweep_radii = (min(radii), max(radii)) if radii else (math.nan, math.nan)
     with _Stage(result, "fit (every ID formula)") as stage:
@@ -108,7 +116,6 @@ def reproduce(
         result.reports = {name: fit_records(result.records, FitOptions(id_formula=name)) for name in ID_FORMULAS}
         stage.note = f"{len(result.records)} tasks read"
     with _Stage(result, "plan of the example task") as stage:
-        task = load_task(task_file)
         run_plan(task, result.task_dir, force=True)
         stage.note = f"{task.name}: target {list(task.target)} m, radius {task.radius} m"
     with _Stage(result, "check-noise of the example task") as stage:
@@ -160,6 +167,10 @@ def _probe_local_optima(task_file: Path) -> list[dict]:
 
 def _f(value, digits: int = 3) -> str:
     return "–" if value is None or (isinstance(value, float) and not math.isfinite(value)) else f"{value:.{digits}f}"
+
+
+def _percent(value: float | None, signed: bool = True) -> str:
+    return "n/a" if value is None else f"{value:{'+' if signed else ''}.1%}"
 
 
 def _yes(flag: bool) -> str:
@@ -279,11 +290,11 @@ def _noise(result: Reproduction) -> list[str]:
         "",
         "| axis | predicted end-point std (mm) | empirical (mm) | relative error |",
         "| --- | ---: | ---: | ---: |",
-        f"| x | {predicted[0] * 1e3:.2f} | {empirical[0] * 1e3:.2f} | {error[0]:+.1%} |",
-        f"| y | {predicted[1] * 1e3:.2f} | {empirical[1] * 1e3:.2f} | {error[1]:+.1%} |",
+        f"| x | {predicted[0] * 1e3:.2f} | {empirical[0] * 1e3:.2f} | {_percent(error[0])} |",
+        f"| y | {predicted[1] * 1e3:.2f} | {empirical[1] * 1e3:.2f} | {_percent(error[1])} |",
         "",
         f"Both within the 5 % bar: {_yes(within)}. The largest relative error of a state std along the whole plan is "
-        f"{noise['max_state_std_relative_error']:.1%}. {noise['inside_target_fraction']:.1%} of the end points lie inside the "
+        f"{_percent(noise['max_state_std_relative_error'], signed=False)}. {noise['inside_target_fraction']:.1%} of the end points lie inside the "
         "target circle: the radius bounds each axis's std by r/2, a per-axis 95 % bound, which is not a 95 % circle "
         f"(for independent axes both at the bound the circle would hold {1 - math.exp(-2):.1%}).",
     ]
@@ -347,8 +358,8 @@ def _differences(result: Reproduction) -> list[str]:
             f" Measured on the example task (`noise_linearization: seed`): the planned duration is {seed['duration']:.3f} s "
             f"against {zero['duration']:.3f} s with w = 0 ({seed['duration'] / zero['duration'] - 1:+.1%}), so this choice "
             "does not explain the durations of item 2; and against Monte Carlo of the noisy system the seed's propagation "
-            f"misses the end-point std by {seed['relative_error'][0]:+.1%} (x) and {seed['relative_error'][1]:+.1%} (y), "
-            f"where w = 0 misses by {zero['relative_error'][0]:+.1%} and {zero['relative_error'][1]:+.1%}. We follow the "
+            f"misses the end-point std by {_percent(seed['relative_error'][0])} (x) and {_percent(seed['relative_error'][1])} (y), "
+            f"where w = 0 misses by {_percent(zero['relative_error'][0])} and {_percent(zero['relative_error'][1])}. We follow the "
             "paper's equations (w = 0)."
         )
     lines.append(text)

@@ -10,13 +10,10 @@ fit, plot, check-noise) reads runs through :func:`load_run`, :func:`read_result_
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
-import os
 import platform
-import shutil
-import tempfile
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -25,14 +22,23 @@ import casadi as ca
 import h5py
 import numpy as np
 import yaml
+from pydantic import ValidationError
 
 from fittsctl import __version__
 from fittsctl.config import TaskConfig
-from fittsctl.errors import ConfigError, RunFormatError
+from fittsctl.errors import RunFormatError
 from fittsctl.execution import Execution
 from fittsctl.kinematics import HAND_AXES, STATE_NAMES, STATE_UNITS
 from fittsctl.model import HandTrajectory
 from fittsctl.ocp import ReachingProblem, plan_parameters
+from fittsctl.outputs import (
+    add_to_manifest,
+    claim_folder,
+    remove_stale_temporaries,
+    subfolder,
+    write_bytes_atomic,
+    write_text_atomic,
+)
 from fittsctl.transcription import PlanParameters, PlanSolution
 
 RESULT_FILE = "result.h5"
@@ -43,78 +49,42 @@ REPEAT_PREFIX = "repeat-"
 CHECK_NOISE_GROUP = "check_noise"
 
 
-def _file_mode() -> int:
-    """The mode an ordinary new file gets under this process's umask (mkstemp would make it 0600)."""
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
+def prepare_plan_folder(path: Path, force: bool) -> list[str]:
+    """Claim ``path`` for a plan run (see :func:`fittsctl.outputs.claim_folder`); returns the entries
+    kept there that fittsctl did not write."""
+    return claim_folder(path, "plan", [CONFIG_FILE, RESULT_FILE], force)
 
 
-FILE_MODE = _file_mode()
+def prepare_mpc_folder(path: Path, first_repeat: int, repeats: int, force: bool) -> list[str]:
+    """Claim ``path`` for an MPC run: its ``summary.json`` and a folder per repeat."""
+    folders = [repeat_folder_name(k) for k in range(first_repeat, first_repeat + repeats)]
+    return claim_folder(path, "mpc", [SUMMARY_FILE, *folders], force)
 
 
-def prepare_run_folder(path: Path, force: bool) -> None:
-    """Create ``path`` for a new run; refuse a non-empty folder unless ``force``, which removes what an
-    earlier run wrote there (result, config, summary, repeat folders, temporary files) and nothing else."""
-    if path.exists() and not path.is_dir():
-        raise ConfigError("--out", f"{path} exists and is not a folder")
-    if path.is_dir() and any(path.iterdir()):
-        if not force:
-            raise ConfigError("--out", f"{path} exists and is not empty; pass --force to overwrite it")
-        clear_run_outputs(path)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise ConfigError("--out", f"cannot create {path}: {error.strerror}") from None
-    if not os.access(path, os.W_OK):
-        raise ConfigError("--out", f"{path} is not writable")
-
-
-def clear_run_outputs(path: Path) -> None:
-    """Remove the files and repeat folders a fittsctl run writes in ``path``, so none of them outlives a rerun."""
-    for entry in path.iterdir():
-        if entry.is_dir() and entry.name.startswith(REPEAT_PREFIX):
-            shutil.rmtree(entry)
-        elif entry.name in (RESULT_FILE, CONFIG_FILE, SUMMARY_FILE, ERROR_FILE) or (
-            entry.name.startswith(".") and entry.name.endswith(".tmp")
-        ):
-            entry.unlink()
-
-
-@contextmanager
-def atomic_path(final: Path) -> Iterator[Path]:
-    """A temporary path beside ``final``; renamed onto ``final`` only if the block succeeds."""
-    handle, temporary = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
-    os.close(handle)
-    temporary_path = Path(temporary)
-    temporary_path.chmod(FILE_MODE)
-    try:
-        yield temporary_path
-        with open(temporary_path, "rb+") as written:
-            os.fsync(written.fileno())
-        os.replace(temporary_path, final)
-    finally:
-        temporary_path.unlink(missing_ok=True)
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    with atomic_path(path) as temporary:
-        temporary.write_text(text)
+def prepare_repeat_folder(mpc_folder: Path, repeat: int) -> Path:
+    """The folder of one repeat inside an MPC run folder, claimed for its config and result."""
+    folder = subfolder(mpc_folder, repeat_folder_name(repeat))
+    claim_folder(folder, "mpc-repeat", [CONFIG_FILE, RESULT_FILE], force=True)
+    return folder
 
 
 def write_result(path: Path, fill: Callable[[h5py.File], None]) -> None:
-    """Write ``result.h5`` at ``path`` atomically; ``fill`` writes the contents into the open file."""
-    with atomic_path(path) as temporary:
-        with h5py.File(temporary, "w", track_order=True) as result:
-            fill(result)
+    """Write ``result.h5`` at ``path`` atomically; ``fill`` writes the contents into the open file.
+
+    The file is built in memory and written out in one piece, so a full disk is an ordinary OSError
+    (an :class:`OutputError`) rather than a failure inside the HDF5 library."""
+    buffer = io.BytesIO()
+    with h5py.File(buffer, "w", track_order=True) as result:
+        fill(result)
+    write_bytes_atomic(path, buffer.getvalue())
 
 
 def update_result(path: Path, change: Callable[[h5py.File], None]) -> None:
-    """Change an existing ``result.h5`` atomically: a copy beside it is changed, then renamed over it."""
-    with atomic_path(path) as temporary:
-        shutil.copyfile(path, temporary)
-        with h5py.File(temporary, "r+") as result:
-            change(result)
+    """Change an existing ``result.h5`` atomically: a copy in memory is changed, then written over it."""
+    buffer = io.BytesIO(path.read_bytes())
+    with h5py.File(buffer, "r+") as result:
+        change(result)
+    write_bytes_atomic(path, buffer.getvalue())
 
 
 def write_run_folder(folder: Path, config_text: str, attributes: dict, fill: Callable[[h5py.File], None]) -> None:
@@ -245,6 +215,7 @@ def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: Plan
             "objective": solution.objective,
             "linear_solver": problem.settings.linear_solver,
             "hessian": problem.settings.hessian,
+            "formulation": problem.formulation.name,
         }
     )
 
@@ -339,12 +310,14 @@ def write_check_noise(result_path: Path, attributes: dict, state_mean: np.ndarra
         )
         write_dataset(group, "end_points", end_points, "m", [sample, axis], "final hand position of every execution")
 
+    remove_stale_temporaries(result_path.parent)  # of an earlier check killed mid-write
     update_result(result_path, add)
 
 
 def write_error(folder: Path, trial_id: str, message: str, traceback_text: str) -> None:
     """``error.json``: an exception that ended a sweep trial (the trial is retried on resume)."""
     record = {"trial_id": trial_id, "error": message, "traceback": traceback_text}
+    add_to_manifest(folder, "trial", [ERROR_FILE])
     write_text_atomic(folder / ERROR_FILE, json.dumps(record, indent=2) + "\n")
 
 
@@ -425,10 +398,16 @@ class MpcSummary:
         path = folder / SUMMARY_FILE
         try:
             document = json.loads(path.read_text())
-            repeats = [RepeatSummary(**entry) for entry in document.pop("per_repeat")]
-            return cls(**document, per_repeat=repeats)
+            repeats = [_known_fields(RepeatSummary, entry) for entry in document["per_repeat"]]
+            return _known_fields(cls, {**document, "per_repeat": repeats})
         except (OSError, ValueError, TypeError, KeyError, AttributeError) as error:
             raise RunFormatError(f"{path}: not a complete fittsctl summary ({type(error).__name__}: {error})") from None
+
+
+def _known_fields(kind, document: dict):
+    """A summary dataclass from a JSON object, ignoring keys another fittsctl version added."""
+    names = {item.name for item in dataclasses.fields(kind)}
+    return kind(**{key: value for key, value in document.items() if key in names})
 
 
 # --- reading -------------------------------------------------------------------------------------
@@ -524,6 +503,18 @@ def _trajectory(group: h5py.Group) -> Trajectory:
     )
 
 
+def _stored_config(path: Path, text: str) -> TaskConfig:
+    """The task config stored in a result, validated; a config this version cannot read is named by key."""
+    try:
+        return TaskConfig.model_validate(yaml.safe_load(text))
+    except ValidationError as error:
+        problem = error.errors()[0]
+        key = ".".join(str(part) for part in problem["loc"]) or "(top level)"
+        raise RunFormatError(
+            f"{path}: its stored config does not validate with fittsctl {__version__} ({key}: {problem['msg']})"
+        ) from None
+
+
 def load_run(path: Path, with_plans: bool = False) -> RunData:
     """Read ``path`` (a ``result.h5`` or the run folder holding one); with ``with_plans`` also every plan of
     an mpc run."""
@@ -533,7 +524,7 @@ def load_run(path: Path, with_plans: bool = False) -> RunData:
             attrs = dict(result.attrs)
             if "fittsctl_version" not in attrs or "mode" not in attrs:
                 raise RunFormatError(f"{path}: not a fittsctl result (no fittsctl_version/mode attributes)")
-            config = TaskConfig.model_validate(yaml.safe_load(str(attrs["config"])))
+            config = _stored_config(path, str(attrs["config"]))
             plans = [_trajectory(result["plans"][name]) for name in sorted(result["plans"])] if with_plans and "plans" in result else []
             check = None
             if CHECK_NOISE_GROUP in result:

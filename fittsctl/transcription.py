@@ -23,8 +23,16 @@ import casadi as ca
 import numpy as np
 
 from fittsctl import trapezoid
-from fittsctl.config import InitialGuess
-from fittsctl.kinematics import JOINT_LOWER_RAD, JOINT_UPPER_RAD, N_JOINTS, N_MUSCLES, N_STATES, inverse_kinematics
+from fittsctl.config import InitialGuess, TaskConfig
+from fittsctl.kinematics import (
+    JOINT_LOWER_RAD,
+    JOINT_UPPER_RAD,
+    N_HAND_AXES,
+    N_JOINTS,
+    N_MUSCLES,
+    N_STATES,
+    inverse_kinematics,
+)
 from fittsctl.model import ArmModel
 
 ACTIVATION_MIN = 0.001
@@ -103,6 +111,10 @@ class TrajectoryGuess:
     """(K, 6)."""
     duration: float
     """T, s."""
+    previous: PlanSolution | None = None
+    """For a replan: the solution this guess was shifted from (its formulation values included)."""
+    elapsed_s: float = 0.0
+    """For a replan: how far ``previous`` was moved forward (s)."""
 
 
 class Formulation(ABC):
@@ -110,11 +122,17 @@ class Formulation(ABC):
     are guessed and read back. A new formulation subclasses this; nothing else in the NLP changes."""
 
     name: str
-    """Short name, recorded with every plan."""
+    """Short name: the task key ``formulation`` that selects it, recorded with every plan."""
 
+    @classmethod
     @abstractmethod
-    def key(self) -> str:
-        """Everything that changes the NLP this formulation builds (NLPs are cached by it)."""
+    def for_task(cls, model: ArmModel, task: TaskConfig) -> Formulation:
+        """The formulation of ``task``'s settings for the arm ``model``."""
+
+    @classmethod
+    @abstractmethod
+    def task_key(cls, task: TaskConfig) -> str:
+        """The settings of ``task`` that change the NLP this formulation builds (NLPs are cached by them)."""
 
     @abstractmethod
     def declare(self, nlp: TrapezoidalTranscription) -> None:
@@ -179,7 +197,7 @@ class TrapezoidalTranscription:
         self._terminal_constraints: list[_ConstraintBlock] = []
         self._effort_terms: list[ca.SX] = []
 
-        target = self.parameter("target", 2, lambda p: p.target)
+        target = self.parameter("target", N_HAND_AXES, lambda p: p.target)
         formulation.declare(self)
         k_u = self.parameter("k_u", 1, lambda p: p.k_u)
         k_t = self.parameter("k_t", 1, lambda p: p.k_t)
@@ -197,13 +215,19 @@ class TrapezoidalTranscription:
 
     def variable(self, name: str, rows: int, columns: int, lower=-np.inf, upper=np.inf, scale=1.0) -> ca.SX:
         """Declare a block of decision variables (rows x columns, one column per point or interval) and
-        return its physical value ``scale * v``; ``scale`` (scalar or per row) puts ``v`` near order one."""
+        return its physical value ``scale * v``; ``scale`` (positive, scalar or per row) puts the NLP's
+        ``v`` near order one. ``lower`` and ``upper`` bound the physical value (scalars or per row)."""
         symbol = ca.SX.sym(name, rows, columns)
-        size = rows * columns
-        row_scale = np.broadcast_to(np.asarray(scale, dtype=float), (rows,))
+        row_scale = np.broadcast_to(np.asarray(scale, dtype=float), (rows,)).copy()
+        if np.any(row_scale <= 0):
+            raise ValueError(f"variable {name!r}: scale must be positive")
+
+        def scaled_bound(bound) -> np.ndarray:
+            per_row = np.broadcast_to(np.asarray(bound, dtype=float), (rows,)) / row_scale
+            return np.tile(per_row, columns)
+
         self._formulation_variables.append(
-            _VariableBlock(name, symbol, np.broadcast_to(lower, size).astype(float),
-                           np.broadcast_to(upper, size).astype(float), row_scale.copy())
+            _VariableBlock(name, symbol, scaled_bound(lower), scaled_bound(upper), row_scale)
         )
         if np.all(row_scale == 1.0):
             return symbol
@@ -218,7 +242,8 @@ class TrapezoidalTranscription:
         self._terminal_constraints.append(self._constraint(name, expression, lower, upper))
 
     def add_effort(self, expression: ca.SX) -> None:
-        """A further effort term, weighted by ``k_u`` like the activations' own."""
+        """A further effort term, added to ``1e3 sum|u_i|^2 / 2 dt`` before the weight ``k_u`` is applied
+        (so it must carry its own factors, e.g. :data:`EFFORT_SCALE` / 2 * dt)."""
         self._effort_terms.append(expression)
 
     @staticmethod
@@ -362,4 +387,4 @@ class TrapezoidalTranscription:
         state[0] = parameters.start_state
         if parameters.start_activation is not None:
             activation[0] = parameters.start_activation
-        return TrajectoryGuess(state, activation, remaining)
+        return TrajectoryGuess(state, activation, remaining, previous, elapsed_s)

@@ -11,7 +11,8 @@ import yaml
 from fittsctl.config import SweepConfig, TaskConfig, load_sweep, load_task
 from fittsctl.model import ArmModel
 from fittsctl.ocp import ReachingProblem, problem_for
-from fittsctl.sweep import SweepRun, Trial, enumerate_trials, run_sweep
+from fittsctl.sweep import SweepRun, run_sweep
+from fittsctl.trials import Trial, enumerate_trials
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fittsctl.config import TaskConfig, load_task
+from fittsctl import config
+from fittsctl.config import TaskConfig, load_sweep, load_task
 from fittsctl.errors import ConfigError
 from tests.conftest import CONFIGS
 
@@ -137,3 +138,270 @@ def test_pi_bounds_are_exclusive_for_start_joints(tmp_path: Path):
     text = MINIMAL.replace("{{hand: [0.0, 0.30]}}", f"{{{{joints: [0.5, {math.pi}]}}}}")
     with pytest.raises(ConfigError, match="outside the joint range"):
         load_task(_task_file(tmp_path, text))
+
+
+# --- reading YAML: bytes, text, one parse, duplicate keys, limits -----------------------------
+
+
+def _task_with(tmp_path: Path, extra: str) -> Path:
+    """MINIMAL's task file with the YAML text ``extra`` after it (taken as it is, braces and all)."""
+    path = _task_file(tmp_path, MINIMAL)
+    path.write_text(path.read_text() + extra)
+    return path
+
+
+def _line_of(text: str, start: str, occurrence: int = 1) -> int:
+    """The line number of the ``occurrence``-th line of ``text`` that starts with ``start``."""
+    return [number for number, line in enumerate(text.splitlines(), 1) if line.startswith(start)][occurrence - 1]
+
+
+def _one_error(path: Path, **options) -> str:
+    """The message of the ConfigError that loading the task ``path`` raises, checked to be one line."""
+    with pytest.raises(ConfigError) as raised:
+        load_task(path, **options)
+    message = str(raised.value)
+    assert len(message.splitlines()) == 1, message
+    return message
+
+
+def _sweep_error(path: Path) -> str:
+    with pytest.raises(ConfigError) as raised:
+        load_sweep(path)
+    message = str(raised.value)
+    assert len(message.splitlines()) == 1, message
+    return message
+
+
+def _quick_sweep_text(**changes) -> str:
+    data = yaml.safe_load((CONFIGS / "fitts-quick.yaml").read_text())
+    data.update(model=str(CONFIGS / "model.yaml"), **changes)
+    return yaml.safe_dump(data, sort_keys=False)
+
+
+@pytest.mark.parametrize(
+    "extra, expected",
+    [
+        ("nodes: 30\nk_u: 2.0\nnodes: 20\n", "task.yaml:7: duplicate key 'nodes' (first at line 5)"),
+        ("solver:\n  tol: 1.0e-3\n  max_iter: 10\n  tol: 1.0e-4\n", "task.yaml:8: duplicate key 'tol' (first at line 6)"),
+        ("solver: {ipopt: {mu_init: 0.1, mu_init: 0.2}}\n", "task.yaml:5: duplicate key 'mu_init' (first at line 5)"),
+        ("1: a\n1.0: b\n", "task.yaml:6: duplicate key 1.0 (first at line 5)"),  # equal keys, one dict entry
+    ],
+)
+def test_a_duplicate_key_at_any_depth_is_an_error(tmp_path: Path, extra: str, expected: str):
+    assert expected in _one_error(_task_with(tmp_path, extra))
+
+
+def test_a_duplicate_key_in_the_model_file_names_that_file(tmp_path: Path):
+    model = (CONFIGS / "model.yaml").read_text()
+    line = next(i for i, text in enumerate(model.splitlines(), 1) if text.strip().startswith("lc2:"))
+    (tmp_path / "model.yaml").write_text(model.replace("  lc2:", "  l1: 0.31\n  lc2:", 1))
+    (tmp_path / "task.yaml").write_text(MINIMAL.format(model="model.yaml"))
+    message = _one_error(tmp_path / "task.yaml")
+    first = next(i for i, text in enumerate(model.splitlines(), 1) if text.strip().startswith("l1:"))
+    assert f"model.yaml:{line}: duplicate key 'l1' (first at line {first})" in message
+
+
+def test_a_duplicate_key_in_a_sweep_file(tmp_path: Path):
+    path = tmp_path / "sweep.yaml"
+    path.write_text(_quick_sweep_text() + "modes: [mpc]\n")
+    text = path.read_text()
+    expected = f"sweep.yaml:{_line_of(text, 'modes:', 2)}: duplicate key 'modes' (first at line {_line_of(text, 'modes:')})"
+    assert expected in _sweep_error(path)
+
+
+def test_a_merged_key_that_the_mapping_sets_again_is_no_duplicate(tmp_path: Path):
+    path = _task_with(tmp_path, "solver:\n  <<: {max_iter: 100, tol: 1.0e-2}\n  tol: 1.0e-3\n")
+    assert (load_task(path).solver.tol, load_task(path).solver.max_iter) == (1e-3, 100)
+    path = _task_with(tmp_path, "spare: &fast {max_iter: 100, tol: 1.0e-2}\nsolver: {<<: *fast, tol: 1.0e-3}\n")
+    assert "task.yaml:5: spare: unknown key" in _one_error(path)  # the anchor's own key is the one problem
+
+
+def test_the_file_is_parsed_once_by_the_config_loader(tmp_path: Path, monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("a second parse of the file")
+
+    for name in ("compose", "safe_load", "load"):
+        monkeypatch.setattr(yaml, name, refuse)
+    composed = []
+    original = config._ConfigLoader.get_single_node
+    monkeypatch.setattr(config._ConfigLoader, "get_single_node", lambda loader: composed.append(1) or original(loader))
+    load_task(_task_file(tmp_path, MINIMAL))
+    assert len(composed) == 2  # the task file and the model file, once each
+
+
+def test_a_file_over_the_size_limit_is_refused_before_parsing(tmp_path: Path):
+    path = _task_file(tmp_path, MINIMAL + "# " + "x" * config.MAX_CONFIG_BYTES + "\n")
+    size = path.stat().st_size
+    assert f"task.yaml: file is {size} bytes, more than the limit of {config.MAX_CONFIG_BYTES} bytes" in _one_error(path)
+
+
+def test_a_file_at_the_size_limit_is_read(tmp_path: Path):
+    text = MINIMAL.format(model=CONFIGS / "model.yaml")
+    path = tmp_path / "task.yaml"
+    path.write_text(text + "#" * (config.MAX_CONFIG_BYTES - len(text.encode()) - 1) + "\n")
+    assert path.stat().st_size == config.MAX_CONFIG_BYTES and load_task(path).radius == 0.03
+
+
+@pytest.mark.parametrize(
+    "raw, expected",
+    [
+        (b"radius: 0.03\nname: caf\xe9\n", "task.yaml:2: not UTF-8 text (byte 22)"),  # Latin-1
+        (b"\x89PNG\r\n\x1a\n\x00\x00", "task.yaml:1: not UTF-8 text (byte 0)"),
+        (b"\xef\xbb\xbfradius: 0.03\n\xc3", "task.yaml:2: not UTF-8 text (byte 16)"),  # the offset counts the BOM
+        (b"a: 1\nb: [\x00]\n", "task.yaml:2: malformed YAML: unacceptable character #x0000"),
+        (b"a: 1\n\nb: \x07\n", "task.yaml:3: malformed YAML: unacceptable character #x0007"),
+        (b"a: 1\r\nb: 2\r\n\x1b[31m\r\n", "task.yaml:3: malformed YAML: unacceptable character #x001b"),
+    ],
+)
+def test_bytes_that_are_not_yaml_text_are_one_located_error(tmp_path: Path, raw: bytes, expected: str):
+    path = tmp_path / "task.yaml"
+    path.write_bytes(raw)
+    assert expected in _one_error(path)
+
+
+def test_a_utf8_byte_order_mark_is_allowed(tmp_path: Path):
+    path = _task_with(tmp_path, "# the reach of the paper, with a non-ASCII comment: 15 cm, café\n")
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    assert load_task(path).radius == 0.03
+
+
+@pytest.mark.parametrize(
+    "extra, expected",
+    [
+        ("--- 2\n", "task.yaml:5: malformed YAML: expected a single document in the stream (line 1): but found another document"),
+        ("solver:\n\t tol: 1\n", "task.yaml:6: malformed YAML: while scanning for the next token: found character '\\t'"),
+        ("k_u: *effort\n", "task.yaml:5: malformed YAML: found undefined alias 'effort'"),
+        ("k_u: !!int 1.5\n", "task.yaml:5: malformed YAML: '1.5' is not a valid !!int (ValueError"),
+        ("k_u: !!float _\n", "task.yaml:5: malformed YAML: '_' is not a valid !!float (IndexError"),
+        ("when: 2024-02-30\n", "task.yaml:5: malformed YAML: '2024-02-30' is not a valid !!timestamp (ValueError"),
+        ("when: !!timestamp soon\n", "task.yaml:5: malformed YAML: 'soon' is not a valid !!timestamp"),
+        ("flag: !!bool maybe\n", "task.yaml:5: malformed YAML: 'maybe' is not a valid !!bool (KeyError"),
+        ("k_t: " + "9" * 5000 + "\n", "task.yaml:5: malformed YAML: '999"),
+        ("? [a, b]\n: 1\n", "task.yaml:5: malformed YAML: while constructing a mapping (line 1): found unhashable key"),
+        ("obj: !!python/object:os.system {}\n", "task.yaml:5: malformed YAML: could not determine a constructor"),
+        ("a: 'quoted\n", "task.yaml:6: malformed YAML: while scanning a quoted scalar (line 5): found unexpected end of stream"),
+    ],
+)
+def test_any_yaml_error_is_one_located_line(tmp_path: Path, extra: str, expected: str):
+    assert expected in _one_error(_task_with(tmp_path, extra))
+
+
+@pytest.mark.parametrize(
+    "extra, expected",
+    [
+        ("deep: " + "[" * 40 + "]" * 40 + "\n", f"task.yaml:5: nested more than {config.MAX_NESTING_DEPTH} levels deep"),
+        ("loop: &loop [*loop]\n", "nested more than 32 levels deep (through aliases)"),
+        ("a: &a [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]\n" + "".join(
+            f"{name}: &{name} [{', '.join([f'*{previous}'] * 10)}]\n" for previous, name in zip("abcdef", "bcdefg")
+        ), f"more than {config.MAX_CONFIG_ENTRIES} keys and list items"),
+    ],
+)
+def test_documents_that_nest_or_expand_without_bound_are_refused(tmp_path: Path, extra: str, expected: str):
+    assert expected in _one_error(_task_with(tmp_path, extra))
+
+
+def test_unprintable_keys_and_paths_keep_the_message_on_one_line(tmp_path: Path):
+    assert "'line\\nbreak': unknown key" in _one_error(_task_with(tmp_path, '"line\\nbreak": 1\n'))
+    path = _task_file(tmp_path, MINIMAL.replace("{model}", '"no\\u2028where.yaml"'))
+    assert "model: " in _one_error(path) and "file not found" in _one_error(path)
+    assert "'a\\nb': no such key" in _one_error(_task_file(tmp_path, MINIMAL), overrides=["a\nb=1"])
+
+
+def test_the_model_key_naming_a_folder(tmp_path: Path):
+    (tmp_path / "arms").mkdir()
+    message = _one_error(_task_file(tmp_path, MINIMAL.replace("{model}", "arms")))
+    assert f"task.yaml:1: model: {tmp_path / 'arms'} is a folder, not a model file" in message
+    assert f"{tmp_path}: is a folder, not a model file" in _one_error(_task_file(tmp_path, MINIMAL), model_path=tmp_path)
+    assert f"{tmp_path}: is a folder, not a config file" in _one_error(tmp_path)
+
+
+def test_an_unreadable_model_file_says_why(tmp_path: Path, monkeypatch):
+    (tmp_path / "model.yaml").write_text((CONFIGS / "model.yaml").read_text())
+    (tmp_path / "task.yaml").write_text(MINIMAL.format(model="model.yaml"))
+    original = Path.open
+
+    def denied(path, *args, **kwargs):
+        if path.name == "model.yaml":
+            raise PermissionError(13, "Permission denied", str(path))
+        return original(path, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "open", denied)
+    assert f"{tmp_path / 'model.yaml'}: cannot read: Permission denied" in _one_error(tmp_path / "task.yaml")
+
+
+# --- integer bounds and names ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "override, expected",
+    [
+        (f"mpc.seed={2**63}", f"--set: mpc.seed: {2**63}: Input should be less than or equal to {2**63 - 1}"),
+        (f"mpc.seed={2**64 + 5}", "--set: mpc.seed:"),
+        (f"mpc.max_replans={2**70}", "--set: mpc.max_replans:"),
+        (f"solver.max_iter={2**31}", f"--set: solver.max_iter: {2**31}: Input should be less than or equal to {2**31 - 1}"),
+    ],
+)
+def test_integers_beyond_what_hdf5_and_ipopt_hold_are_refused(tmp_path: Path, override: str, expected: str):
+    assert expected in _one_error(_task_file(tmp_path, MINIMAL), overrides=[override])
+
+
+def test_the_largest_storable_seed_and_repeat_are_accepted(tmp_path: Path):
+    task = load_task(_task_file(tmp_path, MINIMAL), overrides=[f"mpc.seed={2**63 - 1}", f"mpc.first_repeat={2**63 - 3}", "mpc.repeats=3"])
+    assert task.mpc.seed == 2**63 - 1
+    message = _one_error(_task_with(tmp_path, f"mpc: {{first_repeat: {2**63 - 3}, repeats: 4}}\n"))
+    assert "task.yaml:5: mpc: the last repeat, first_repeat + repeats - 1, is more than" in message
+
+
+def test_a_sweep_seed_has_the_same_bound(tmp_path: Path):
+    path = tmp_path / "sweep.yaml"
+    path.write_text(_quick_sweep_text(mpc={"seed": 2**63}))
+    line = _line_of(path.read_text(), "  seed:")
+    assert f"sweep.yaml:{line}: mpc.seed: 9223372036854775808: Input should be less than or equal to" in _sweep_error(path)
+
+
+@pytest.mark.parametrize(
+    "target",
+    ["[1.0e+200, 0.45]", "[0.0, -1.0e+300]", "[1.0e-200, 1.0e-200]"],
+)
+def test_extreme_coordinates_are_a_config_error(tmp_path: Path, target: str):
+    message = _one_error(_task_file(tmp_path, MINIMAL.replace("[0.0, 0.45]", target)))
+    assert "task.yaml:3: target: out of the arm's reach" in message
+
+
+def test_extreme_segment_lengths_are_a_config_error(tmp_path: Path):
+    message = _one_error(_task_file(tmp_path, MINIMAL), overrides=["model.skeleton.l1=1.0e-200", "model.skeleton.l2=1.0e-200"])
+    assert "start.hand: [0.0, 0.3] m for segments of 1e-200 and 1e-200 m is beyond floating point" in message
+
+
+@pytest.mark.parametrize("name", ["../../escape", "/abs/path", ".", "..", ".hidden", "a b", "a/b", "x+y", "", "é", "n" * 101])
+def test_a_sweep_name_must_be_a_plain_name(tmp_path: Path, name: str):
+    path = tmp_path / "sweep.yaml"
+    path.write_text(_quick_sweep_text(name=name))
+    message = _sweep_error(path)
+    assert "name: " in message and "is not a plain name (the default output folder is runs/<name>)" in message
+
+
+@pytest.mark.parametrize("name", ["fitts-2", "A.b_c-d", "0", "n" * 100])
+def test_plain_sweep_names(tmp_path: Path, name: str):
+    path = tmp_path / "sweep.yaml"
+    path.write_text(_quick_sweep_text(name=name))
+    assert load_sweep(path).name == name
+
+
+def test_a_sweep_named_by_an_unplain_file_name_says_how_to_fix_it(tmp_path: Path):
+    path = tmp_path / "my sweep.yaml"
+    path.write_text(_quick_sweep_text().replace("name: fitts-quick\n", ""))
+    assert "'my sweep' is not a plain name" in _sweep_error(path) and "set 'name:' in the file" in _sweep_error(path)
+
+
+@pytest.mark.parametrize(
+    "name, accepted",
+    [("plan-0001-target_0_0.35-radius_0.031", True), ("mpc-0003-k_t_1e+02", True), ("t" * 200, True),
+     ("t" * 201, False), ("../x", False), ("-lead", False), ("two words", False)],
+)
+def test_a_task_name_is_a_trial_id_like_name(tmp_path: Path, name: str, accepted: bool):
+    path = _task_with(tmp_path, f"name: '{name}'\n")
+    if accepted:
+        assert load_task(path).name == name
+    else:
+        assert "task.yaml:5: name: " in _one_error(path) and "is not a plain name" in _one_error(path)

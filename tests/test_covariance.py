@@ -72,14 +72,14 @@ def test_monte_carlo_of_the_noisy_simulator_matches_the_propagation(problem, rea
     parameters = plan_parameters(reach_task)
     plan = problem.solve(parameters, problem.initial_guess(parameters, reach_task.initial_guess))
     assert plan.success
-    nodes, samples = 16, 4000
-    dt = plan.duration / reach_task.nodes
+    points, samples = 16, 4000
+    dt = plan.duration / reach_task.intervals
     rng = np.random.default_rng(20261212)
     starts = rng.multivariate_normal(plan.state[0], P0, size=samples)
-    noise = sample_motor_noise(rng, SIGMA, dt, (samples, nodes - 1))
-    states = ArmSimulator(problem.model).rollout(starts, plan.activation[:nodes], noise, dt)
+    noise = sample_motor_noise(rng, SIGMA, dt, (samples, points - 1))
+    states = ArmSimulator(problem.model).rollout(starts, plan.activation[:points], noise, dt)
     empirical = np.cov(states[:, -1].T)
-    predicted = plan.covariance[nodes - 1]
+    predicted = plan.covariance[points - 1]
     # variance estimates from 4000 samples have a relative standard error of about 2.2 %
     np.testing.assert_allclose(np.diag(empirical), np.diag(predicted), rtol=0.08)
     correlation = predicted[0, 1] / np.sqrt(predicted[0, 0] * predicted[1, 1])
@@ -93,12 +93,12 @@ def test_monte_carlo_over_the_whole_plan_matches_the_propagated_hand_covariance(
 
     parameters = plan_parameters(reach_task)
     plan = problem.solve(parameters, problem.initial_guess(parameters, reach_task.initial_guess))
-    samples, dt = 3000, plan.duration / reach_task.nodes
+    samples, dt = 3000, plan.duration / reach_task.intervals
     rng = np.random.default_rng(7)
     starts = rng.multivariate_normal(plan.state[0], P0, size=samples)
-    noise = sample_motor_noise(rng, SIGMA, dt, (samples, reach_task.nodes))
+    noise = sample_motor_noise(rng, SIGMA, dt, (samples, reach_task.intervals))
     states = ArmSimulator(problem.model).rollout(starts, plan.activation, noise, dt)
     predicted = HandTrajectory.of(problem.model, plan.state, plan.covariance).position_covariance
-    for node in (reach_task.nodes // 2, reach_task.nodes):
-        hands = np.array(problem.model.hand_position.map(samples)(states[:, node].T)).T
-        np.testing.assert_allclose(hands.std(axis=0), np.sqrt(np.diag(predicted[node])), rtol=0.08)
+    for point in (reach_task.intervals // 2, reach_task.intervals):
+        hands = np.array(problem.model.hand_position.map(samples)(states[:, point].T)).T
+        np.testing.assert_allclose(hands.std(axis=0), np.sqrt(np.diag(predicted[point])), rtol=0.08)

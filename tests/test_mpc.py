@@ -74,6 +74,7 @@ def test_executed_plans_respect_t_iter(noisy_run):
             assert record.executed_intervals == min(math.ceil(0.1 / dt - 1e-9), 40)
 
 
+@pytest.mark.slow
 def test_same_seed_is_bit_identical_and_repeats_differ(noisy_run, tmp_path: Path):
     again = run_mpc(_task("mpc.repeats=2", "mpc.seed=7"), tmp_path / "again")
     for first, second in zip(noisy_run.executions, again.executions):
@@ -87,7 +88,7 @@ def test_same_seed_is_bit_identical_and_repeats_differ(noisy_run, tmp_path: Path
 def test_repeat_folder_config_reproduces_that_repeat(noisy_run, tmp_path: Path):
     repeat_config = noisy_run.out_dir / "repeat-001" / "config.yaml"
     alone = run_mpc(load_task(repeat_config), tmp_path / "alone")
-    assert [p.name for p in sorted(alone.out_dir.iterdir())] == ["repeat-001", "summary.json"]
+    assert [p.name for p in sorted(alone.out_dir.iterdir())] == [".fittsctl.json", "repeat-001", "summary.json"]
     assert np.array_equal(alone.executions[0].state, noisy_run.executions[1].state)
 
 
@@ -104,7 +105,7 @@ def test_reintegrating_the_stored_controls_and_noise_reproduces_the_stored_state
 
 def test_run_folder_layout_and_summary(noisy_run):
     folder = noisy_run.out_dir
-    assert sorted(p.name for p in folder.iterdir()) == ["repeat-000", "repeat-001", "repeat-002", "summary.json"]
+    assert sorted(p.name for p in folder.iterdir()) == [".fittsctl.json", "repeat-000", "repeat-001", "repeat-002", "summary.json"]
     summary = json.loads((folder / "summary.json").read_text())
     durations = [execution.duration for execution in noisy_run.executions]
     assert summary["reached"] == 3 and summary["duration"]["mean"] == pytest.approx(np.mean(durations))
@@ -243,6 +244,6 @@ def test_force_with_fewer_repeats_leaves_no_stale_repeat(tmp_path: Path):
 
     run_mpc(_task("mpc.repeats=2"), tmp_path / "run")
     run_mpc(_task("mpc.repeats=1"), tmp_path / "run", force=True)
-    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["repeat-000", "summary.json"]
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [".fittsctl.json", "repeat-000", "summary.json"]
     records = read_records([tmp_path / "run"])
     assert len(records) == 1 and records[0].repeats == 1

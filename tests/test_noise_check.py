@@ -10,12 +10,17 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from fittsctl import noise_check
 from fittsctl.cli import app
-from fittsctl.config import load_task
+from fittsctl.config import MAX_HDF5_INT, load_task
+from fittsctl.errors import InputError, RunFormatError
+from fittsctl.kinematics import N_HAND_AXES, N_STATES
+from fittsctl.model import ArmModel
 from fittsctl.mpc import run_mpc
-from fittsctl.errors import RunFormatError
-from fittsctl.noise_check import check_noise, store_noise_check
+from fittsctl.noise_check import MAX_SAMPLES, Moments, check_noise, store_noise_check
 from fittsctl.plan import run_plan
+from fittsctl.simulation import ArmSimulator, sample_motor_noise
+from fittsctl.storage import load_run
 from tests.conftest import CONFIGS
 
 runner = CliRunner()
@@ -45,6 +50,7 @@ def test_end_point_std_agrees_with_the_propagation_on_the_paper_task(plan_folder
 def test_check_is_stored_atomically_and_replaced_on_a_second_run(plan_folder: Path):
     with h5py.File(plan_folder / "result.h5") as result:
         state_before = result["state"][:]
+    entries_before = sorted(p.name for p in plan_folder.iterdir())
     result = runner.invoke(app, ["check-noise", str(plan_folder), "--samples", "300", "--seed", "3", "--json"])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
@@ -58,7 +64,8 @@ def test_check_is_stored_atomically_and_replaced_on_a_second_run(plan_folder: Pa
         assert group.attrs["samples"] == 200 and group["end_points"].shape == (200, 2)
         assert group["state_covariance"].shape == (41, 4, 4) and group["hand_covariance"].shape == (41, 2, 2)
         np.testing.assert_array_equal(written["state"][:], state_before)
-    assert sorted(p.name for p in plan_folder.iterdir()) == ["config.yaml", "result.h5"]
+    assert sorted(p.name for p in plan_folder.iterdir()) == entries_before
+    assert {"config.yaml", "result.h5"} <= set(entries_before)
 
 
 def test_same_seed_same_numbers_other_seed_other_numbers(plan_folder: Path):
@@ -91,3 +98,99 @@ def test_check_noise_figure(plan_folder: Path, tmp_path: Path):
     assert result.exit_code == 0, result.output
     assert (tmp_path / "check-noise.png").stat().st_size > 5000
     assert "check-noise.png" in result.stdout
+
+
+def _statistics_of_the_draws(run_folder: Path, samples: int, seed: int, chunk: int) -> dict[str, np.ndarray]:
+    """check-noise's statistics computed directly (all executions at once, numpy's mean and two-pass
+    covariance) from the draws it makes chunk by chunk: the start states of a chunk, then its noise."""
+    run = load_run(run_folder)
+    model = ArmModel.build(run.config.model)
+    trajectory = run.trajectory
+    points = len(trajectory.time)
+    dt = float(trajectory.time[-1]) / (points - 1)
+    rng = np.random.default_rng(seed)
+    states = []
+    for first in range(0, samples, chunk):
+        count = min(chunk, samples - first)
+        starts = rng.multivariate_normal(np.asarray(run.task["start_state"]), np.asarray(run.task["initial_covariance"]), size=count)
+        noise = sample_motor_noise(rng, run.config.motor_noise_std, dt, (count, points - 1))
+        states.append(ArmSimulator(model).rollout(starts, trajectory.activation, noise, dt))
+    states = np.concatenate(states)
+    hands = np.array(model.hand_position.map(samples * points)(states.reshape(-1, N_STATES).T)).T.reshape(samples, points, N_HAND_AXES)
+
+    def covariance(values):
+        centred = values - values.mean(axis=0)
+        return np.einsum("skd,ske->kde", centred, centred) / (samples - 1)
+
+    return {
+        "empirical_state_mean": states.mean(axis=0), "empirical_state_covariance": covariance(states),
+        "empirical_hand_mean": hands.mean(axis=0), "empirical_hand_covariance": covariance(hands),
+        "end_points": hands[:, -1],
+    }
+
+
+def test_one_chunk_reproduces_the_unchunked_statistics_bit_for_bit(plan_folder: Path):
+    check = check_noise(plan_folder, samples=257, seed=11)
+    for name, expected in _statistics_of_the_draws(plan_folder, 257, 11, chunk=257).items():
+        np.testing.assert_array_equal(getattr(check, name), expected, err_msg=name)
+
+
+def test_chunked_statistics_equal_those_of_all_the_draws_at_once(plan_folder: Path, monkeypatch):
+    monkeypatch.setattr(noise_check, "CHUNK_SAMPLES", 37)
+    check = check_noise(plan_folder, samples=150, seed=4)  # chunks of 37, 37, 37, 37 and 2
+    for name, expected in _statistics_of_the_draws(plan_folder, 150, 4, chunk=37).items():
+        scale = np.max(np.abs(expected))
+        np.testing.assert_allclose(getattr(check, name), expected, rtol=0, atol=1e-12 * scale, err_msg=name)
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e3, 1e8])
+def test_moments_merged_over_uneven_chunks_equal_numpy(offset: float):
+    rng = np.random.default_rng(7)
+    values = offset + rng.normal(size=(613, 5, 3)) @ rng.normal(size=(3, 3)) * rng.uniform(0.1, 10, size=(1, 5, 1))
+    moments = Moments()
+    for chunk in np.split(values, [1, 3, 300, 302, 600]):
+        moments.add(chunk)
+    covariance = np.stack([np.cov(values[:, point].T) for point in range(values.shape[1])])
+    assert moments.count == 613
+    # a mean is good to a few ulps of the values themselves (numpy's own is off by ~1e-15 of them)
+    np.testing.assert_allclose(moments.mean, values.mean(axis=0), rtol=0, atol=1e-14 * np.max(np.abs(values)))
+    np.testing.assert_allclose(moments.covariance, covariance, rtol=0, atol=1e-12 * np.max(np.abs(covariance)))
+
+
+def test_one_chunk_of_moments_is_the_two_pass_formula():
+    values = np.random.default_rng(3).normal(2.0, 0.5, size=(40, 6, 2))
+    moments = Moments()
+    moments.add(values)
+    centred = values - values.mean(axis=0)
+    np.testing.assert_array_equal(moments.mean, values.mean(axis=0))
+    np.testing.assert_array_equal(moments.covariance, np.einsum("skd,ske->kde", centred, centred) / 39)
+
+
+@pytest.mark.parametrize(
+    "samples, seed, expected",
+    [
+        (1, 0, "--samples: 1 must be between 2"),
+        (-5, 0, "--samples: -5 must be between 2"),
+        (MAX_SAMPLES + 1, 0, f"--samples: {MAX_SAMPLES + 1} must be between 2 and {MAX_SAMPLES}"),
+        (10, -1, "--seed: -1 must be between 0"),
+        (10, MAX_HDF5_INT + 1, f"--seed: {MAX_HDF5_INT + 1} must be between 0 and {MAX_HDF5_INT}"),
+    ],
+)
+def test_samples_and_seed_are_checked_before_any_work(tmp_path: Path, samples: int, seed: int, expected: str):
+    with pytest.raises(InputError, match=expected):  # a folder that does not exist: nothing was read
+        check_noise(tmp_path / "nowhere", samples=samples, seed=seed)
+
+
+def test_a_plan_without_noise_gives_a_json_summary_and_storable_attributes(tmp_path: Path):
+    folder = tmp_path / "no-noise"
+    run_plan(load_task(CONFIGS / "reach.yaml", overrides=["motor_noise_std=0", "initial_covariance=[0, 0, 0, 0]"]), folder)
+    check = check_noise(folder, samples=20, seed=2)
+    summary = check.summary()
+    json.dumps(summary, allow_nan=False)
+    assert None in summary["relative_error"] and summary["samples"] == 20
+    store_noise_check(folder, check)
+    with h5py.File(folder / "result.h5") as result:
+        attributes = result["check_noise"].attrs
+        assert attributes["samples"] == 20
+        stored, expected = np.asarray(attributes["relative_error"], dtype=float), np.asarray(check.relative_error)
+        np.testing.assert_array_equal(np.isnan(stored), np.isnan(expected))

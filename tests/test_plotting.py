@@ -88,7 +88,8 @@ def test_default_out_is_the_run_folder(runs: Path):
         (["sweep", "--kind", "trajectory"], "kind 'trajectory' draws one run"),
         (["plan", "--kind", "spectrum"], "--kind: 'spectrum' is not one of"),
         (["plan", "--format", "bmp"], "--format: 'bmp' is not one of png, pdf, svg"),
-        (["plan", "--dpi", "0"], "--dpi: 0 is too small"),
+        (["plan", "--dpi", "0"], "--dpi: 0 is out of range (10 to 1200)"),
+        (["plan", "--dpi", "100000"], "--dpi: 100000 is out of range (10 to 1200)"),
         (["missing"], "no such file or folder"),
     ],
 )

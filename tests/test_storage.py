@@ -11,7 +11,8 @@ import pytest
 from fittsctl.config import load_task
 from fittsctl.errors import ConfigError
 from fittsctl.plan import run_plan
-from fittsctl.storage import is_complete, prepare_run_folder, write_result, write_text_atomic
+from fittsctl.outputs import write_text_atomic
+from fittsctl.storage import is_complete, prepare_mpc_folder, prepare_plan_folder, write_result
 
 
 @pytest.fixture(scope="module")
@@ -37,25 +38,33 @@ def test_atomic_text_write_replaces_whole_file(tmp_path: Path):
     assert target.read_text() == "b: 2\n" and [p.name for p in tmp_path.iterdir()] == ["config.yaml"]
 
 
-def test_non_empty_out_is_refused_without_force(tmp_path: Path):
+def test_non_empty_out_is_refused_without_force_and_force_removes_only_what_fittsctl_wrote(tmp_path: Path):
     (tmp_path / "keep.txt").write_text("precious")
     with pytest.raises(ConfigError, match="not empty; pass --force"):
-        prepare_run_folder(tmp_path, force=False)
-    for name in ("result.h5", "config.yaml", "summary.json", ".result.h5.x1.tmp"):
-        (tmp_path / name).write_text("old run")
-    (tmp_path / "repeat-004").mkdir()
-    (tmp_path / "repeat-004" / "result.h5").write_text("old repeat")
-    prepare_run_folder(tmp_path, force=True)
-    assert [p.name for p in tmp_path.iterdir()] == ["keep.txt"]  # an earlier run's outputs go, nothing else
-    prepare_run_folder(tmp_path / "new" / "nested", force=False)
+        prepare_plan_folder(tmp_path, force=False)
+    assert prepare_mpc_folder(tmp_path, 0, 2, force=True) == ["keep.txt"]
+    for name in ("summary.json", "repeat-000", "repeat-001"):
+        (tmp_path / name).mkdir() if name.startswith("repeat") else (tmp_path / name).write_text("old run")
+    (tmp_path / "repeat-000" / "result.h5").write_text("old repeat")
+    (tmp_path / "repeat-photos").mkdir()  # looks like a repeat, but fittsctl never wrote it
+    assert prepare_plan_folder(tmp_path, force=True) == ["keep.txt", "repeat-photos"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".fittsctl.json", "keep.txt", "repeat-photos"]
+    prepare_plan_folder(tmp_path / "new" / "nested", force=False)
     assert (tmp_path / "new" / "nested").is_dir()
+
+
+def test_force_refuses_to_overwrite_a_file_fittsctl_did_not_write(tmp_path: Path):
+    (tmp_path / "result.h5").mkdir()  # a folder named like the result, of the user's
+    with pytest.raises(ConfigError, match="result.h5 exists and was not written by fittsctl"):
+        prepare_plan_folder(tmp_path, force=True)
+    assert (tmp_path / "result.h5").is_dir()
 
 
 def test_plan_run_folder_layout(plan_run, reach_task):
     folder = plan_run.out_dir
-    assert sorted(p.name for p in folder.iterdir()) == ["config.yaml", "result.h5"]
+    assert sorted(p.name for p in folder.iterdir()) == [".fittsctl.json", "config.yaml", "result.h5"]
     assert is_complete(folder)
-    nodes = reach_task.nodes + 1
+    nodes = reach_task.intervals + 1
     with h5py.File(folder / "result.h5", "r") as result:
         attrs = result.attrs
         for key in ("fittsctl_version", "casadi_version", "created", "config"):

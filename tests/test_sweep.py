@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -21,16 +22,8 @@ from fittsctl.cli import app
 from fittsctl.config import load_sweep
 from fittsctl.errors import ConfigError
 from fittsctl.storage import is_complete
-from fittsctl.sweep import (
-    default_shard,
-    default_workers,
-    enumerate_trials,
-    parse_shard,
-    run_sweep,
-    select_shard,
-    trial_complete,
-    trial_folder,
-)
+from fittsctl.sweep import run_sweep, trial_complete, trial_folder
+from fittsctl.trials import MAX_TRIAL_ID_CHARS, default_shard, default_workers, enumerate_trials, parse_shard, select_shard
 from tests.conftest import CONFIGS
 
 QUICK = CONFIGS / "fitts-quick.yaml"
@@ -259,3 +252,138 @@ def test_force_onto_a_different_sweep_removes_its_stale_trials(tmp_path: Path):
     assert result.exit_code == 0, result.output
     assert sorted(p.name for p in (out / "trials").iterdir()) == [
         "plan-0000-target_0_0.4-radius_0.035", "plan-0001-target_0_0.55-radius_0.035"]
+
+
+# --- reliability: safe ids and paths, bounded grids, what --force removes, processes, shared work ----
+
+
+def test_trial_ids_from_any_grid_value_are_plain_capped_and_deterministic(tmp_path: Path):
+    values = [{"../../x/../../y": 1}, {"a/b": "c/../d"}, {"/etc/passwd": ".."}, {"é" * 300: 1.5}, {"..": "/"}]
+    path = _sweep_file(tmp_path, grid={"target": [[0.0, 0.4]], "radius": [0.03], "solver.ipopt": values})
+    first = [trial.trial_id for trial in enumerate_trials(load_sweep(path), path)]
+    assert first == [trial.trial_id for trial in enumerate_trials(load_sweep(path), path)]
+    assert len(set(first)) == len(first)
+    out = tmp_path / "out"
+    for trial_id in first:
+        assert re.fullmatch(r"[A-Za-z0-9._+-]+", trial_id) and len(trial_id) <= MAX_TRIAL_ID_CHARS
+        folder = out / "trials" / trial_id
+        assert folder.resolve().parent == (out / "trials").resolve()
+    assert first[3].startswith("plan-0003-target_0_0.4-radius_0.03-solver.ipopt_") and len(first[3]) == MAX_TRIAL_ID_CHARS
+
+
+def test_a_grid_over_the_maximum_is_refused_before_enumerating(tmp_path: Path):
+    path = _sweep_file(tmp_path, grid={"radius": [0.03 + k * 1e-6 for k in range(1000)],
+                                       "velocity_accuracy": [0.2 + k * 1e-6 for k in range(1000)]})
+    result = CliRunner().invoke(app, ["sweep", str(path), "--list"])
+    assert result.exit_code == 2 and "1000000 trials" in result.stderr and "at most 100000" in result.stderr
+
+
+def test_half_set_slurm_array_variables_are_refused():
+    for environ in ({"SLURM_ARRAY_TASK_ID": "1"}, {"SLURM_ARRAY_TASK_COUNT": "4"}):
+        with pytest.raises(ConfigError, match="is set but .* is not; pass --shard"):
+            default_shard(environ)
+
+
+def test_force_onto_a_different_sweep_keeps_what_fittsctl_did_not_write(tmp_path: Path):
+    out = tmp_path / "out"
+    first = _sweep_file(tmp_path, grid={"target": [[0.0, 0.4]], "radius": [0.03], "solver.max_iter": [1]})
+    assert CliRunner().invoke(app, ["sweep", str(first), "--out", str(out)]).exit_code == 3  # recorded failure
+    (out / "trials" / "my-notes").mkdir()
+    (out / "trials" / "my-notes" / "a.txt").write_text("mine")
+    (out / "trials" / "README").write_text("mine too")
+    second = _sweep_file(tmp_path, grid={"target": [[0.0, 0.4]], "radius": [0.03], "solver.max_iter": [2]})
+    result = CliRunner().invoke(app, ["sweep", str(second), "--out", str(out), "--force", "--json"])
+    assert result.exit_code == 3 and "Traceback" not in result.output
+    assert json.loads(result.stdout)["kept"] == ["trials/README", "trials/my-notes"]
+    assert sorted(p.name for p in (out / "trials").iterdir()) == ["README", "my-notes", "plan-0000-target_0_0.4-radius_0.03-solver.max_iter_2"]
+    assert (out / "trials" / "my-notes" / "a.txt").read_text() == "mine"
+
+
+def test_a_sweep_will_not_take_over_a_folder_of_other_files(tmp_path: Path):
+    (tmp_path / "photo.jpg").write_text("mine")
+    result = CliRunner().invoke(app, ["sweep", str(QUICK), "--out", str(tmp_path), "--force"])
+    assert result.exit_code == 2 and "holds no fittsctl sweep" in result.stderr
+    assert [p.name for p in tmp_path.iterdir()] == ["photo.jpg"]
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _command_line(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text()
+    except OSError:
+        return ""
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except OSError:
+        return False
+
+
+def _slow_sweep(tmp_path: Path) -> Path:
+    targets = [[0.0, 0.36], [0.0, 0.4], [0.0, 0.45], [0.0, 0.5], [0.0, 0.55], [0.0, 0.6], [0.1, 0.45], [0.1, 0.5]]
+    return _sweep_file(tmp_path, modes=["mpc"], mpc={"repeats": 3}, grid={"target": targets, "radius": [0.03]})
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc to find the worker processes")
+def test_workers_die_with_a_killed_sweep(tmp_path: Path):
+    command = [sys.executable, "-m", "fittsctl", "sweep", str(_slow_sweep(tmp_path)), "--out", str(tmp_path / "o"), "--workers", "2"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    children: list[int] = []
+    while time.monotonic() < deadline and sum("spawn_main" in _command_line(pid) for pid in children) < 2:
+        time.sleep(0.1)
+        children = _children(process.pid)
+    assert sum("spawn_main" in _command_line(pid) for pid in children) == 2, "the sweep should have started two workers"
+    process.kill()
+    process.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(_running(pid) for pid in children):
+        time.sleep(0.1)
+    assert not any(_running(pid) for pid in children)  # the workers and multiprocessing's resource tracker
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_sweep_at_once_with_an_up_to_date_index(tmp_path: Path):
+    out = tmp_path / "o"
+    command = [sys.executable, "-m", "fittsctl", "sweep", str(_slow_sweep(tmp_path)), "--out", str(out), "--workers", "2"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list(out.glob("trials/*/summary.json")):
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    interrupted = time.monotonic()
+    _, stderr = process.communicate(timeout=30)
+    stopped_after_s = time.monotonic() - interrupted
+    assert process.returncode == 130 and "interrupted" in stderr and "Traceback" not in stderr, stderr
+    assert stopped_after_s < 10  # was about 20 s: the workers were waited for; now they are stopped
+    rows = _index(out)
+    complete = {row["trial_id"] for row in rows if row["state"] == "complete"}
+    assert complete == {folder.name for folder in (out / "trials").iterdir() if (folder / "summary.json").is_file()}
+    assert 1 <= len(complete) < len(rows)
+
+
+@pytest.mark.slow
+def test_two_identical_sweeps_share_the_work(tmp_path: Path):
+    path = _sweep_file(tmp_path, grid={"target": [[0.0, 0.36], [0.0, 0.4], [0.0, 0.45], [0.0, 0.5], [0.0, 0.55], [0.0, 0.6]],
+                                       "radius": [0.03, 0.04]})
+    command = [sys.executable, "-m", "fittsctl", "sweep", str(path), "--out", str(tmp_path / "o"), "--workers", "1", "--json"]
+    processes = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True) for _ in range(2)]
+    summaries = [json.loads(process.communicate(timeout=300)[0]) for process in processes]
+    assert all(process.returncode == 0 for process in processes)
+    assert sum(summary["ran"] for summary in summaries) == 12  # every trial solved once, by one of the two
+    assert all(row["state"] == "complete" for row in _index(tmp_path / "o"))
+    assert not list((tmp_path / "o" / "claims").iterdir())

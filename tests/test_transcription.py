@@ -51,8 +51,13 @@ class _Deterministic(Formulation):
 
     name = "deterministic"
 
-    def key(self) -> str:
-        return self.name
+    @classmethod
+    def for_task(cls, model, task):
+        return cls()
+
+    @classmethod
+    def task_key(cls, task):
+        return cls.name
 
     def declare(self, nlp: TrapezoidalTranscription) -> None:
         half_duration = nlp.variable("half_duration", 1, 1, lower=0.0, upper=10.0, scale=0.1)

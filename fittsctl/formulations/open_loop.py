@@ -12,42 +12,21 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from fittsctl.covariance import CovariancePropagation, linearization_noise
-from fittsctl.kinematics import N_STATES
+from fittsctl.covariance import (
+    N_COVARIANCE_ENTRIES,
+    UPPER_TRIANGLE,
+    CovariancePropagation,
+    from_upper_entries,
+    linearization_noise,
+    symmetric,
+    upper,
+    upper_entries,
+)
+from fittsctl.config import TaskConfig
 from fittsctl.model import ArmModel
 from fittsctl.transcription import Formulation, PlanParameters, TrajectoryGuess, TrapezoidalTranscription
 
-_UPPER = np.triu_indices(N_STATES)
-N_COVARIANCE_ENTRIES = len(_UPPER[0])
 DEFAULT_COVARIANCE_SCALE = (1e-2, 1e-2, 1e-1, 1e-1)
-
-
-def symmetric(entries) -> ca.SX:
-    """4x4 symmetric SX matrix from its 10 upper-triangular entries (row by row)."""
-    matrix = ca.SX.zeros(N_STATES, N_STATES)
-    for k, (row, col) in enumerate(zip(*_UPPER)):
-        matrix[row, col] = entries[k]
-        matrix[col, row] = entries[k]
-    return matrix
-
-
-def upper(matrix) -> ca.SX:
-    """The 10 upper-triangular entries of a symmetric 4x4 SX matrix, row by row."""
-    return ca.vertcat(*(matrix[row, col] for row, col in zip(*_UPPER)))
-
-
-def upper_entries(matrix: np.ndarray) -> np.ndarray:
-    """The 10 upper-triangular entries of symmetric 4x4 arrays (..., 4, 4), row by row."""
-    return np.asarray(matrix)[..., _UPPER[0], _UPPER[1]]
-
-
-def from_upper_entries(entries: np.ndarray) -> np.ndarray:
-    """Symmetric (..., 4, 4) arrays from their upper-triangular entries (..., 10)."""
-    entries = np.asarray(entries)
-    matrices = np.zeros((*entries.shape[:-1], N_STATES, N_STATES))
-    matrices[..., _UPPER[0], _UPPER[1]] = entries
-    matrices[..., _UPPER[1], _UPPER[0]] = entries
-    return matrices
 
 
 class OpenLoopFormulation(Formulation):
@@ -62,8 +41,13 @@ class OpenLoopFormulation(Formulation):
         """``D`` of ``P = D S D`` (rad, rad, rad/s, rad/s): it conditions the NLP, not its solution."""
         self.propagation = CovariancePropagation.build(model, noise_linearization)
 
-    def key(self) -> str:
-        return f"{self.name}:{self.noise_linearization}:{self.covariance_scale.tolist()}"
+    @classmethod
+    def for_task(cls, model: ArmModel, task: TaskConfig) -> OpenLoopFormulation:
+        return cls(model, task.noise_linearization, task.solver.covariance_scale)
+
+    @classmethod
+    def task_key(cls, task: TaskConfig) -> str:
+        return f"{cls.name}:{task.noise_linearization}:{list(task.solver.covariance_scale)}"
 
     def declare(self, nlp: TrapezoidalTranscription) -> None:
         model = nlp.model
@@ -73,7 +57,7 @@ class OpenLoopFormulation(Formulation):
         initial_entries = nlp.parameter(
             "initial_covariance", N_COVARIANCE_ENTRIES, lambda p: upper_entries(p.initial_covariance)
         )
-        entry_scale = self.covariance_scale[_UPPER[0]] * self.covariance_scale[_UPPER[1]]
+        entry_scale = self.covariance_scale[UPPER_TRIANGLE[0]] * self.covariance_scale[UPPER_TRIANGLE[1]]
         entries = nlp.variable("covariance", N_COVARIANCE_ENTRIES, nlp.intervals, scale=entry_scale)
         covariances = [symmetric(initial_entries)] + [symmetric(entries[:, i]) for i in range(nlp.intervals)]
 

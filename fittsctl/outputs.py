@@ -1,0 +1,247 @@
+"""Everything fittsctl puts on disk goes through here: atomic files, folder manifests, contained paths.
+
+- A file is written under a temporary name in its final folder, flushed and renamed into place, so
+  an interrupted run never leaves a half-written file. Temporary names carry the host and process
+  (``.NAME.HOST.PID.RANDOM.tmp``), so a later run removes the stale ones of dead processes only.
+- A write that fails (a full disk, a read-only file system, an I/O error) removes its temporary file
+  and raises :class:`~fittsctl.errors.OutputError` naming the final path: one line, exit code 2.
+- Every folder fittsctl writes into holds a manifest (:data:`MANIFEST_FILE`) that lists the entries
+  it wrote there. ``--force`` removes exactly those, never anything else, never through a symlink.
+- Every path built from user input is checked to lie inside the chosen output folder.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import socket
+import tempfile
+import time
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from fittsctl import __version__
+from fittsctl.errors import ConfigError, InputError, OutputError
+
+MANIFEST_FILE = ".fittsctl.json"
+STALE_TEMPORARY_S = 24 * 3600.0
+"""A temporary file of another host is stale after this long (its process cannot be checked)."""
+_HOST = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname())[:64] or "host"
+_TEMPORARY = re.compile(r"^\.(?P<final>.+)\.(?P<host>[A-Za-z0-9-]+)\.(?P<pid>\d+)\.[A-Za-z0-9_]+\.tmp$")
+_PLAIN_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
+
+
+def _file_mode() -> int:
+    """The mode an ordinary new file gets under this process's umask (mkstemp would make it 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+FILE_MODE = _file_mode()
+
+
+def output_error(path: Path, error: OSError) -> OutputError:
+    return OutputError(f"cannot write {path}: {error.strerror or error}")
+
+
+# --- atomic files --------------------------------------------------------------------------------
+
+
+@contextmanager
+def atomic_path(final: Path) -> Iterator[Path]:
+    """A temporary path beside ``final``; renamed onto ``final`` only if the block succeeds. An OSError
+    (in the block, the flush or the rename) becomes an :class:`OutputError` naming ``final``."""
+    try:
+        handle, temporary = tempfile.mkstemp(prefix=f".{final.name}.{_HOST}.{os.getpid()}.", suffix=".tmp", dir=final.parent)
+    except OSError as error:
+        raise output_error(final, error) from None
+    os.close(handle)
+    temporary_path = Path(temporary)
+    try:
+        temporary_path.chmod(FILE_MODE)
+        yield temporary_path
+        with open(temporary_path, "rb+") as written:
+            os.fsync(written.fileno())
+        os.replace(temporary_path, final)
+    except OSError as error:
+        raise output_error(final, error) from None
+    finally:
+        temporary_path.unlink(missing_ok=True)
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    with atomic_path(path) as temporary:
+        temporary.write_bytes(data)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    write_bytes_atomic(path, text.encode())
+
+
+def is_temporary(name: str) -> bool:
+    """Whether ``name`` is a temporary file of :func:`atomic_path`."""
+    return _TEMPORARY.match(name) is not None
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs on this host."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: Path, now: float | None = None) -> list[str]:
+    """Remove the temporary files in ``folder`` whose process is gone (this host) or that are older
+    than :data:`STALE_TEMPORARY_S` (another host); returns their names. Live writers are left alone."""
+    now = time.time() if now is None else now
+    removed = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for entry in entries:
+        match = _TEMPORARY.match(entry.name)
+        if match is None or not entry.is_file(follow_symlinks=False):
+            continue
+        if match["host"] == _HOST:
+            stale = not process_alive(int(match["pid"]))
+        else:
+            stale = now - entry.stat(follow_symlinks=False).st_mtime > STALE_TEMPORARY_S
+        if stale:
+            Path(entry.path).unlink(missing_ok=True)
+            removed.append(entry.name)
+    return removed
+
+
+# --- paths ---------------------------------------------------------------------------------------
+
+
+def contained(root: Path, path: Path) -> Path:
+    """``path``, after checking that it lies inside ``root`` once both are resolved (symlinks too)."""
+    resolved_root, resolved = root.resolve(), path.resolve()
+    if resolved != resolved_root and resolved_root not in resolved.parents:
+        raise ConfigError("--out", f"{path} would lie outside the output folder {root}")
+    return path
+
+
+def child(folder: Path, name: str) -> Path:
+    """The entry ``name`` of ``folder``, checked to be a plain name (no separator, not ``.`` or ``..``)."""
+    if not _PLAIN_NAME.match(name) or name in (".", "..") or len(name.encode()) > 255:
+        raise ConfigError("--out", f"{name!r} is not a plain file name")
+    return folder / name
+
+
+def subfolder(root: Path, name: str) -> Path:
+    """A folder fittsctl writes into: a plain name inside ``root``, also once symlinks are resolved."""
+    return contained(root, child(root, name))
+
+
+def remove_entry(path: Path) -> None:
+    """Remove a file, a symlink (not what it points to) or a folder tree (whose symlinks are removed,
+    never followed)."""
+    if path.is_symlink() or not path.is_dir():
+        path.unlink(missing_ok=True)
+    else:
+        shutil.rmtree(path)
+
+
+# --- manifests -----------------------------------------------------------------------------------
+
+
+def read_manifest(folder: Path) -> list[str]:
+    """The entries a manifest says fittsctl wrote in ``folder`` (none without a readable manifest)."""
+    try:
+        document = json.loads((folder / MANIFEST_FILE).read_text())
+        entries = document["entries"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    return [entry for entry in entries if isinstance(entry, str) and _PLAIN_NAME.match(entry) and entry not in (".", "..")]
+
+
+def write_manifest(folder: Path, kind: str, entries: Iterable[str]) -> None:
+    """Record that fittsctl writes (or wrote) ``entries`` in ``folder``, before writing them."""
+    names = sorted(set(entries))
+    for name in names:
+        child(folder, name)
+    document = {"fittsctl_version": __version__, "kind": kind, "entries": names}
+    write_text_atomic(folder / MANIFEST_FILE, json.dumps(document, indent=2) + "\n")
+
+
+def add_to_manifest(folder: Path, kind: str, entries: Iterable[str]) -> None:
+    write_manifest(folder, kind, [*read_manifest(folder), *entries])
+
+
+def remove_owned(folder: Path) -> None:
+    """Remove what the manifest of ``folder`` lists, stale temporary files, and the manifest itself."""
+    for name in read_manifest(folder):
+        remove_entry(child(folder, name))
+    remove_stale_temporaries(folder)
+    (folder / MANIFEST_FILE).unlink(missing_ok=True)
+
+
+def unowned_entries(folder: Path) -> list[str]:
+    """The entries of ``folder`` that fittsctl did not write (not in its manifest, not its temporaries)."""
+    owned = set(read_manifest(folder)) | {MANIFEST_FILE}
+    return sorted(entry.name for entry in os.scandir(folder) if entry.name not in owned and not is_temporary(entry.name))
+
+
+def make_folder(path: Path) -> None:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError("--out", f"cannot create {path}: {error.strerror}") from None
+    if not os.access(path, os.W_OK):
+        raise ConfigError("--out", f"{path} is not writable")
+
+
+def claim_folder(folder: Path, kind: str, entries: Iterable[str], force: bool) -> list[str]:
+    """Make ``folder`` ready for a run that writes ``entries`` there, and record them in its manifest.
+
+    A folder holding anything but fittsctl's stale temporary files is refused without ``force``. With
+    ``force`` the entries an earlier fittsctl run recorded are removed, and everything else is kept:
+    returned, so the caller can say so. An entry to be written that fittsctl did not write is refused.
+    """
+    entries = list(entries)
+    if folder.is_symlink() and not folder.is_dir() or folder.exists() and not folder.is_dir():
+        raise ConfigError("--out", f"{folder} exists and is not a folder")
+    if folder.is_dir():
+        remove_stale_temporaries(folder)
+        if any(True for _ in os.scandir(folder)):
+            if not force:
+                raise ConfigError("--out", f"{folder} exists and is not empty; pass --force to overwrite it")
+            remove_owned(folder)
+    make_folder(folder)
+    kept = unowned_entries(folder)
+    conflicts = sorted(set(kept) & set(entries))
+    if conflicts:
+        raise ConfigError(
+            "--out", f"{folder / conflicts[0]} exists and was not written by fittsctl; remove or rename it first"
+        )
+    write_manifest(folder, kind, entries)
+    return kept
+
+
+@contextmanager
+def undone_on_bad_input(folder: Path) -> Iterator[None]:
+    """On an :class:`InputError` (say, IPOPT refusing an option at the first solve), leave no trace of a
+    run that wrote nothing: remove the manifest, and the folder if this run created it."""
+    existed = folder.exists()
+    try:
+        yield
+    except InputError:
+        try:
+            if {entry.name for entry in os.scandir(folder)} <= {MANIFEST_FILE}:
+                (folder / MANIFEST_FILE).unlink(missing_ok=True)
+                if not existed:
+                    folder.rmdir()
+        except OSError:
+            pass
+        raise

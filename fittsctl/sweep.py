@@ -79,9 +79,10 @@ class TrialOutcome:
     """Another run holds the trial's claim, or finished it meanwhile: not run here."""
 
 
-def run_trial(trial: Trial, out_dir: Path) -> TrialOutcome:
-    """Run one trial into its folder, after claiming it. Never raises: an exception becomes a recorded
-    ``error.json``; a write failure becomes a fatal outcome."""
+def run_trial(trial: Trial, out_dir: Path, redo: bool = False) -> TrialOutcome:
+    """Run one trial into its folder, after claiming it; a trial another run completed meanwhile is left
+    alone unless ``redo``. Never raises: an exception becomes a recorded ``error.json``; a write failure
+    becomes a fatal outcome."""
     started = time.perf_counter()
     folder = trial_folder(out_dir, trial)
     claim = TrialClaim(out_dir / CLAIMS_DIR, trial.trial_id)
@@ -91,7 +92,7 @@ def run_trial(trial: Trial, out_dir: Path) -> TrialOutcome:
     except OSError as error:
         return TrialOutcome(trial.trial_id, False, "error", 0.0, fatal=f"cannot claim {claim.path}: {error.strerror}")
     try:
-        if trial_complete(folder, trial):
+        if not redo and trial_complete(folder, trial):
             return TrialOutcome(trial.trial_id, True, "completed by another run", 0.0, elsewhere=True)
         if folder.is_dir():
             remove_owned(folder)  # an incomplete earlier attempt; anything else in the folder stays
@@ -241,10 +242,10 @@ def run_sweep(
     try:
         if workers <= 1 or len(pending) <= 1:
             for trial in pending:
-                if not report(run_trial(trial, out_dir)):
+                if not report(run_trial(trial, out_dir, force)):
                     break
         else:
-            WorkerPool(min(workers, len(pending))).run(run_trial, [(trial, out_dir) for trial in pending], report)
+            WorkerPool(min(workers, len(pending))).run(run_trial, [(trial, out_dir, force) for trial in pending], report)
     finally:
         try:
             write_index(out_dir, trials)

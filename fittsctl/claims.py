@@ -69,7 +69,11 @@ class TrialClaim:
                 shutil.rmtree(stale, ignore_errors=True)
                 continue
             owner = {"host": socket.gethostname(), "pid": os.getpid(), "claimed": time.time()}
-            (self.path / OWNER_FILE).write_text(json.dumps(owner) + "\n")
+            try:
+                (self.path / OWNER_FILE).write_text(json.dumps(owner) + "\n")
+            except OSError:
+                shutil.rmtree(self.path, ignore_errors=True)  # no half-made claim to block others
+                raise
             self._start_heartbeat()
             return True
         return False

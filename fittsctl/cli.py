@@ -7,10 +7,11 @@ stdout; everything else, IPOPT's own output included, goes to stderr.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager, redirect_stdout
 from datetime import datetime, timezone
 from pathlib import Path
@@ -23,7 +24,7 @@ from fittsctl import __version__
 from fittsctl.config import load_sweep, load_task
 from fittsctl.errors import ConfigError, InputError
 
-EXIT_BAD_INPUT, EXIT_FAILURE = 2, 3
+EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 3, 130
 
 app = typer.Typer(
     name="fittsctl",
@@ -52,8 +53,32 @@ def main(
 
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
-    stderr.print(f"fittsctl: error: {message}")
+    stderr.print(f"fittsctl: error: {' '.join(message.split())}")
     return typer.Exit(code)
+
+
+def guarded(command: Callable) -> Callable:
+    """Whatever a command's own handling lets through ends as one line and exit 2, never a traceback: bad
+    input, an operating-system error (a name too long, a folder where a file should be), a name that is
+    not UTF-8, a hand-edited file nested too deep to read."""
+
+    @functools.wraps(command)
+    def run(*args, **kwargs):
+        try:
+            return command(*args, **kwargs)
+        except InputError as error:
+            raise fail(str(error)) from None
+        except OSError as error:
+            where = f"{os.fsdecode(error.filename)}: " if error.filename else ""
+            raise fail(f"{where}{error.strerror or error}") from None
+        except UnicodeError:
+            raise fail("a file or folder name, or a text, is not valid UTF-8") from None
+        except RecursionError:
+            raise fail("an input is nested too deeply to read") from None
+        except KeyboardInterrupt:
+            raise fail("interrupted: what was complete is kept", EXIT_INTERRUPTED) from None
+
+    return run
 
 
 @contextmanager
@@ -101,6 +126,7 @@ MaxDurationOption = Annotated[
 
 
 @app.command()
+@guarded
 def plan(
     task: TaskArgument,
     model: ModelOption = None,
@@ -138,6 +164,7 @@ def plan(
 
 
 @app.command()
+@guarded
 def mpc(
     task: TaskArgument,
     model: ModelOption = None,
@@ -181,6 +208,7 @@ def mpc(
 
 
 @app.command()
+@guarded
 def sweep(
     sweep_file: Annotated[Path, typer.Argument(help="Sweep YAML file (see configs/fitts.yaml).", show_default=False)],
     out: Annotated[Optional[Path], typer.Option("--out", help="Sweep folder [default: runs/SWEEPNAME].")] = None,
@@ -229,7 +257,7 @@ def sweep(
     except InputError as error:
         raise fail(str(error)) from None
     except KeyboardInterrupt:
-        raise fail("interrupted: complete trials are kept; run the same command again to resume", 130) from None
+        raise fail("interrupted: complete trials are kept; run the same command again to resume", EXIT_INTERRUPTED) from None
     summary = run.summary()
     if json_output:
         typer.echo(json.dumps(summary))
@@ -265,6 +293,7 @@ def _number(value: float | None, digits: int = 3) -> str:
 
 
 @app.command()
+@guarded
 def fit(
     paths: RunPathsArgument,
     id_formula: Annotated[
@@ -355,6 +384,7 @@ def fit(
 
 
 @app.command()
+@guarded
 def plot(
     paths: RunPathsArgument,
     kind: Annotated[
@@ -394,6 +424,7 @@ def plot(
 
 
 @app.command("check-noise")
+@guarded
 def check_noise(
     run: Annotated[Path, typer.Argument(help="A plan run folder (or its result.h5).", show_default=False)],
     samples: Annotated[int, typer.Option("--samples", help="Monte Carlo executions.")] = 1000,
@@ -428,6 +459,7 @@ def check_noise(
 
 
 @app.command()
+@guarded
 def reproduce(
     sweep_file: Annotated[Path, typer.Argument(help="The sweep to reproduce.")] = Path("configs/fitts.yaml"),
     task: Annotated[Path, typer.Option("--task", help="The example task for check-noise and the single-run figures.")] = Path("configs/reach.yaml"),

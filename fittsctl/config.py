@@ -28,6 +28,8 @@ Point = tuple[FiniteFloat, FiniteFloat]
 
 MAX_HDF5_INT = 2**63 - 1
 """Largest integer an HDF5 int64 attribute holds: every integer MPC setting and seed is stored as one."""
+IPOPT_FILE_OPTIONS = {"output_file", "option_file_name"}
+"""IPOPT options that make IPOPT read or write a file of its own choosing."""
 MAX_IPOPT_INT = 2**31 - 1
 """Largest integer IPOPT takes (a C int): a larger ``max_iter`` is refused by IPOPT or wraps around."""
 MAX_TASK_NAME_CHARS = 200
@@ -218,6 +220,12 @@ class SolverSettings(_Settings):
     @field_validator("ipopt")
     @classmethod
     def _integers_fit_ipopt(cls, options: dict[str, Union[int, float, str]]) -> dict[str, Union[int, float, str]]:
+        for name in IPOPT_FILE_OPTIONS & set(options):
+            raise _KeyedError(
+                ("solver", "ipopt", name),
+                "IPOPT may not read or write files of its own (fittsctl writes only inside the output folder); "
+                "its log goes to stderr with solver.print_level",
+            )
         for name, value in options.items():
             if isinstance(value, int) and not isinstance(value, bool) and abs(value) > MAX_IPOPT_INT:
                 raise _KeyedError(("solver", "ipopt", name), f"{value} does not fit IPOPT's integers (at most {MAX_IPOPT_INT})")
@@ -675,6 +683,15 @@ def _load(schema: type[BaseModel], path: Path, model_path: str | Path | None, ov
     if model_file is not None:
         data["model"] = model_file.data
     apply_overrides(data, parsed_overrides)
+    unstorable = _unstorable_text(data)
+    if unstorable is not None:
+        key, problem = unstorable
+        override = next((override for override, _ in parsed_overrides if key[: len(override)] == override), None)
+        if override is not None:
+            raise ConfigError("--set", problem, key=_dotted(key))
+        if key[:1] == ("model",) and model_file is not None:
+            raise ConfigError(model_file.source, problem, key=_dotted(key[1:]), line=model_file.line_of(key[1:]))
+        raise ConfigError(config_file.source, problem, key=_dotted(key), line=config_file.line_of(key))
 
     try:
         return schema.model_validate(data)
@@ -688,6 +705,30 @@ def _load(schema: type[BaseModel], path: Path, model_path: str | Path | None, ov
         if key == ("name",) and named_by_file:
             message += "; the name defaults to the file's, so set 'name:' in the file"
         raise ConfigError(config_file.source, message, key=_dotted(key), line=config_file.line_of(key)) from None
+
+
+def _unstorable_text(data: Any, key: tuple = ()) -> tuple[tuple, str] | None:
+    """The first text in ``data`` (a key or a value) that cannot be stored in a run folder: one holding a
+    NUL character or a lone surrogate (not UTF-8). HDF5 and the YAML copy could not hold it."""
+    if isinstance(data, str):
+        if "\x00" in data:
+            return key, "text with a NUL character cannot be stored"
+        try:
+            data.encode("utf-8")
+        except UnicodeEncodeError:
+            return key, "text that is not valid Unicode (a lone surrogate) cannot be stored"
+        return None
+    if isinstance(data, dict):
+        for name, value in data.items():
+            found = _unstorable_text(name, key + (name,)) if isinstance(name, str) else None
+            found = found or _unstorable_text(value, key + (name,))
+            if found:
+                return found
+    if isinstance(data, list):
+        for index, value in enumerate(data):
+            if found := _unstorable_text(value, key + (index,)):
+                return found
+    return None
 
 
 def validate_trial(sweep_path: Path, data: dict, trial_id: str, grid_keys: Sequence[str]) -> TaskConfig:

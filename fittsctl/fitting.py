@@ -258,6 +258,8 @@ def _read_run(path: Path) -> _Run:
         status, duration = str(run.attrs["status"]), float(run.attrs["duration"])
     except KeyError as error:
         raise RunFormatError(f"{path}: incomplete fittsctl result (no attribute {error})") from None
+    except (ValueError, TypeError) as error:
+        raise RunFormatError(f"{path}: not a valid fittsctl result ({type(error).__name__}: {error})") from None
     return _Run(
         path=path, mode=run.mode, success=success, status=status,
         group=_task_identity(run.config.model_dump(mode="json"), run.mode, path),

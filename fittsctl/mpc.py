@@ -24,7 +24,7 @@ from fittsctl.kinematics import N_MUSCLES
 from fittsctl.metrics import summary_statistics, velocity_peak
 from fittsctl.model import ArmModel, HandTrajectory
 from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for
-from fittsctl.outputs import undone_on_bad_input
+from fittsctl.outputs import undone_if_nothing_written
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
 from fittsctl.storage import MpcSummary, RepeatSummary, prepare_mpc_folder, prepare_repeat_folder, write_execution
 
@@ -55,7 +55,7 @@ class ModelPredictiveController:
         in_use, offset, now = 0, 0, 0.0
         while True:
             dt = current.duration / intervals
-            chunk = min(math.ceil(settings.replan_interval / dt - 1e-9), intervals - offset)
+            chunk = min(max(math.ceil(settings.replan_interval / dt - 1e-9), 1), intervals - offset)
             reached = False
             for i in range(offset, offset + chunk):
                 noise = sample_motor_noise(rng, task.motor_noise_std, dt, ())
@@ -150,7 +150,7 @@ def run_mpc(task: TaskConfig, out_dir: Path, force: bool = False) -> MpcRun:
     """
     started = time.perf_counter()
     problem = problem_for(task)
-    with undone_on_bad_input(out_dir):
+    with undone_if_nothing_written(out_dir):
         kept = prepare_mpc_folder(out_dir, task.mpc.first_repeat, task.mpc.repeats, force)
         controller = ModelPredictiveController(problem, task)
         executions, repeats = [], []

@@ -8,7 +8,11 @@ for a replan, the first activation), so nothing is rebuilt. :func:`problem_for` 
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import casadi as ca
 import numpy as np
@@ -48,11 +52,7 @@ class ReachingProblem:
     # --- IPOPT ---------------------------------------------------------------------------------
 
     def _ipopt(self, name: str, options: dict) -> ca.Function:
-        try:
-            return ca.nlpsol(name, "ipopt", self.transcription.nlp, options)
-        except RuntimeError as error:
-            reason = str(error).strip().splitlines()[-1].split(": ", 1)[-1]
-            raise ConfigError("solver", f"{self.settings.ipopt}: {reason}", key="ipopt") from None
+        return _ipopt_function(name, self.transcription.nlp, options, self.settings)
 
     def _solver(self, warm: bool) -> ca.Function:
         if warm not in self._solvers:
@@ -69,20 +69,7 @@ class ReachingProblem:
         return self._solvers[warm]
 
     def _ipopt_options(self) -> dict:
-        settings = self.settings
-        ipopt = {
-            "max_iter": settings.max_iter,
-            "tol": settings.tol,
-            "dual_inf_tol": settings.dual_inf_tol,
-            "constr_viol_tol": settings.constr_viol_tol,
-            "print_level": settings.print_level,
-            "linear_solver": settings.linear_solver,
-            "hessian_approximation": settings.hessian,
-            "constr_mult_init_max": settings.constr_mult_init_max,
-            "sb": "yes",
-        }
-        ipopt.update(settings.ipopt)
-        return {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "oracle_options": {"cse": True}}
+        return ipopt_options(self.settings)
 
     # --- solving -------------------------------------------------------------------------------
 
@@ -107,25 +94,21 @@ class ReachingProblem:
         lbx, ubx, lbg, ubg = nlp.bounds(parameters)
         solver = self._solver(warm)
         started = time.perf_counter()
-        result = solver(
-            x0=np.clip(start.primal, lbx, ubx),
-            lam_x0=start.bound_multipliers,
-            lam_g0=start.constraint_multipliers,
-            p=nlp.parameter_vector(parameters),
-            lbx=lbx,
-            ubx=ubx,
-            lbg=lbg,
-            ubg=ubg,
-        )
+        with _interruptible():
+            result = solver(
+                x0=np.clip(start.primal, lbx, ubx),
+                lam_x0=start.bound_multipliers,
+                lam_g0=start.constraint_multipliers,
+                p=nlp.parameter_vector(parameters),
+                lbx=lbx,
+                ubx=ubx,
+                lbg=lbg,
+                ubg=ubg,
+            )
         solve_time_s = time.perf_counter() - started
         stats = solver.stats()
         if stats["return_status"] == "Invalid_Option":
-            raise ConfigError(
-                "solver",
-                f"IPOPT rejected the options (linear_solver {self.settings.linear_solver!r}, ipopt {self.settings.ipopt}); "
-                "the HSL linear solvers need their library installed, MUMPS is bundled",
-                key="linear_solver",
-            )
+            raise _rejected(self.settings)
 
         decision = np.array(result["x"]).ravel()
         values = nlp.unpack(decision)
@@ -146,6 +129,82 @@ class ReachingProblem:
         )
 
 
+def ipopt_options(settings: SolverSettings) -> dict:
+    """The nlpsol options of a cold solve with ``settings``."""
+    ipopt = {
+        "max_iter": settings.max_iter,
+        "tol": settings.tol,
+        "dual_inf_tol": settings.dual_inf_tol,
+        "constr_viol_tol": settings.constr_viol_tol,
+        "print_level": settings.print_level,
+        "linear_solver": settings.linear_solver,
+        "hessian_approximation": settings.hessian,
+        "constr_mult_init_max": settings.constr_mult_init_max,
+        "sb": "yes",
+    }
+    ipopt.update(settings.ipopt)
+    return {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "oracle_options": {"cse": True}}
+
+
+def _ipopt_function(name: str, nlp: dict, options: dict, settings: SolverSettings) -> ca.Function:
+    try:
+        return ca.nlpsol(name, "ipopt", nlp, options)
+    except RuntimeError as error:
+        reason = str(error).strip().splitlines()[-1].split(": ", 1)[-1]
+        raise ConfigError("solver", f"{settings.ipopt}: {reason}", key="ipopt") from None
+
+
+def _rejected(settings: SolverSettings) -> ConfigError:
+    return ConfigError(
+        "solver",
+        f"IPOPT rejected the options (linear_solver {settings.linear_solver!r}, ipopt {settings.ipopt}); "
+        "the HSL linear solvers need their library installed, MUMPS is bundled",
+        key="linear_solver",
+    )
+
+
+@contextmanager
+def _interruptible() -> Iterator[None]:
+    """Ctrl-C during a solve is a KeyboardInterrupt after it, not a failed solve: CasADi catches the
+    interrupt inside IPOPT (status NonIpopt_Exception_Thrown). Only where Python's own Ctrl-C handler is
+    in place (the main thread of a process that has not ignored it)."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+    interrupted = []
+
+    def note(signum, frame):
+        interrupted.append(signum)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, note)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if interrupted:
+        raise KeyboardInterrupt
+
+
+_checked_settings: set[str] = set()
+
+
+def check_solver_settings(settings: SolverSettings) -> None:
+    """Raise :class:`ConfigError` if IPOPT refuses ``settings`` (an unknown option, a missing linear solver),
+    found by building and solving a one-variable NLP with them: milliseconds, before any folder is touched."""
+    key = settings.model_dump_json()
+    if key in _checked_settings:
+        return
+    x = ca.SX.sym("x")
+    options = ipopt_options(settings)
+    options["ipopt"] = {**options["ipopt"], "print_level": 0}
+    solver = _ipopt_function("check_options", {"x": x, "f": (x - 1) ** 2}, options, settings)
+    solver(x0=0.0)
+    if solver.stats()["return_status"] == "Invalid_Option":
+        raise _rejected(settings)
+    _checked_settings.add(key)
+
+
 _problems: dict[str, ReachingProblem] = {}
 
 
@@ -156,6 +215,7 @@ def problem_for(task: TaskConfig) -> ReachingProblem:
         (task.model.model_dump_json(), str(task.intervals), formulation_type.task_key(task), task.solver.model_dump_json())
     )
     if key not in _problems:
+        check_solver_settings(task.solver)
         model = ArmModel.build(task.model)
         _problems[key] = ReachingProblem(model, task.intervals, task.solver, formulation_type.for_task(model, task))
     return _problems[key]

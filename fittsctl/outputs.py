@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import socket
 import tempfile
 import time
@@ -144,13 +143,21 @@ def subfolder(root: Path, name: str) -> Path:
     return contained(root, child(root, name))
 
 
-def remove_entry(path: Path) -> None:
-    """Remove a file, a symlink (not what it points to) or a folder tree (whose symlinks are removed,
-    never followed)."""
+def remove_entry(path: Path) -> list[Path]:
+    """Remove an entry fittsctl wrote: a file, or a symlink (never what it points to); a folder only as far
+    as its own manifest says fittsctl wrote it. Returns what was kept (a user's files in such a folder,
+    or a folder where fittsctl wrote a file)."""
     if path.is_symlink() or not path.is_dir():
         path.unlink(missing_ok=True)
-    else:
-        shutil.rmtree(path)
+        return []
+    if not (path / MANIFEST_FILE).is_file():
+        return [path]
+    remove_owned(path)
+    remaining = sorted(path.iterdir())
+    if remaining:
+        return remaining
+    path.rmdir()
+    return []
 
 
 # --- manifests -----------------------------------------------------------------------------------
@@ -179,12 +186,15 @@ def add_to_manifest(folder: Path, kind: str, entries: Iterable[str]) -> None:
     write_manifest(folder, kind, [*read_manifest(folder), *entries])
 
 
-def remove_owned(folder: Path) -> None:
-    """Remove what the manifest of ``folder`` lists, stale temporary files, and the manifest itself."""
+def remove_owned(folder: Path) -> list[Path]:
+    """Remove what the manifest of ``folder`` lists, stale temporary files, and the manifest itself;
+    returns the paths kept inside listed folders because fittsctl did not write them."""
+    kept: list[Path] = []
     for name in read_manifest(folder):
-        remove_entry(child(folder, name))
+        kept += remove_entry(child(folder, name))
     remove_stale_temporaries(folder)
     (folder / MANIFEST_FILE).unlink(missing_ok=True)
+    return kept
 
 
 def unowned_entries(folder: Path) -> list[str]:
@@ -193,13 +203,14 @@ def unowned_entries(folder: Path) -> list[str]:
     return sorted(entry.name for entry in os.scandir(folder) if entry.name not in owned and not is_temporary(entry.name))
 
 
-def make_folder(path: Path) -> None:
+def make_folder(path: Path, option: str = "--out") -> None:
+    """Create the folder ``path`` (and its parents) for writing; ``option`` names where it came from."""
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        raise ConfigError("--out", f"cannot create {path}: {error.strerror}") from None
+        raise ConfigError(option, f"cannot create {path}: {error.strerror}") from None
     if not os.access(path, os.W_OK):
-        raise ConfigError("--out", f"{path} is not writable")
+        raise ConfigError(option, f"{path} is not writable")
 
 
 def claim_folder(folder: Path, kind: str, entries: Iterable[str], force: bool) -> list[str]:
@@ -212,14 +223,16 @@ def claim_folder(folder: Path, kind: str, entries: Iterable[str], force: bool) -
     entries = list(entries)
     if folder.is_symlink() and not folder.is_dir() or folder.exists() and not folder.is_dir():
         raise ConfigError("--out", f"{folder} exists and is not a folder")
+    kept_inside: list[Path] = []
     if folder.is_dir():
         remove_stale_temporaries(folder)
         if any(True for _ in os.scandir(folder)):
             if not force:
                 raise ConfigError("--out", f"{folder} exists and is not empty; pass --force to overwrite it")
-            remove_owned(folder)
+            kept_inside = remove_owned(folder)
     make_folder(folder)
     kept = unowned_entries(folder)
+    kept += sorted(str(path.relative_to(folder)) for path in kept_inside if path.parent != folder)
     conflicts = sorted(set(kept) & set(entries))
     if conflicts:
         raise ConfigError(
@@ -230,13 +243,13 @@ def claim_folder(folder: Path, kind: str, entries: Iterable[str], force: bool) -
 
 
 @contextmanager
-def undone_on_bad_input(folder: Path) -> Iterator[None]:
-    """On an :class:`InputError` (say, IPOPT refusing an option at the first solve), leave no trace of a
-    run that wrote nothing: remove the manifest, and the folder if this run created it."""
+def undone_if_nothing_written(folder: Path) -> Iterator[None]:
+    """On bad input found late (IPOPT refusing an option at the first solve) or Ctrl-C, leave no trace of
+    a run that wrote nothing yet: remove the manifest, and the folder if this run created it."""
     existed = folder.exists()
     try:
         yield
-    except InputError:
+    except (InputError, KeyboardInterrupt):
         try:
             if {entry.name for entry in os.scandir(folder)} <= {MANIFEST_FILE}:
                 (folder / MANIFEST_FILE).unlink(missing_ok=True)

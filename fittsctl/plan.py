@@ -8,7 +8,7 @@ from pathlib import Path
 
 from fittsctl.config import TaskConfig
 from fittsctl.ocp import plan_parameters, problem_for
-from fittsctl.outputs import undone_on_bad_input
+from fittsctl.outputs import undone_if_nothing_written
 from fittsctl.storage import RESULT_FILE, prepare_plan_folder, write_plan_run
 from fittsctl.transcription import PlanSolution
 
@@ -49,7 +49,7 @@ def run_plan(task: TaskConfig, out_dir: Path, force: bool = False) -> PlanRun:
     """
     started = time.perf_counter()
     problem = problem_for(task)
-    with undone_on_bad_input(out_dir):
+    with undone_if_nothing_written(out_dir):
         kept = prepare_plan_folder(out_dir, force)
         parameters = plan_parameters(task)
         solution = problem.solve(parameters, problem.initial_guess(parameters, task.initial_guess))

@@ -102,9 +102,11 @@ def reproduce(
     sweep = load_sweep(sweep_file)
     trials = enumerate_trials(sweep, sweep_file)
     task = load_task(task_file)
+    if report_path.is_dir():
+        raise ConfigError("--report", f"{report_path} is a folder; give the Markdown file to write")
     result = Reproduction(out_dir / "sweep", out_dir / "task")
     figures_dir = report_path.parent / "figures"
-    make_folder(figures_dir)
+    make_folder(figures_dir, "--report")
 
     with _Stage(result, "sweep (plan and mpc)") as stage:
         run = run_sweep(sweep, trials, result.sweep_dir, workers)

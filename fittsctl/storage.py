@@ -28,7 +28,7 @@ from fittsctl import __version__
 from fittsctl.config import TaskConfig
 from fittsctl.errors import RunFormatError
 from fittsctl.execution import Execution
-from fittsctl.kinematics import HAND_AXES, STATE_NAMES, STATE_UNITS
+from fittsctl.kinematics import HAND_AXES, N_HAND_AXES, N_MUSCLES, N_STATES, STATE_NAMES, STATE_UNITS
 from fittsctl.model import HandTrajectory
 from fittsctl.ocp import ReachingProblem, plan_parameters
 from fittsctl.outputs import (
@@ -530,16 +530,49 @@ def load_run(path: Path, with_plans: bool = False) -> RunData:
             if CHECK_NOISE_GROUP in result:
                 group = result[CHECK_NOISE_GROUP]
                 check = {**group.attrs, **{name: group[name][:] for name in group}}
-            return RunData(
+            run = RunData(
                 path=path, mode=str(attrs["mode"]), attrs=attrs, config=config, task=dict(result["task"].attrs),
                 muscle_names=[name.decode() if isinstance(name, bytes) else str(name) for name in result["muscle"][:]],
                 trajectory=_trajectory(result), plans=plans, check_noise=check,
             )
+            _check_shapes(run)
+            return run
     except RunFormatError:
         raise
-    except (OSError, KeyError, ValueError, yaml.YAMLError) as error:
+    except (OSError, KeyError, ValueError, TypeError, RecursionError, yaml.YAMLError) as error:
         reason = str(error).strip().splitlines()[0] if str(error).strip() else ""
         raise RunFormatError(f"{path}: corrupt or incomplete result.h5 ({type(error).__name__}: {reason})") from None
+
+
+def _check_shapes(run: RunData) -> None:
+    """Refuse a result whose arrays or attributes do not have the layout's shapes, or whose trajectory is
+    not finite (a hand-edited or foreign file), so no stage fails on it later."""
+    problems = []
+    for trajectory in (run.trajectory, *run.plans):
+        points = trajectory.time.shape[0] if trajectory.time.ndim == 1 else -1
+        expected = {"time": (points,), "state": (points, N_STATES), "activation": (points, N_MUSCLES),
+                    "hand/position": (points, N_HAND_AXES), "hand/velocity": (points, N_HAND_AXES)}
+        arrays = {"time": trajectory.time, "state": trajectory.state, "activation": trajectory.activation,
+                  "hand/position": trajectory.hand_position, "hand/velocity": trajectory.hand_velocity}
+        if trajectory.covariance is not None:
+            expected["covariance"], arrays["covariance"] = (points, N_STATES, N_STATES), trajectory.covariance
+        for name, shape in expected.items():
+            array = np.asarray(arrays[name])
+            if points < 2 or array.shape != shape or array.dtype.kind != "f":
+                problems.append(f"/{name} has shape {array.shape} of {array.dtype}, expected {shape} numbers")
+            elif not np.all(np.isfinite(array)):
+                problems.append(f"/{name} holds NaN or infinite values")
+    for name, shape in (("start_state", (N_STATES,)), ("initial_covariance", (N_STATES, N_STATES)), ("target", (N_HAND_AXES,))):
+        value = np.asarray(run.task.get(name))
+        if value.shape != shape or value.dtype.kind != "f" or not np.all(np.isfinite(value)):
+            problems.append(f"/task {name} is {_shown_value(value)}, expected {shape} numbers")
+    if problems:
+        raise RunFormatError(f"{run.path}: not a valid fittsctl result ({problems[0]})")
+
+
+def _shown_value(value: np.ndarray) -> str:
+    text = str(value.tolist())
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def find_results(paths: list[Path]) -> list[Path]:

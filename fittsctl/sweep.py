@@ -25,6 +25,7 @@ from fittsctl.claims import TrialClaim
 from fittsctl.config import SweepConfig
 from fittsctl.errors import ConfigError, InputError, OutputError, RunFormatError
 from fittsctl.mpc import run_mpc
+from fittsctl.ocp import check_solver_settings
 from fittsctl.outputs import (
     make_folder,
     read_manifest,
@@ -36,6 +37,8 @@ from fittsctl.outputs import (
 )
 from fittsctl.plan import run_plan
 from fittsctl.storage import (
+    RESULT_FILE,
+    SUMMARY_FILE,
     MpcSummary,
     is_complete,
     mpc_run_complete,
@@ -79,10 +82,11 @@ class TrialOutcome:
     """Another run holds the trial's claim, or finished it meanwhile: not run here."""
 
 
-def run_trial(trial: Trial, out_dir: Path, redo: bool = False) -> TrialOutcome:
-    """Run one trial into its folder, after claiming it; a trial another run completed meanwhile is left
-    alone unless ``redo``. Never raises: an exception becomes a recorded ``error.json``; a write failure
-    becomes a fatal outcome."""
+def run_trial(trial: Trial, out_dir: Path, redo_before: float | None = None) -> TrialOutcome:
+    """Run one trial into its folder, after claiming it. A complete trial is left alone (another run
+    finished it meanwhile) unless ``redo_before`` is given and its results are older than that time
+    (``--force``: redo what was there when this sweep started, not what a concurrent run just wrote).
+    Never raises: an exception becomes a recorded ``error.json``; a write failure a fatal outcome."""
     started = time.perf_counter()
     folder = trial_folder(out_dir, trial)
     claim = TrialClaim(out_dir / CLAIMS_DIR, trial.trial_id)
@@ -92,7 +96,7 @@ def run_trial(trial: Trial, out_dir: Path, redo: bool = False) -> TrialOutcome:
     except OSError as error:
         return TrialOutcome(trial.trial_id, False, "error", 0.0, fatal=f"cannot claim {claim.path}: {error.strerror}")
     try:
-        if not redo and trial_complete(folder, trial):
+        if trial_complete(folder, trial) and (redo_before is None or _completed_at(folder, trial) >= redo_before):
             return TrialOutcome(trial.trial_id, True, "completed by another run", 0.0, elsewhere=True)
         if folder.is_dir():
             remove_owned(folder)  # an incomplete earlier attempt; anything else in the folder stays
@@ -124,9 +128,11 @@ def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, trials: list[Trial],
     removed. Returns what was kept because fittsctl did not write it (paths relative to ``out_dir``)."""
     resolved = sweep.to_yaml()
     existing = out_dir / SWEEP_FILE
-    for folder in (out_dir, out_dir / TRIALS_DIR, out_dir / CLAIMS_DIR):
+    if out_dir.exists() and not out_dir.is_dir():  # --out itself may be a symlink to a folder (scratch space)
+        raise ConfigError("--out", f"{out_dir} exists and is not a folder")
+    for folder in (out_dir / TRIALS_DIR, out_dir / CLAIMS_DIR):
         if folder.is_symlink() or folder.exists() and not folder.is_dir():
-            raise ConfigError("--out", f"{folder} exists and is not a folder")
+            raise ConfigError("--out", f"{folder} exists and is not a folder fittsctl made")
     if out_dir.is_dir() and any(out_dir.iterdir()) and not existing.is_file() and not read_manifest(out_dir):
         raise ConfigError("--out", f"{out_dir} is not empty and holds no fittsctl sweep; use another --out")
     make_folder(out_dir)
@@ -217,8 +223,11 @@ def run_sweep(
     stops the sweep with an :class:`OutputError` that says how many trials are complete.
     """
     started = time.perf_counter()
-    kept = prepare_sweep_folder(out_dir, sweep, trials, force)
+    redo_before = time.time() if force else None
     selected = select_shard(trials, shard)
+    for settings in {trial.task.solver.model_dump_json(): trial.task.solver for trial in selected}.values():
+        check_solver_settings(settings)  # an option IPOPT refuses is bad input, not a failure of every trial
+    kept = prepare_sweep_folder(out_dir, sweep, trials, force)
     pending = [trial for trial in selected if force or not trial_complete(trial_folder(out_dir, trial), trial)]
     pending_ids = {trial.trial_id for trial in pending}
     complete = [trial for trial in selected if trial.trial_id not in pending_ids]
@@ -242,10 +251,11 @@ def run_sweep(
     try:
         if workers <= 1 or len(pending) <= 1:
             for trial in pending:
-                if not report(run_trial(trial, out_dir, force)):
+                if not report(run_trial(trial, out_dir, redo_before)):
                     break
         else:
-            WorkerPool(min(workers, len(pending))).run(run_trial, [(trial, out_dir, force) for trial in pending], report)
+            calls = [(trial, out_dir, redo_before) for trial in pending]
+            WorkerPool(min(workers, len(pending))).run(run_trial, calls, report)
     finally:
         try:
             write_index(out_dir, trials)
@@ -256,6 +266,11 @@ def run_sweep(
         raise OutputError(f"{fatal[0]}; the sweep stopped, {kept_trials} of {len(trials)} trials are complete and kept")
     return SweepRun(out_dir, len(trials), shard, len(selected), len(complete), outcomes, failed_complete,
                     time.perf_counter() - started, kept)
+
+
+def _completed_at(folder: Path, trial: Trial) -> float:
+    """When a complete trial's last file was written (epoch seconds)."""
+    return (folder / (RESULT_FILE if trial.mode == "plan" else SUMMARY_FILE)).stat().st_mtime
 
 
 def _recorded_success(folder: Path, trial: Trial) -> bool:

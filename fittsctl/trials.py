@@ -28,6 +28,8 @@ MAX_TRIALS = 100_000
 MAX_TRIAL_ID_CHARS = 160
 """Longest trial id (a folder name; file systems allow 255 bytes)."""
 _UNSAFE = re.compile(r"[^A-Za-z0-9.+-]")
+_WHOLE_NUMBER = re.compile(r"[0-9]{1,9}")
+"""An ASCII whole number of at most 9 digits (``str.isdigit`` also takes other scripts' digits)."""
 
 
 @dataclass(frozen=True)
@@ -91,7 +93,7 @@ def enumerate_trials(sweep: SweepConfig, sweep_path: Path) -> list[Trial]:
 
 def parse_shard(text: str) -> tuple[int, int]:
     """``"I/N"`` -> ``(I, N)`` with ``0 <= I < N``."""
-    match = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    match = re.fullmatch(r"\s*([0-9]{1,9})\s*/\s*([0-9]{1,9})\s*", text)
     if not match or int(match[2]) < 1 or int(match[1]) >= int(match[2]):
         raise ConfigError("--shard", f"{text!r} is not I/N with 0 <= I < N")
     return int(match[1]), int(match[2])
@@ -109,7 +111,7 @@ def default_shard(environ: dict[str, str] = os.environ) -> tuple[int, int]:
     names = ("SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT", "SLURM_ARRAY_TASK_MIN", "SLURM_ARRAY_TASK_STEP")
     defaults = {"SLURM_ARRAY_TASK_MIN": "0", "SLURM_ARRAY_TASK_STEP": "1"}
     values = {name: environ.get(name, defaults.get(name, "")) for name in names}
-    if not all(value.isdigit() for value in values.values()) or int(values["SLURM_ARRAY_TASK_STEP"]) < 1:
+    if not all(_WHOLE_NUMBER.fullmatch(value) for value in values.values()) or int(values["SLURM_ARRAY_TASK_STEP"]) < 1:
         shown = ", ".join(f"{name}={value!r}" for name, value in values.items())
         raise ConfigError("environment", f"SLURM array variables are not whole numbers: {shown}")
     offset = int(values["SLURM_ARRAY_TASK_ID"]) - int(values["SLURM_ARRAY_TASK_MIN"])
@@ -122,7 +124,7 @@ def default_shard(environ: dict[str, str] = os.environ) -> tuple[int, int]:
 
 def default_workers(environ: dict[str, str] = os.environ) -> int:
     """``SLURM_CPUS_PER_TASK`` when set, else the CPUs this process may run on."""
-    if environ.get("SLURM_CPUS_PER_TASK", "").isdigit():
+    if _WHOLE_NUMBER.fullmatch(environ.get("SLURM_CPUS_PER_TASK", "")):
         return max(1, int(environ["SLURM_CPUS_PER_TASK"]))
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 

@@ -90,3 +90,37 @@ def test_markup_like_text_in_an_error_is_printed_as_it_is(tmp_path: Path):
     result = runner.invoke(app, ["plan", str(task), "--out", str(tmp_path / "run")])
     assert result.exit_code == 2, result.output
     assert "task[red].yaml:" in result.stderr and ": [/x]: unknown key" in result.stderr
+
+
+@pytest.mark.parametrize("command", [
+    ["plan", str(CONFIGS / "reach.yaml"), "--out"],
+    ["sweep", str(CONFIGS / "fitts-quick.yaml"), "--out"],
+    ["check-noise"],
+    ["fit"],
+])
+def test_a_name_too_long_for_the_file_system_is_one_line(tmp_path: Path, command: list[str]):
+    result = CliRunner().invoke(app, [*command, str(tmp_path / ("x" * 300))])
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output and len(result.stderr.strip().splitlines()[-1]) > 0
+    assert result.stderr.strip().splitlines()[-1].startswith("fittsctl: error: ")
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_a_solve_stops_the_plan_and_leaves_nothing(tmp_path: Path):
+    import signal
+    import time
+
+    out = tmp_path / "slow"
+    slow = ["--set", "nodes=120", "--set", "initial_guess.state=hold", "--set", "initial_guess.duration_s=0.8",
+            "--set", "solver.constr_mult_init_max=1000"]  # a solve of several seconds
+    process = subprocess.Popen([sys.executable, "-m", "fittsctl", "plan", str(CONFIGS / "reach.yaml"), *slow, "--out", str(out)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out / ".fittsctl.json").exists():
+        time.sleep(0.05)
+    time.sleep(2.0)  # inside IPOPT by now
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=30)
+    assert process.returncode == 130, stderr
+    assert stderr.strip().splitlines()[-1] == "fittsctl: error: interrupted: what was complete is kept"
+    assert not out.exists()  # the run had written nothing: no trace of it

@@ -405,3 +405,22 @@ def test_a_task_name_is_a_trial_id_like_name(tmp_path: Path, name: str, accepted
         assert load_task(path).name == name
     else:
         assert "task.yaml:5: name: " in _one_error(path) and "is not a plain name" in _one_error(path)
+
+
+@pytest.mark.parametrize("option", ["output_file", "option_file_name"])
+def test_ipopt_may_not_read_or_write_files_of_its_own(option: str):
+    with pytest.raises(ConfigError, match=rf"--set: solver.ipopt.{option}: IPOPT may not read or write files"):
+        load_task(CONFIGS / "reach.yaml", overrides=[f"solver.ipopt.{option}=../../elsewhere.txt"])
+
+
+def test_text_that_cannot_be_stored_is_refused_at_load(tmp_path: Path):
+    model = yaml.safe_load((CONFIGS / "model.yaml").read_text())
+    model["muscles"]["names"][2] = "deltoid\0anterior"
+    (tmp_path / "model.yaml").write_text(yaml.safe_dump(model))
+    task = yaml.safe_load((CONFIGS / "reach.yaml").read_text())
+    task["model"] = "model.yaml"
+    (tmp_path / "task.yaml").write_text(yaml.safe_dump(task))
+    with pytest.raises(ConfigError, match=r"model.yaml:\d+: muscles.names.2: text with a NUL character cannot be stored"):
+        load_task(tmp_path / "task.yaml")
+    with pytest.raises(ConfigError, match="--set: model.description: text that is not valid Unicode"):
+        load_task(CONFIGS / "reach.yaml", overrides=['model.description="\\ud800"'])

@@ -223,3 +223,19 @@ def test_repeats_of_an_incomplete_mpc_run_are_not_read(tmp_path: Path):
     assert read_records([tmp_path / "mpc" / "repeat-000"])[0].repeats == 1  # a repeat given explicitly is read
     with pytest.raises(Exception, match="no run folders"):
         read_records([tmp_path])
+
+
+def test_a_hand_edited_result_is_a_format_error_not_a_traceback(tmp_path: Path, plan_runs: list[str]):
+    import shutil
+
+    edited = tmp_path / "edited"
+    shutil.copytree(plan_runs[0], edited)
+    with h5py.File(edited / "result.h5", "r+") as result:
+        result.attrs["duration"] = "abc"
+    outcome = CliRunner().invoke(app, ["fit", str(edited)])
+    assert outcome.exit_code == 2 and "not a valid fittsctl result" in outcome.stderr and "Traceback" not in outcome.output
+    with h5py.File(edited / "result.h5", "r+") as result:
+        result.attrs["duration"] = 0.2
+        result["state"][3, 1] = np.nan
+    outcome = CliRunner().invoke(app, ["check-noise", str(edited)])
+    assert outcome.exit_code == 2 and "/state holds NaN or infinite values" in outcome.stderr

@@ -247,3 +247,9 @@ def test_force_with_fewer_repeats_leaves_no_stale_repeat(tmp_path: Path):
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == [".fittsctl.json", "repeat-000", "summary.json"]
     records = read_records([tmp_path / "run"])
     assert len(records) == 1 and records[0].repeats == 1
+
+
+def test_a_replan_interval_shorter_than_an_interval_still_executes_one_interval_per_plan(tmp_path: Path):
+    task = _task("mpc.replan_interval=1e-300", "mpc.max_replans=3", "mpc.repeats=1")
+    run = run_mpc(task, tmp_path / "run")
+    assert [record.executed_intervals for record in run.executions[0].plans if record.solution.success][:3] == [1, 1, 1]

@@ -73,8 +73,8 @@ def test_force_removes_the_manifest_entries_without_following_symlinks(tmp_path:
     (outside / "precious.txt").write_text("keep")
     run = tmp_path / "run"
     claim_folder(run, "mpc", ["repeat-000", "summary.json"], force=False)
-    (run / "repeat-000").mkdir()
-    (run / "repeat-000" / "link").symlink_to(outside, target_is_directory=True)
+    claim_folder(run / "repeat-000", "mpc-repeat", ["config.yaml", "result.h5"], force=False)
+    (run / "repeat-000" / "result.h5").symlink_to(outside, target_is_directory=True)
     (run / "summary.json").symlink_to(outside / "precious.txt")
     (run / "repeat-x").symlink_to(outside, target_is_directory=True)  # the user's, not in the manifest
     kept = claim_folder(run, "plan", ["config.yaml", "result.h5"], force=True)
@@ -136,3 +136,15 @@ def test_a_claim_is_exclusive_and_a_stale_one_is_taken_over(tmp_path: Path):
     os.utime(foreign, (old, old))
     assert TrialClaim(tmp_path, "plan-0002").acquire()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".stale-")]
+
+
+def test_a_claim_that_cannot_be_written_leaves_no_claim_behind(tmp_path: Path, monkeypatch):
+    def no_space(self, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Path, "write_text", no_space)
+    with pytest.raises(OSError):
+        TrialClaim(tmp_path, "plan-0000").acquire()
+    monkeypatch.undo()
+    assert not (tmp_path / "plan-0000").exists()
+    assert TrialClaim(tmp_path, "plan-0000").acquire()

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from fittsctl.errors import InputError
 from fittsctl.report import reproduce
 from tests.conftest import CONFIGS
 
@@ -41,3 +42,19 @@ def test_report_of_a_small_sweep(tmp_path: Path):
     assert "nan" not in text.lower().replace("nanoseconds", "")
     for heading in ("## Convergence", "## Fitts' law", "## Kinematics", "## Monte Carlo check", "## Differences", "## Wall time"):
         assert heading in text
+
+
+def test_every_input_is_checked_before_the_first_stage(tmp_path: Path):
+    report_folder = tmp_path / "docs"
+    report_folder.mkdir()
+    for arguments, expected in (
+        ({"report_path": report_folder}, "--report: .* is a folder"),
+        ({"samples": 0}, "--samples: 0 must be between 2 and"),
+        ({"workers": 0}, "--workers: 0 must be at least 1"),
+        ({"task_file": tmp_path / "missing.yaml"}, "missing.yaml: file not found"),
+    ):
+        call = {"sweep_file": CONFIGS / "fitts-quick.yaml", "task_file": CONFIGS / "reach.yaml", "out_dir": tmp_path / "runs",
+                "report_path": tmp_path / "R.md", "workers": 1, "samples": 100, **arguments}
+        with pytest.raises(InputError, match=expected):
+            reproduce(**call)
+        assert not (tmp_path / "runs").exists()

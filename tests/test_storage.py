@@ -12,7 +12,7 @@ from fittsctl.config import load_task
 from fittsctl.errors import ConfigError
 from fittsctl.plan import run_plan
 from fittsctl.outputs import write_text_atomic
-from fittsctl.storage import is_complete, prepare_mpc_folder, prepare_plan_folder, write_result
+from fittsctl.storage import is_complete, prepare_mpc_folder, prepare_plan_folder, prepare_repeat_folder, write_result
 
 
 @pytest.fixture(scope="module")
@@ -42,13 +42,16 @@ def test_non_empty_out_is_refused_without_force_and_force_removes_only_what_fitt
     (tmp_path / "keep.txt").write_text("precious")
     with pytest.raises(ConfigError, match="not empty; pass --force"):
         prepare_plan_folder(tmp_path, force=False)
-    assert prepare_mpc_folder(tmp_path, 0, 2, force=True) == ["keep.txt"]
-    for name in ("summary.json", "repeat-000", "repeat-001"):
-        (tmp_path / name).mkdir() if name.startswith("repeat") else (tmp_path / name).write_text("old run")
-    (tmp_path / "repeat-000" / "result.h5").write_text("old repeat")
+    assert prepare_mpc_folder(tmp_path, 0, 3, force=True) == ["keep.txt"]
+    (tmp_path / "summary.json").write_text("old run")
+    for repeat in (0, 1):
+        (prepare_repeat_folder(tmp_path, repeat) / "result.h5").write_text("old repeat")
+    (tmp_path / "repeat-001" / "notes.txt").write_text("the user's, inside a repeat")
     (tmp_path / "repeat-photos").mkdir()  # looks like a repeat, but fittsctl never wrote it
-    assert prepare_plan_folder(tmp_path, force=True) == ["keep.txt", "repeat-photos"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".fittsctl.json", "keep.txt", "repeat-photos"]
+    kept = prepare_plan_folder(tmp_path, force=True)
+    assert kept == ["keep.txt", "repeat-001", "repeat-photos", "repeat-001/notes.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".fittsctl.json", "keep.txt", "repeat-001", "repeat-photos"]
+    assert [p.name for p in (tmp_path / "repeat-001").iterdir()] == ["notes.txt"]
     prepare_plan_folder(tmp_path / "new" / "nested", force=False)
     assert (tmp_path / "new" / "nested").is_dir()
 

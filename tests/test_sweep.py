@@ -389,3 +389,37 @@ def test_two_identical_sweeps_share_the_work(tmp_path: Path):
     assert sum(summary["ran"] for summary in summaries) == 12  # every trial solved once, by one of the two
     assert all(row["state"] == "complete" for row in _index(tmp_path / "o"))
     assert not list((tmp_path / "o" / "claims").iterdir())
+
+
+@pytest.mark.parametrize("environ", [
+    {"SLURM_ARRAY_TASK_ID": "²", "SLURM_ARRAY_TASK_COUNT": "3"},
+    {"SLURM_ARRAY_TASK_ID": "١", "SLURM_ARRAY_TASK_COUNT": "٢"},
+    {"SLURM_ARRAY_TASK_ID": "1", "SLURM_ARRAY_TASK_COUNT": "9" * 5000},
+])
+def test_slurm_variables_must_be_short_ascii_whole_numbers(environ):
+    with pytest.raises(ConfigError, match="are not whole numbers"):
+        default_shard(environ)
+
+
+@pytest.mark.parametrize("text", ["١/٢", "1/" + "9" * 5000])
+def test_a_shard_must_be_short_ascii_whole_numbers(text):
+    with pytest.raises(ConfigError, match="is not I/N"):
+        parse_shard(text)
+
+
+def test_an_option_ipopt_refuses_stops_the_sweep_before_any_trial(tmp_path: Path):
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["sweep", str(QUICK), "--out", str(out), "--set", "base.solver.ipopt.no_such=1"])
+    assert result.exit_code == 2 and "No such IPOPT option: no_such" in result.stderr
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_two_identical_forced_sweeps_still_share_the_work(tmp_path: Path):
+    path = _sweep_file(tmp_path, grid={"target": [[0.0, 0.36], [0.0, 0.4], [0.0, 0.45]], "radius": [0.03, 0.04]})
+    out = tmp_path / "o"
+    assert CliRunner().invoke(app, ["sweep", str(path), "--out", str(out), "--workers", "1"]).exit_code == 0
+    command = [sys.executable, "-m", "fittsctl", "sweep", str(path), "--out", str(out), "--workers", "1", "--force", "--json"]
+    processes = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True) for _ in range(2)]
+    summaries = [json.loads(process.communicate(timeout=300)[0]) for process in processes]
+    assert sum(summary["ran"] for summary in summaries) == 6  # each trial redone once, by one of the two

@@ -548,6 +548,8 @@ def _read_text(path: Path, kind: str) -> str:
     """The text of the config file ``path``: at most :data:`MAX_CONFIG_BYTES` of UTF-8, a byte-order mark allowed."""
     source = _shown_path(path)
     try:
+        if path.exists() and not path.is_file() and not path.is_dir():  # a FIFO or a device would block or never end
+            raise ConfigError(source, f"is not a regular file, so not a {kind}")
         with path.open("rb") as stream:
             raw = stream.read(MAX_CONFIG_BYTES + 1)
             size = os.fstat(stream.fileno()).st_size

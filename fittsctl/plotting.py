@@ -58,7 +58,12 @@ def save_figure(figure: Figure, path: Path, file_format: str, dpi: int) -> Path:
 
 
 def _caption(figure: Figure, text: str) -> None:
-    figure.suptitle(text, fontsize=10)
+    figure.suptitle(displayable(text), fontsize=10)
+
+
+def displayable(text: str) -> str:
+    """``text`` with any byte of a non-UTF-8 file name (held as a lone surrogate) shown as ``\\xNN``."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
 
 
 # --- Fitts -----------------------------------------------------------------------------------
@@ -147,7 +152,7 @@ def velocity_figure(curves: list[VelocityCurve], title: str) -> Figure:
         duration = curve.time[-1] - curve.time[0]
         colour = f"C{index % 10}"
         axes.plot((curve.time - curve.time[0]) / duration, np.linalg.norm(curve.hand_velocity, axis=1) / peak_speed,
-                  color=colour, label=f"{curve.label}: MD {duration:.3f} s, V_max {peak_speed:.2f} m/s at t/MD = {peak_time:.2f}")
+                  color=colour, label=displayable(f"{curve.label}: MD {duration:.3f} s, V_max {peak_speed:.2f} m/s at t/MD = {peak_time:.2f}"))
         axes.axvline(peak_time, color=colour, ls=":", lw=1)
         axes.plot(peak_time, 1.0, "v", color=colour)
     for mode, axes in axes_by_mode.items():

@@ -112,11 +112,11 @@ def test_two_workers_run_the_quick_sweep_then_resume_skips_everything(quick_swee
             assert result.attrs["mode"] == trial.mode and tuple(result["task"].attrs["target"]) == tuple(trial.values["target"])
     again = run_sweep(quick_sweep.sweep, trials, out, workers=2)
     assert again.skipped == 8 and again.outcomes == []
-    before = (trial_folder(out, trials[0]) / "result.h5").stat().st_ino
+    before = (trial_folder(out, trials[0]) / "result.h5").stat().st_mtime_ns
     forced = run_sweep(quick_sweep.sweep, trials, out, workers=1, shard=(0, 4), force=True)
     assert [outcome.trial_id for outcome in forced.ran] == [trials[0].trial_id, trials[4].trial_id]
     assert forced.skipped == 0 and forced.failed == 0 and not forced.elsewhere
-    assert (trial_folder(out, trials[0]) / "result.h5").stat().st_ino != before  # solved and written again
+    assert (trial_folder(out, trials[0]) / "result.h5").stat().st_mtime_ns > before  # solved and written again
 
 
 @pytest.mark.slow

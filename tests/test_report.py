@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import re
+import shutil
 from pathlib import Path
 
 import pytest
-import yaml
 
 from fittsctl.errors import InputError
 from fittsctl.report import reproduce
@@ -14,13 +14,11 @@ from tests.conftest import CONFIGS
 
 
 @pytest.mark.slow
-def test_report_of_a_small_sweep(tmp_path: Path):
-    data = yaml.safe_load((CONFIGS / "fitts-quick.yaml").read_text())
-    data.update(model=str(CONFIGS / "model.yaml"), modes=["plan", "mpc"], mpc={"repeats": 1})
-    sweep_file = tmp_path / "small.yaml"
-    sweep_file.write_text(yaml.safe_dump(data))
+def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep):
+    # the session's quick sweep, already run: the report resumes it (and says so) instead of solving it again
+    shutil.copytree(quick_sweep.out, tmp_path / "runs" / "sweep")
     report_path = tmp_path / "docs" / "REPRODUCTION.md"
-    result = reproduce(sweep_file, CONFIGS / "reach.yaml", tmp_path / "runs", report_path, workers=1, samples=200)
+    result = reproduce(quick_sweep.sweep_file, CONFIGS / "reach.yaml", tmp_path / "runs", report_path, workers=1, samples=200)
     text = report_path.read_text()
 
     for name in ("fitts", "shannon", "seed"):
@@ -29,14 +27,14 @@ def test_report_of_a_small_sweep(tmp_path: Path):
             assert f"| {mode} | `{name}` " in text and f"| {line.a:.3f} ± " in text and f"| {line.b:.3f} ± " in text
     noise = result.noise
     assert f"| x | {noise['predicted_endpoint_std'][0] * 1e3:.2f} | {noise['empirical_endpoint_std'][0] * 1e3:.2f} |" in text
-    assert "- plan: 4 of 4 plans converged (100%)." in text and "4 of 4 executions reached the target" in text
+    assert "- plan: 4 of 4 plans converged (100%)." in text and "8 of 8 executions reached the target" in text
     assert [name for name, _, _ in result.stage_times] == [
         "sweep (plan and mpc)", "fit (every ID formula)", "plan of the example task", "check-noise of the example task",
         "plot", "local-optimum probe", "noise linearization comparison", "MPC replan covariance comparison",
     ]
     seed_error = result.linearization["seed"]["relative_error"]
     assert f"misses the end-point std by {seed_error[0]:+.1%} (x)" in text
-    assert "8 run, 0 already complete" in text
+    assert "0 run, 8 already complete" in text
     for link in re.findall(r"\]\(([^)]+\.png)\)", text):
         assert (report_path.parent / link).stat().st_size > 5000, link
     assert "nan" not in text.lower().replace("nanoseconds", "")

@@ -138,15 +138,12 @@ def plan(
     """Solve one offline stochastic reaching plan and write its run folder."""
     from fittsctl.plan import run_plan
 
-    try:
-        config = load_task(task, model, set_ or [])
-        out_dir = out or default_out(task)
-        if not json_output:
-            stderr.print(f"planning {config.name}: N = {config.intervals}, target {list(config.target)} m, radius {config.radius} m")
-        with stdout_to_stderr(json_output):
-            run = run_plan(config, out_dir, force)
-    except InputError as error:
-        raise fail(str(error)) from None
+    config = load_task(task, model, set_ or [])
+    out_dir = out or default_out(task)
+    if not json_output:
+        stderr.print(f"planning {config.name}: N = {config.intervals}, target {list(config.target)} m, radius {config.radius} m")
+    with stdout_to_stderr(json_output):
+        run = run_plan(config, out_dir, force)
     summary = run.summary()
     if json_output:
         typer.echo(json.dumps(summary))
@@ -181,18 +178,15 @@ def mpc(
     overrides = list(set_ or [])
     overrides += [f"mpc.seed={seed}"] if seed is not None else []
     overrides += [f"mpc.repeats={repeats}"] if repeats is not None else []
-    try:
-        config = load_task(task, model, overrides)
-        out_dir = out or default_out(task)
-        if not json_output:
-            stderr.print(
-                f"mpc {config.name}: target {list(config.target)} m, radius {config.radius} m, "
-                f"{config.mpc.repeats} repeat(s), seed {config.mpc.seed}, t_iter {config.mpc.replan_interval} s"
-            )
-        with stdout_to_stderr(json_output):
-            run = run_mpc(config, out_dir, force)
-    except InputError as error:
-        raise fail(str(error)) from None
+    config = load_task(task, model, overrides)
+    out_dir = out or default_out(task)
+    if not json_output:
+        stderr.print(
+            f"mpc {config.name}: target {list(config.target)} m, radius {config.radius} m, "
+            f"{config.mpc.repeats} repeat(s), seed {config.mpc.seed}, t_iter {config.mpc.replan_interval} s"
+        )
+    with stdout_to_stderr(json_output):
+        run = run_mpc(config, out_dir, force)
     if json_output:
         typer.echo(json.dumps(run.summary.to_json()))
     else:
@@ -254,8 +248,6 @@ def sweep(
 
         with progress, stdout_to_stderr(json_output):
             run = run_sweep(config, trials, out_dir, worker_count, chosen_shard, force, on_progress)
-    except InputError as error:
-        raise fail(str(error)) from None
     except KeyboardInterrupt:
         raise fail("interrupted: complete trials are kept; run the same command again to resume", EXIT_INTERRUPTED) from None
     summary = run.summary()
@@ -324,10 +316,7 @@ def fit(
     if mode not in (*MODES, "all"):
         raise fail(f"--mode: {mode!r} is not plan, mpc or all")
     modes = MODES if mode == "all" else (mode,)
-    try:
-        records = read_records(paths, modes)
-    except InputError as error:
-        raise fail(str(error)) from None
+    records = read_records(paths, modes)
     if not records:
         raise fail(f"no {' or '.join(modes)} runs found under {', '.join(map(str, paths))}")
     report = fit_records(records, FitOptions(formulas[0], min_id, max_duration, modes))
@@ -364,17 +353,14 @@ def fit(
         stderr.print(f"skipped {skipped['mode']} {skipped['path']}: {skipped['reason']}")
 
     text = json.dumps(document, indent=2) + "\n"
-    try:
-        if out is not None:
-            write_text_atomic(out, text)
-        if csv_path is not None:
-            buffer = io.StringIO()
-            writer = csv.DictWriter(buffer, fieldnames=list(report.rows[0]), lineterminator="\n")
-            writer.writeheader()
-            writer.writerows(report.rows)
-            write_text_atomic(csv_path, buffer.getvalue())
-    except InputError as error:
-        raise fail(str(error)) from None
+    if out is not None:
+        write_text_atomic(out, text)
+    if csv_path is not None:
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=list(report.rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(report.rows)
+        write_text_atomic(csv_path, buffer.getvalue())
     if json_output:
         typer.echo(json.dumps(document))
     if report.errors:
@@ -415,8 +401,6 @@ def plot(
     out_dir = out or ((paths[0] if paths[0].is_dir() else paths[0].parent) / "figures")
     try:
         written = plot_runs(paths, kinds, out_dir, file_format, dpi, FitOptions(id_formula, min_id, max_duration))
-    except InputError as error:
-        raise fail(str(error)) from None
     except OSError as error:
         raise fail(f"--out: cannot create or write {out_dir}: {error.strerror}") from None
     for path in written:
@@ -440,8 +424,6 @@ def check_noise(
     try:
         check = run_check(folder, samples, seed)
         store_noise_check(folder, check)
-    except InputError as error:
-        raise fail(str(error)) from None
     except OSError as error:
         raise fail(f"cannot write {folder / 'result.h5'}: {error.strerror}") from None
     summary = check.summary()
@@ -474,8 +456,6 @@ def reproduce(
 
     try:
         result = run_reproduction(sweep_file, task, out, report, default_workers() if workers is None else workers, samples)
-    except InputError as error:
-        raise fail(str(error)) from None
     except OSError as error:
         raise fail(f"cannot write {error.filename or report}: {error.strerror}") from None
     for name, seconds, note in result.stage_times:

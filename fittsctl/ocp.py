@@ -45,7 +45,7 @@ class ReachingProblem:
         self.model, self.intervals, self.settings, self.formulation = model, intervals, solver, formulation
         self.transcription = TrapezoidalTranscription(model, intervals, self.formulation)
         self.n_variables, self.n_constraints = self.transcription.n_variables, self.transcription.n_constraints
-        self._solvers = {False: self._ipopt("reaching_plan", self._ipopt_options())}
+        self._solvers = {False: self._ipopt("reaching_plan", ipopt_options(solver))}
         self.warm_build_time_s = 0.0
         self.build_time_s = time.perf_counter() - started
 
@@ -57,7 +57,7 @@ class ReachingProblem:
     def _solver(self, warm: bool) -> ca.Function:
         if warm not in self._solvers:
             started = time.perf_counter()
-            options = self._ipopt_options()
+            options = ipopt_options(self.settings)
             options["ipopt"] = {**options["ipopt"], **WARM_START_OPTIONS}
             cold = self._solvers[False]
             # reuse the derivative functions generated for the cold solver instead of generating them again
@@ -67,9 +67,6 @@ class ReachingProblem:
             self._solvers[warm] = self._ipopt("reaching_replan", options)
             self.warm_build_time_s = time.perf_counter() - started
         return self._solvers[warm]
-
-    def _ipopt_options(self) -> dict:
-        return ipopt_options(self.settings)
 
     # --- solving -------------------------------------------------------------------------------
 

@@ -221,7 +221,7 @@ def claim_folder(folder: Path, kind: str, entries: Iterable[str], force: bool) -
     returned, so the caller can say so. An entry to be written that fittsctl did not write is refused.
     """
     entries = list(entries)
-    if folder.is_symlink() and not folder.is_dir() or folder.exists() and not folder.is_dir():
+    if (folder.exists() or folder.is_symlink()) and not folder.is_dir():  # a file, or a dangling link
         raise ConfigError("--out", f"{folder} exists and is not a folder")
     kept_inside: list[Path] = []
     if folder.is_dir():

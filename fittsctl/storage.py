@@ -39,7 +39,7 @@ from fittsctl.outputs import (
     write_bytes_atomic,
     write_text_atomic,
 )
-from fittsctl.transcription import PlanParameters, PlanSolution
+from fittsctl.transcription import PlanSolution
 
 RESULT_FILE = "result.h5"
 CONFIG_FILE = "config.yaml"
@@ -177,8 +177,9 @@ def repeat_folder_name(repeat: int) -> str:
     return f"{REPEAT_PREFIX}{repeat:03d}"
 
 
-def write_task_group(result: h5py.File, task: TaskConfig, parameters: PlanParameters) -> None:
+def write_task_group(result: h5py.File, task: TaskConfig) -> None:
     """The ``/task`` attributes: what was asked, with the start state and ``P_0`` resolved."""
+    parameters = plan_parameters(task)
     group = result.create_group("task")
     group.attrs.update(
         {
@@ -231,7 +232,7 @@ def write_plan_run(folder: Path, task: TaskConfig, problem: ReachingProblem, sol
     }
 
     def fill(result: h5py.File) -> None:
-        write_task_group(result, task, plan_parameters(task))
+        write_task_group(result, task)
         write_plan_group(result, problem, solution)
 
     write_run_folder(folder, task.to_yaml(), attributes, fill)
@@ -254,7 +255,7 @@ def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, ex
     }
 
     def fill(result: h5py.File) -> None:
-        write_task_group(result, task, plan_parameters(task))
+        write_task_group(result, task)
         hand = HandTrajectory.of(problem.model, execution.state)
         write_trajectory(
             result, execution.time, execution.state, execution.activation, hand.position, hand.velocity,

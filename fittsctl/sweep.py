@@ -27,8 +27,10 @@ from fittsctl.errors import ConfigError, InputError, OutputError, RunFormatError
 from fittsctl.mpc import run_mpc
 from fittsctl.ocp import check_solver_settings
 from fittsctl.outputs import (
+    MANIFEST_FILE,
     make_folder,
     read_manifest,
+    remove_entry,
     remove_owned,
     remove_stale_temporaries,
     subfolder,
@@ -151,15 +153,15 @@ def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, trials: list[Trial],
         for entry in sorted((out_dir / TRIALS_DIR).iterdir()):
             if entry.name in current:
                 continue
-            if entry.is_dir() and not entry.is_symlink() and read_manifest(entry):
-                remove_owned(entry)
-                if not any(entry.iterdir()):
-                    entry.rmdir()
-                    continue
+            written_by_fittsctl = entry.is_dir() and not entry.is_symlink() and (entry / MANIFEST_FILE).is_file()
+            if written_by_fittsctl and not remove_entry(entry):
+                continue
             kept.append(str(entry.relative_to(out_dir)))
     if previous != resolved:
         write_text_atomic(existing, resolved)
     return kept
+
+
 @dataclass
 class SweepRun:
     """What one ``run_sweep`` call did."""

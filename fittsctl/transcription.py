@@ -173,6 +173,18 @@ class _Parameter:
     value: Callable[[PlanParameters], object]
 
 
+def _slices(kind: str, sizes: list[tuple[str, int]]) -> dict[str, slice]:
+    """Consecutive slices of named blocks of the given sizes; a name may appear once."""
+    slices: dict[str, slice] = {}
+    offset = 0
+    for name, size in sizes:
+        if name in slices:
+            raise ValueError(f"{kind} block {name!r} declared twice")
+        slices[name] = slice(offset, offset + size)
+        offset += size
+    return slices
+
+
 class TrapezoidalTranscription:
     """The plan NLP of one arm, number of intervals and formulation, as a CasADi NLP with bounds.
 
@@ -268,13 +280,7 @@ class TrapezoidalTranscription:
             self._constraint("target", model.hand_position(final_state) - target, 0.0, 0.0),
             *self._terminal_constraints,
         ]
-        self.constraint_slices: dict[str, slice] = {}
-        offset = 0
-        for block in constraints:
-            if block.name in self.constraint_slices:
-                raise ValueError(f"constraint block {block.name!r} declared twice")
-            self.constraint_slices[block.name] = slice(offset, offset + block.expression.numel())
-            offset += block.expression.numel()
+        self.constraint_slices = _slices("constraint", [(block.name, block.expression.numel()) for block in constraints])
         self._lbg = np.concatenate([block.lower for block in constraints])
         self._ubg = np.concatenate([block.upper for block in constraints])
 
@@ -291,16 +297,10 @@ class TrapezoidalTranscription:
             _VariableBlock("duration", self.duration, np.array([DURATION_BOUNDS_S[0]]),
                            np.array([DURATION_BOUNDS_S[1]]), np.ones(1)),
         ]
-        self.variable_slices: dict[str, slice] = {}
-        offset = 0
-        for block in self._variables:
-            if block.name in self.variable_slices:
-                raise ValueError(f"variable block {block.name!r} declared twice")
-            self.variable_slices[block.name] = slice(offset, offset + block.symbol.numel())
-            offset += block.symbol.numel()
+        self.variable_slices = _slices("variable", [(block.name, block.symbol.numel()) for block in self._variables])
         self._lbx = np.concatenate([block.lower for block in self._variables])
         self._ubx = np.concatenate([block.upper for block in self._variables])
-        self.n_variables, self.n_constraints = offset, self._lbg.size
+        self.n_variables, self.n_constraints = self._lbx.size, self._lbg.size
 
         effort = EFFORT_SCALE * ca.sumsqr(self.activations) / 2 * self.dt
         for term in self._effort_terms:

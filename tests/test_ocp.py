@@ -89,7 +89,7 @@ def test_warm_start_from_the_solution_converges_at_once(paper_plan, problem):
 
 def test_hitting_the_iteration_limit_is_a_recorded_failure(arm, reach_task):
     settings = SolverSettings(max_iter=3)
-    problem = ReachingProblem(arm, reach_task.intervals, settings, OpenLoopFormulation(arm, covariance_scale=settings.covariance_scale))
+    problem = ReachingProblem(arm, reach_task.intervals, settings, OpenLoopFormulation(arm, reach_task.noise_linearization, settings.covariance_scale))
     parameters = plan_parameters(reach_task)
     plan = problem.solve(parameters, problem.initial_guess(parameters, reach_task.initial_guess))
     assert not plan.success and plan.return_status == "Maximum_Iterations_Exceeded" and plan.iterations == 3

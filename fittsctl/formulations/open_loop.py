@@ -26,16 +26,12 @@ from fittsctl.config import TaskConfig
 from fittsctl.model import ArmModel
 from fittsctl.transcription import Formulation, PlanParameters, TrajectoryGuess, TrapezoidalTranscription
 
-DEFAULT_COVARIANCE_SCALE = (1e-2, 1e-2, 1e-1, 1e-1)
-
-
 class OpenLoopFormulation(Formulation):
     """Open-loop activations; covariance propagation as constraints; bounded end-point variances."""
 
     name = "open_loop"
 
-    def __init__(self, model: ArmModel, noise_linearization: str = "zero",
-                 covariance_scale: tuple[float, ...] = DEFAULT_COVARIANCE_SCALE):
+    def __init__(self, model: ArmModel, noise_linearization: str, covariance_scale: tuple[float, ...]):
         self.noise_linearization = noise_linearization
         self.covariance_scale = np.asarray(covariance_scale, dtype=float)
         """``D`` of ``P = D S D`` (rad, rad, rad/s, rad/s): it conditions the NLP, not its solution."""

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from benchmark_report import BenchmarkReport  # beside this script
 
-from fittsctl.config import load_sweep
+from fittsctl.config import load_sweep_config
 from fittsctl.sweep import run_sweep
 from fittsctl.trials import enumerate_trials
 
@@ -36,7 +36,7 @@ def main() -> int:
     report.figure("workers", workers, "workers")
     print(f"{workers} workers; ok: converged (plan), reached in every repeat (mpc)")
     for mode in ("plan", "mpc"):
-        sweep = load_sweep(SWEEP, overrides=[f"modes=[{mode}]"])
+        sweep = load_sweep_config(SWEEP, overrides=[f"modes=[{mode}]"])
         trials = enumerate_trials(sweep, SWEEP)
         out = out_root / mode
         shutil.rmtree(out, ignore_errors=True)

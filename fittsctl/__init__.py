@@ -1,3 +1,34 @@
-"""fittsctl: stochastic optimal control of a muscle-driven arm and the Fitts' law speed-accuracy trade-off."""
+"""fittsctl: stochastic optimal control of a muscle-driven arm and the Fitts' law speed-accuracy trade-off.
+
+The notebook API (imported on first use, so that ``import fittsctl`` stays fast):
+
+- ``load_task(path)``: a task YAML file as a validated :class:`fittsctl.config.TaskConfig`;
+  ``task.with_changes(radius=0.02)`` is a changed copy, validated like the YAML.
+- ``solve_plan(task)``, ``solve_mpc(task)``: solve in memory, without writing a folder.
+- ``load_run(path)``, ``load_sweep(path, mode=None)``: run and sweep folders as ``xarray.Dataset``.
+"""
+
+from __future__ import annotations
+
+import importlib
 
 __version__ = "0.1.0"
+
+_EXPORTS = {
+    "load_task": "fittsctl.config",
+    "solve_plan": "fittsctl.plan",
+    "solve_mpc": "fittsctl.mpc",
+    "load_run": "fittsctl.dataset",
+    "load_sweep": "fittsctl.dataset",
+}
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'fittsctl' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -21,7 +21,7 @@ import typer
 from rich.console import Console
 
 from fittsctl import __version__
-from fittsctl.config import load_sweep, load_task
+from fittsctl.config import load_sweep_config, load_task
 from fittsctl.errors import ConfigError, InputError
 
 EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 3, 130
@@ -225,7 +225,7 @@ def sweep(
     from fittsctl.trials import default_shard, default_workers, enumerate_trials, parse_shard, select_shard
 
     try:
-        config = load_sweep(sweep_file, set_ or [])
+        config = load_sweep_config(sweep_file, set_ or [])
         trials = enumerate_trials(config, sweep_file)
         chosen_shard = parse_shard(shard) if shard is not None else default_shard()
         if list_trials:

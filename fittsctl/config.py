@@ -652,7 +652,7 @@ def load_task(task_path: str | Path, model_path: str | Path | None = None, overr
     return _load(TaskConfig, Path(task_path), model_path, overrides)
 
 
-def load_sweep(sweep_path: str | Path, overrides: Iterable[str] = ()) -> SweepConfig:
+def load_sweep_config(sweep_path: str | Path, overrides: Iterable[str] = ()) -> SweepConfig:
     """Read, override and validate a sweep file (and its model file) into a :class:`SweepConfig`.
 
     The trials' own values are validated by :func:`validate_trial`, before anything runs."""

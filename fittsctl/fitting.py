@@ -19,7 +19,7 @@ import numpy as np
 
 from fittsctl.errors import RunFormatError
 from fittsctl.metrics import summary_statistics, velocity_peak
-from fittsctl.storage import find_results, load_run, run_folder_of
+from fittsctl.storage import find_results, read_run, run_folder_of
 
 ID_FORMULAS = {
     "fitts": "log2(2A/W)",
@@ -251,7 +251,7 @@ class _Run:
 
 
 def _read_run(path: Path) -> _Run:
-    run = load_run(path)
+    run = read_run(path)
     peak_speed, peak_time = velocity_peak(run.trajectory.time, run.trajectory.hand_velocity)
     try:
         success = bool(run.attrs["reached"]) if run.mode == "mpc" else bool(run.attrs["success"])

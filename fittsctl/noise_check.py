@@ -23,7 +23,7 @@ from fittsctl.errors import ConfigError, RunFormatError
 from fittsctl.kinematics import N_HAND_AXES, N_STATES
 from fittsctl.model import ArmModel, HandTrajectory
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
-from fittsctl.storage import RESULT_FILE, load_run, write_check_noise
+from fittsctl.storage import RESULT_FILE, read_run, write_check_noise
 
 CHUNK_SAMPLES = 5000
 """Executions simulated at once: a chunk holds its states, noise and hand positions, about
@@ -179,7 +179,7 @@ def check_noise(run_folder: Path, samples: int = 1000, seed: int = 0) -> NoiseCh
         raise ConfigError("--samples", f"{samples} must be between 2 and {MAX_SAMPLES}")
     if not 0 <= seed <= MAX_HDF5_INT:
         raise ConfigError("--seed", f"{seed} must be between 0 and {MAX_HDF5_INT}")
-    run = load_run(run_folder)
+    run = read_run(run_folder)
     if run.mode != "plan":
         raise RunFormatError(f"{run.path}: check-noise takes a plan run (this one is mode '{run.mode}')")
     if run.trajectory.covariance is None:

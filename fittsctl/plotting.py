@@ -30,7 +30,7 @@ from fittsctl.errors import InputError  # noqa: E402
 from fittsctl.kinematics import STATE_NAMES, STATE_UNITS  # noqa: E402
 from fittsctl.metrics import velocity_peak  # noqa: E402
 from fittsctl.outputs import atomic_path  # noqa: E402
-from fittsctl.storage import RunData, find_results, load_run  # noqa: E402
+from fittsctl.storage import RunData, find_results, read_run  # noqa: E402
 
 FORMATS = ("png", "pdf", "svg")
 DPI_RANGE = (10, 1200)
@@ -333,7 +333,7 @@ def plot_runs(
         else:
             record = records[0]
             result = _first_result(record, paths)
-            run = load_run(result, with_plans=True)
+            run = read_run(result, with_plans=True)
             note = f"[{result.parent.name} of {record.repeats} repeats] " if record.repeats > 1 else ""
             figure = SINGLE_RUN_FIGURES[kind](run, _run_title(kind, run, note))
         written.append(save_figure(figure, out_dir / f"{kind}.{file_format}", file_format, dpi))
@@ -351,7 +351,7 @@ def _first_result(record: TrialRecord, paths: list[Path]) -> Path:
 
 
 def _has_noise_check(record: TrialRecord, paths: list[Path]) -> bool:
-    return load_run(_first_result(record, paths)).check_noise is not None
+    return read_run(_first_result(record, paths)).check_noise is not None
 
 
 def _velocity_curves(records: list[TrialRecord], report: FitReport, paths: list[Path]) -> tuple[list[VelocityCurve], str]:
@@ -372,7 +372,7 @@ def _velocity_curves(records: list[TrialRecord], report: FitReport, paths: list[
         raise InputError("kind 'velocity' needs at least one converged (or reached) run")
     curves = []
     for label, record, result in chosen:
-        run = load_run(Path(result))
+        run = read_run(Path(result))
         if record.repeats > 1 and len(records) > 1:
             label += f" ({Path(result).parent.name})"
         curves.append(VelocityCurve(label, record.mode, run.trajectory.time, run.trajectory.hand_velocity))

@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from fittsctl import __version__
-from fittsctl.config import load_sweep, load_task
+from fittsctl.config import load_sweep_config, load_task
 from fittsctl.fitting import (
     HUMAN_A_RANGE_S,
     HUMAN_B_RANGE_S_PER_BIT,
@@ -99,7 +99,7 @@ def reproduce(
         raise ConfigError("--workers", f"{workers} must be at least 1")
     if not 2 <= samples <= MAX_SAMPLES:
         raise ConfigError("--samples", f"{samples} must be between 2 and {MAX_SAMPLES}")
-    sweep = load_sweep(sweep_file)
+    sweep = load_sweep_config(sweep_file)
     trials = enumerate_trials(sweep, sweep_file)
     task = load_task(task_file)
     if report_path.is_dir():

@@ -3,7 +3,7 @@
 A file is written under a temporary name in its final folder, flushed to disk and renamed into
 place, so an interrupted run never leaves a half-written file; a ``result.h5`` that exists is complete.
 The layout is public and documented in ``docs/FORMAT.md``; every stage (plan, mpc, sweep's index,
-fit, plot, check-noise) reads runs through :func:`load_run`, :func:`read_result_attributes`,
+fit, plot, check-noise) reads runs through :func:`read_run`, :func:`read_result_attributes`,
 :meth:`MpcSummary.read` and :func:`find_results`.
 """
 
@@ -516,7 +516,7 @@ def _stored_config(path: Path, text: str) -> TaskConfig:
         ) from None
 
 
-def load_run(path: Path, with_plans: bool = False) -> RunData:
+def read_run(path: Path, with_plans: bool = False) -> RunData:
     """Read ``path`` (a ``result.h5`` or the run folder holding one); with ``with_plans`` also every plan of
     an mpc run."""
     path = path / RESULT_FILE if path.is_dir() else path

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fittsctl.config import SweepConfig, TaskConfig, load_sweep, load_task
+from fittsctl.config import SweepConfig, TaskConfig, load_sweep_config, load_task
 from fittsctl.model import ArmModel
 from fittsctl.ocp import ReachingProblem, problem_for
 from fittsctl.sweep import SweepRun, run_sweep
@@ -59,7 +59,7 @@ def quick_sweep(tmp_path_factory) -> QuickSweep:
     data.update(model=str(CONFIGS / "model.yaml"), modes=["plan", "mpc"], mpc={"repeats": 2})
     sweep_file = root / "fitts-quick.yaml"
     sweep_file.write_text(yaml.safe_dump(data))
-    sweep = load_sweep(sweep_file)
+    sweep = load_sweep_config(sweep_file)
     trials = enumerate_trials(sweep, sweep_file)
     progress: list[tuple[int, int, int]] = []
     run = run_sweep(sweep, trials, root / "sweep", workers=2, on_progress=lambda *state: progress.append(state))

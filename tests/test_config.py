@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from fittsctl import config
-from fittsctl.config import TaskConfig, load_sweep, load_task
+from fittsctl.config import TaskConfig, load_sweep_config, load_task
 from fittsctl.errors import ConfigError
 from tests.conftest import CONFIGS
 
@@ -166,7 +166,7 @@ def _one_error(path: Path, **options) -> str:
 
 def _sweep_error(path: Path) -> str:
     with pytest.raises(ConfigError) as raised:
-        load_sweep(path)
+        load_sweep_config(path)
     message = str(raised.value)
     assert len(message.splitlines()) == 1, message
     return message
@@ -385,7 +385,7 @@ def test_a_sweep_name_must_be_a_plain_name(tmp_path: Path, name: str):
 def test_plain_sweep_names(tmp_path: Path, name: str):
     path = tmp_path / "sweep.yaml"
     path.write_text(_quick_sweep_text(name=name))
-    assert load_sweep(path).name == name
+    assert load_sweep_config(path).name == name
 
 
 def test_a_sweep_named_by_an_unplain_file_name_says_how_to_fix_it(tmp_path: Path):

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from fittsctl.cli import app
 from fittsctl.outputs import is_temporary
-from fittsctl.storage import is_complete, load_run
+from fittsctl.storage import is_complete, read_run
 from tests.conftest import CONFIGS, QUICK
 
 
@@ -66,5 +66,5 @@ def test_a_sweep_on_a_full_disk_stops_cleanly_and_keeps_its_complete_trials(smal
     complete = [folder for folder in (out / "trials").iterdir() if is_complete(folder)]
     assert kept == len(complete) < 4  # two workers race for the space: how many fit varies
     for folder in complete:
-        assert load_run(folder).config.radius in (0.03, 0.04)
+        assert read_run(folder).config.radius in (0.03, 0.04)
     assert "Traceback" not in result.output and not _temporaries(small_disk)

@@ -20,7 +20,7 @@ from fittsctl.mpc import run_mpc
 from fittsctl.noise_check import MAX_SAMPLES, Moments, check_noise, store_noise_check
 from fittsctl.plan import run_plan
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
-from fittsctl.storage import load_run
+from fittsctl.storage import read_run
 from tests.conftest import CONFIGS
 
 runner = CliRunner()
@@ -103,7 +103,7 @@ def test_check_noise_figure(plan_folder: Path, tmp_path: Path):
 def _statistics_of_the_draws(run_folder: Path, samples: int, seed: int, chunk: int) -> dict[str, np.ndarray]:
     """check-noise's statistics computed directly (all executions at once, numpy's mean and two-pass
     covariance) from the draws it makes chunk by chunk: the start states of a chunk, then its noise."""
-    run = load_run(run_folder)
+    run = read_run(run_folder)
     model = ArmModel.build(run.config.model)
     trajectory = run.trajectory
     points = len(trajectory.time)

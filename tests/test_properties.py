@@ -21,7 +21,7 @@ from hypothesis.configuration import set_hypothesis_home_dir
 from typer.testing import CliRunner
 
 from fittsctl.cli import app
-from fittsctl.config import load_sweep, load_task
+from fittsctl.config import load_sweep_config, load_task
 from fittsctl.errors import ConfigError
 from tests.conftest import CONFIGS, QUICK
 
@@ -154,7 +154,7 @@ def test_any_model_file(folder: Path, model: bytes):
 def test_any_sweep_file(folder: Path, sweep: bytes):
     path = folder / "sweep.yaml"
     path.write_bytes(sweep)
-    _valid_or_one_line_error(lambda: load_sweep(path))
+    _valid_or_one_line_error(lambda: load_sweep_config(path))
 
 
 @examples(800)

@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 
 from fittsctl import sweep as sweep_module
 from fittsctl.cli import app
-from fittsctl.config import load_sweep
+from fittsctl.config import load_sweep_config
 from fittsctl.errors import ConfigError
 from fittsctl.storage import is_complete
 from fittsctl.sweep import run_sweep, trial_complete, trial_folder
@@ -44,7 +44,7 @@ def _index(out: Path) -> list[dict]:
 
 
 def test_paper_sweep_enumerates_128_tasks_per_mode_in_a_fixed_order():
-    trials = enumerate_trials(load_sweep(CONFIGS / "fitts.yaml"), CONFIGS / "fitts.yaml")
+    trials = enumerate_trials(load_sweep_config(CONFIGS / "fitts.yaml"), CONFIGS / "fitts.yaml")
     assert len(trials) == 256 and [t.index for t in trials] == list(range(256))
     assert [t.mode for t in trials] == ["plan"] * 128 + ["mpc"] * 128
     assert trials[0].trial_id == "plan-0000-target_0_0.35-radius_0.03"
@@ -56,12 +56,12 @@ def test_paper_sweep_enumerates_128_tasks_per_mode_in_a_fixed_order():
     assert trials[200].task.target == tuple(trials[200].values["target"])
     seeds = [t.task.mpc.seed for t in trials]
     assert len(set(seeds)) == 256
-    assert seeds == [t.task.mpc.seed for t in enumerate_trials(load_sweep(CONFIGS / "fitts.yaml"), CONFIGS / "fitts.yaml")]
+    assert seeds == [t.task.mpc.seed for t in enumerate_trials(load_sweep_config(CONFIGS / "fitts.yaml"), CONFIGS / "fitts.yaml")]
 
 
 @pytest.mark.parametrize("count", [1, 2, 3, 7])
 def test_shards_partition_the_trials(count):
-    trials = enumerate_trials(load_sweep(CONFIGS / "fitts.yaml"), CONFIGS / "fitts.yaml")
+    trials = enumerate_trials(load_sweep_config(CONFIGS / "fitts.yaml"), CONFIGS / "fitts.yaml")
     shards = [select_shard(trials, (index, count)) for index in range(count)]
     ids = [trial.trial_id for shard in shards for trial in shard]
     assert sorted(ids) == sorted(trial.trial_id for trial in trials) and len(ids) == len(set(ids))
@@ -131,7 +131,7 @@ def test_resume_after_sigkill_loses_nothing(tmp_path: Path):
         time.sleep(0.02)
     os.killpg(process.pid, signal.SIGKILL)
     process.wait()
-    sweep = load_sweep(path)
+    sweep = load_sweep_config(path)
     trials = enumerate_trials(sweep, path)
     done_before = [t for t in trials if trial_complete(trial_folder(out, t), t)]
     assert 1 <= len(done_before) < len(trials), "the kill should land mid-sweep"
@@ -166,7 +166,7 @@ def test_mpc_trials_and_a_recorded_solver_failure(tmp_path: Path):
 
 
 def test_an_exception_in_a_trial_is_recorded_and_retried(tmp_path: Path, monkeypatch):
-    sweep = load_sweep(QUICK)
+    sweep = load_sweep_config(QUICK)
     trials = enumerate_trials(sweep, QUICK)
     real_run_plan = sweep_module.run_plan
 
@@ -219,7 +219,7 @@ def test_trial_error_names_the_grid_line(tmp_path: Path):
     path = _sweep_file(tmp_path, grid={"target": [[0.0, 0.4]], "radius": [0.03, 0.0]})
     line = next(i for i, text in enumerate(path.read_text().splitlines(), 1) if text.startswith("  radius:"))
     with pytest.raises(ConfigError, match=rf"sweep.yaml:{line}: radius: trial plan-0001-target_0_0.4-radius_0: 0.0"):
-        enumerate_trials(load_sweep(path), path)
+        enumerate_trials(load_sweep_config(path), path)
 
 
 @pytest.mark.parametrize("arguments, expected", [
@@ -262,8 +262,8 @@ def test_force_onto_a_different_sweep_removes_its_stale_trials(tmp_path: Path):
 def test_trial_ids_from_any_grid_value_are_plain_capped_and_deterministic(tmp_path: Path):
     values = [{"../../x/../../y": 1}, {"a/b": "c/../d"}, {"/etc/passwd": ".."}, {"é" * 300: 1.5}, {"..": "/"}]
     path = _sweep_file(tmp_path, grid={"target": [[0.0, 0.4]], "radius": [0.03], "solver.ipopt": values})
-    first = [trial.trial_id for trial in enumerate_trials(load_sweep(path), path)]
-    assert first == [trial.trial_id for trial in enumerate_trials(load_sweep(path), path)]
+    first = [trial.trial_id for trial in enumerate_trials(load_sweep_config(path), path)]
+    assert first == [trial.trial_id for trial in enumerate_trials(load_sweep_config(path), path)]
     assert len(set(first)) == len(first)
     out = tmp_path / "out"
     for trial_id in first:

@@ -1,5 +1,5 @@
 """``python -m fittsctl``: the same as the ``fittsctl`` command."""
 
-from fittsctl.cli import app
+from fittsctl.cli import run
 
-app(prog_name="fittsctl")
+run()

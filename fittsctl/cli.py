@@ -7,6 +7,7 @@ stdout; everything else, IPOPT's own output included, goes to stderr.
 
 from __future__ import annotations
 
+import enum
 import functools
 import json
 import os
@@ -15,10 +16,15 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager, redirect_stdout
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional, get_args
 
 import typer
 from rich.console import Console
+
+try:  # Typer 0.2x ships its own copy of Click
+    from typer import _click
+except ImportError:  # pragma: no cover - older Typer on the real Click
+    import click as _click
 
 from fittsctl import __version__
 from fittsctl.config import load_sweep_config, load_task
@@ -30,11 +36,28 @@ app = typer.Typer(
     name="fittsctl",
     help="Stochastic optimal control of a muscle-driven arm, and the Fitts' law speed-accuracy trade-off.",
     no_args_is_help=True,
-    add_completion=False,
     pretty_exceptions_enable=False,
 )
 # markup off: messages carry file names, statuses and error texts that may contain "[...]"
 stderr = Console(stderr=True, highlight=False, soft_wrap=True, markup=False)
+
+
+def run() -> None:
+    """The console entry point: :data:`app`, with a usage error (an unknown option, a value that is not
+    one of the choices, a missing argument) as one line and exit 2 like every other bad input."""
+    try:
+        code = app(prog_name="fittsctl", standalone_mode=False)
+    except getattr(_click.exceptions, "NoArgsIsHelpError", ()) as error:  # plain `fittsctl`: the help
+        error.show()
+        sys.exit(error.exit_code)
+    except _click.exceptions.ClickException as error:
+        command = f" (see {error.ctx.command_path} --help)" if getattr(error, "ctx", None) else ""
+        message = error.format_message().replace("Value error, ", "")
+        stderr.print(f"fittsctl: error: {' '.join(message.split())}{command}")
+        sys.exit(EXIT_BAD_INPUT)
+    except typer.Abort:
+        sys.exit(EXIT_INTERRUPTED)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 def _version(value: bool) -> None:
@@ -55,6 +78,24 @@ def main(
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> typer.Exit:
     stderr.print(f"fittsctl: error: {' '.join(message.split())}")
     return typer.Exit(code)
+
+
+QUIET, NORMAL, VERBOSE = 0, 1, 2
+_verbosity = NORMAL
+
+
+def set_verbosity(quiet: bool, verbose: bool) -> None:
+    """``-q`` keeps only errors on stderr, ``-v`` adds detail; stdout (results, ``--json``) never changes."""
+    global _verbosity
+    if quiet and verbose:
+        raise fail("-q/--quiet and -v/--verbose exclude each other")
+    _verbosity = QUIET if quiet else VERBOSE if verbose else NORMAL
+
+
+def say(text: str, level: int = NORMAL) -> None:
+    """A message on stderr at ``level`` (NORMAL or VERBOSE); errors go through :func:`fail`."""
+    if _verbosity >= level:
+        stderr.print(text)
 
 
 def guarded(command: Callable) -> Callable:
@@ -109,7 +150,9 @@ TaskArgument = Annotated[Path, typer.Argument(help="Task YAML file (see configs/
 ModelOption = Annotated[
     Optional[Path], typer.Option("--model", help="Model YAML file; replaces the task's 'model' key.")
 ]
-OutOption = Annotated[Optional[Path], typer.Option("--out", help="Run folder to write [default: runs/TASK-TIMESTAMP].")]
+OutOption = Annotated[
+    Optional[Path], typer.Option("--out", help="Run folder to write.", show_default="runs/TASK-TIMESTAMP")
+]
 SetOption = Annotated[
     Optional[list[str]],
     typer.Option("--set", help="Override a config key: --set solver.max_iter=500 (repeatable; value read as YAML)."),
@@ -121,7 +164,16 @@ RunPathsArgument = Annotated[
 ]
 MinIdOption = Annotated[float, typer.Option("--min-id", help="Skip trials with ID <= this (bits).")]
 MaxDurationOption = Annotated[
-    Optional[float], typer.Option("--max-duration", help="Skip trials slower than this (s); the seed used 1.")
+    Optional[float], typer.Option("--max-duration", help="Skip trials slower than this (s); the seed used 1.", show_default="no limit")
+]
+QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="Print only errors on stderr.")]
+VerboseOption = Annotated[bool, typer.Option("--verbose", "-v", help="Print more detail on stderr.")]
+ModeChoice = Literal["plan", "mpc", "all"]
+IdFormulaChoice = Literal["fitts", "shannon", "seed"]
+IdFormula = enum.Enum("IdFormula", {name: name for name in get_args(IdFormulaChoice)}, type=str)
+"""The ID formulas as an enum, for the repeatable ``--id-formula`` of fit (Typer takes no list of Literals)."""
+AllowDuplicatesOption = Annotated[
+    bool, typer.Option("--allow-duplicates", help="Merge runs found twice (copies of one sweep, the same config) instead of refusing.")
 ]
 
 
@@ -134,14 +186,22 @@ def plan(
     set_: SetOption = None,
     json_output: JsonOption = False,
     force: ForceOption = False,
+    quiet: QuietOption = False,
+    verbose: VerboseOption = False,
 ) -> None:
-    """Solve one offline stochastic reaching plan and write its run folder."""
+    """Solve one offline stochastic reaching plan and write its run folder.
+
+    Example: fittsctl plan configs/reach.yaml --set radius=0.02 --out runs/reach-r2
+    """
     from fittsctl.plan import run_plan
 
+    set_verbosity(quiet, verbose)
     config = load_task(task, model, set_ or [])
     out_dir = out or default_out(task)
     if not json_output:
-        stderr.print(f"planning {config.name}: N = {config.intervals}, target {list(config.target)} m, radius {config.radius} m")
+        say(f"planning {config.name}: N = {config.intervals}, target {list(config.target)} m, radius {config.radius} m")
+        say(f"start hand {_point(config.start_hand_m)} m, A = {config.distance_m * 100:.1f} cm, "
+            f"formulation {config.formulation}", VERBOSE)
     with stdout_to_stderr(json_output):
         run = run_plan(config, out_dir, force)
     summary = run.summary()
@@ -150,11 +210,12 @@ def plan(
     else:
         solution = run.solution
         verdict = "converged" if solution.success else "FAILED"
-        stderr.print(
+        say(
             f"{verdict} ({solution.return_status}): T = {solution.duration:.4f} s, {solution.iterations} iterations, "
             f"solve {solution.solve_time_s:.2f} s, build {run.build_time_s:.2f} s"
         )
-        stderr.print(f"wrote {summary['output']}")
+        say(f"objective {solution.objective:.6g}", VERBOSE)
+        say(f"wrote {summary['output']}")
         _say_kept(run.out_dir, run.kept)
     if not run.solution.success:
         raise typer.Exit(EXIT_FAILURE)
@@ -171,17 +232,23 @@ def mpc(
     set_: SetOption = None,
     json_output: JsonOption = False,
     force: ForceOption = False,
+    quiet: QuietOption = False,
+    verbose: VerboseOption = False,
 ) -> None:
-    """Execute the task by online MPC on the noisy arm; one run folder per repeat and a summary.json."""
+    """Execute the task by online MPC on the noisy arm; one run folder per repeat and a summary.json.
+
+    Example: fittsctl mpc configs/reach.yaml --repeats 3 --seed 7 --out runs/reach-mpc
+    """
     from fittsctl.mpc import run_mpc
 
+    set_verbosity(quiet, verbose)
     overrides = list(set_ or [])
     overrides += [f"mpc.seed={seed}"] if seed is not None else []
     overrides += [f"mpc.repeats={repeats}"] if repeats is not None else []
     config = load_task(task, model, overrides)
     out_dir = out or default_out(task)
     if not json_output:
-        stderr.print(
+        say(
             f"mpc {config.name}: target {list(config.target)} m, radius {config.radius} m, "
             f"{config.mpc.repeats} repeat(s), seed {config.mpc.seed}, t_iter {config.mpc.replan_interval} s"
         )
@@ -191,11 +258,15 @@ def mpc(
         typer.echo(json.dumps(run.summary.to_json()))
     else:
         for entry in run.summary.per_repeat:
-            stderr.print(
+            say(
                 f"repeat {entry.repeat}: {entry.status}, duration {entry.duration:.3f} s, "
                 f"{entry.replans} replans, peak speed {entry.peak_speed:.2f} m/s"
             )
-        stderr.print(f"wrote {run.out_dir}/summary.json and {len(run.executions)} repeat folder(s)")
+            say(
+                f"  first plan {entry.first_plan_iterations} iterations in {entry.first_plan_solve_time_s:.2f} s; "
+                f"replan iterations {entry.replan_iterations}, {entry.failed_replans} failed", VERBOSE,
+            )
+        say(f"wrote {run.out_dir}/summary.json and {len(run.executions)} repeat folder(s)")
         _say_kept(run.out_dir, run.kept)
     if not run.reached:
         raise typer.Exit(EXIT_FAILURE)
@@ -205,25 +276,37 @@ def mpc(
 @guarded
 def sweep(
     sweep_file: Annotated[Path, typer.Argument(help="Sweep YAML file (see configs/fitts.yaml).", show_default=False)],
-    out: Annotated[Optional[Path], typer.Option("--out", help="Sweep folder [default: runs/SWEEPNAME].")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Sweep folder.", show_default="runs/SWEEPNAME")] = None,
     workers: Annotated[
-        Optional[int], typer.Option("--workers", help="Worker processes [default: SLURM_CPUS_PER_TASK or the usable CPUs].")
+        Optional[int],
+        typer.Option("--workers", help="Worker processes.", show_default="SLURM_CPUS_PER_TASK, else the usable CPUs"),
     ] = None,
     shard: Annotated[
         Optional[str],
-        typer.Option("--shard", help="Run trials with index % N == I, as I/N [default: from SLURM_ARRAY_TASK_ID/COUNT, else 0/1]."),
+        typer.Option(
+            "--shard", help="Run only the trials with index % N == I, given as I/N.",
+            show_default="from SLURM_ARRAY_TASK_ID and SLURM_ARRAY_TASK_COUNT, else 0/1",
+        ),
     ] = None,
     list_trials: Annotated[bool, typer.Option("--list", help="Print the (shard's) trial ids and exit.")] = False,
     force: Annotated[bool, typer.Option("--force", help="Redo the shard's trials, complete or not.")] = False,
     set_: SetOption = None,
     json_output: JsonOption = False,
+    quiet: QuietOption = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Also print a line per finished trial.")] = False,
 ) -> None:
-    """Run a grid of tasks (plan and/or mpc) as resumable, shardable, parallel run folders."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    """Run a grid of tasks (plan and/or mpc) as resumable, shardable, parallel run folders.
 
+    On a terminal a live bar shows the progress; in a log file (SLURM) plain lines do: when each worker has
+    built its problem, then every 30 s or 10 % of the shard's trials, and at the end.
+
+    Example: fittsctl sweep configs/fitts.yaml --out runs/fitts --workers 2
+    """
+    from fittsctl.progress import SweepProgressView
     from fittsctl.sweep import run_sweep
     from fittsctl.trials import default_shard, default_workers, enumerate_trials, parse_shard, select_shard
 
+    set_verbosity(quiet, verbose)
     try:
         config = load_sweep_config(sweep_file, set_ or [])
         trials = enumerate_trials(config, sweep_file)
@@ -236,34 +319,26 @@ def sweep(
         if worker_count < 1:
             raise ConfigError("--workers", f"{worker_count} must be at least 1")
         out_dir = out or Path("runs") / config.name
-        progress = Progress(
-            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("failed {task.fields[failed]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-            console=stderr, transient=json_output,
-        )
-        bar = progress.add_task(f"{config.name} shard {chosen_shard[0]}/{chosen_shard[1]}", total=None, failed=0)
-
-        def on_progress(done: int, failed: int, total: int) -> None:
-            progress.update(bar, completed=done, total=total, failed=failed)
-
-        with progress, stdout_to_stderr(json_output):
-            run = run_sweep(config, trials, out_dir, worker_count, chosen_shard, force, on_progress)
+        label = f"{config.name} shard {chosen_shard[0]}/{chosen_shard[1]}"
+        view = SweepProgressView(label, worker_count, stderr, quiet=quiet or json_output, verbose=verbose)
+        with view, stdout_to_stderr(json_output):
+            run = run_sweep(config, trials, out_dir, worker_count, chosen_shard, force, view.update)
     except KeyboardInterrupt:
         raise fail("interrupted: complete trials are kept; run the same command again to resume", EXIT_INTERRUPTED) from None
     summary = run.summary()
     if json_output:
         typer.echo(json.dumps(summary))
     else:
-        stderr.print(
+        say(
             f"{summary['selected']} trials in shard {summary['shard']} ({summary['trials']} in the sweep): "
             f"{summary['skipped_complete']} already complete, {summary['ran']} run, {summary['failed']} failed"
         )
         if summary["elsewhere"]:
-            stderr.print(f"{summary['elsewhere']} trial(s) were being run or finished by another run over this folder")
+            say(f"{summary['elsewhere']} trial(s) were being run or finished by another run over this folder")
         for error in summary["errors"]:
             stderr.print(f"error in {error['trial_id']}: {error['error']}")
         _say_kept(run.out_dir, run.kept)
-        stderr.print(f"results: {summary['out']}/trials/, index {summary['index']}")
+        say(f"results: {summary['out']}/trials/, index {summary['index']}")
     if run.failed:
         raise typer.Exit(EXIT_FAILURE)
 
@@ -272,7 +347,11 @@ def _say_kept(folder: Path, kept: list[str]) -> None:
     """Name what ``--force`` left in place because fittsctl did not write it."""
     if kept:
         shown = ", ".join(kept[:5]) + (f" and {len(kept) - 5} more" if len(kept) > 5 else "")
-        stderr.print(f"kept in {folder} (not written by fittsctl): {shown}")
+        say(f"kept in {folder} (not written by fittsctl): {shown}")
+
+
+def _point(values) -> str:
+    return "(" + ", ".join(f"{value:.3f}" for value in values) + ")"
 
 
 def _percent(value: float | None, signed: bool = True) -> str:
@@ -289,34 +368,41 @@ def _number(value: float | None, digits: int = 3) -> str:
 def fit(
     paths: RunPathsArgument,
     id_formula: Annotated[
-        Optional[list[str]],
-        typer.Option("--id-formula", help="fitts: log2(2A/W); shannon: log2(A/W+1); seed: log2(A/(2r)). [default: fitts]"),
+        Optional[list[IdFormula]],
+        typer.Option(
+            "--id-formula", help="fitts: log2(2A/W); shannon: log2(A/W+1); seed: log2(A/(2r)); one per fit.", show_default="fitts"
+        ),
     ] = None,
-    mode: Annotated[str, typer.Option("--mode", help="plan, mpc or all.")] = "all",
+    mode: Annotated[ModeChoice, typer.Option("--mode", help="Which runs to fit.")] = "all",
     min_id: MinIdOption = 0.0,
     max_duration: MaxDurationOption = None,
     json_output: JsonOption = False,
     out: Annotated[Optional[Path], typer.Option("--out", help="Write the JSON report to this file.")] = None,
-    csv_path: Annotated[Optional[Path], typer.Option("--csv", help="Write the per-trial table to this CSV file.")] = None,
+    csv_path: Annotated[
+        Optional[Path], typer.Option("--csv", help="Write the per-trial table (trial_id, units in the column names) to this CSV file.")
+    ] = None,
+    allow_duplicates: AllowDuplicatesOption = False,
+    quiet: QuietOption = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Also list every skipped trial and why.")] = False,
 ) -> None:
-    """Fit Fitts' law MD = a + b ID and the paper's kinematic metrics over run folders (no solving)."""
+    """Fit Fitts' law MD = a + b ID and the paper's kinematic metrics over run folders (no solving).
+
+    Example: fittsctl fit runs/fitts --id-formula shannon --csv runs/fitts/fit-trials.csv
+    """
     import csv
     import io
 
     from rich.table import Table
 
-    from fittsctl.fitting import ID_FORMULAS, MODES, FitOptions, fit_records, read_records
+    from fittsctl.fitting import MODES, FitOptions, fit_records, read_records
     from fittsctl.outputs import write_text_atomic
 
-    formulas = sorted(set(id_formula or ["fitts"]))
+    set_verbosity(quiet, verbose)
+    formulas = sorted({formula.value for formula in id_formula or [IdFormula.fitts]})
     if len(formulas) > 1:
         raise fail(f"--id-formula: one formula per fit, got {', '.join(formulas)}")
-    if formulas[0] not in ID_FORMULAS:
-        raise fail(f"--id-formula: {formulas[0]!r} is not one of {', '.join(ID_FORMULAS)}")
-    if mode not in (*MODES, "all"):
-        raise fail(f"--mode: {mode!r} is not plan, mpc or all")
     modes = MODES if mode == "all" else (mode,)
-    records = read_records(paths, modes)
+    records = read_records(paths, modes, allow_duplicates=allow_duplicates)
     if not records:
         raise fail(f"no {' or '.join(modes)} runs found under {', '.join(map(str, paths))}")
     report = fit_records(records, FitOptions(formulas[0], min_id, max_duration, modes))
@@ -347,10 +433,14 @@ def fit(
             _number((metrics["peak_time_normalized"] or {}).get("mean")),
             f"{_number(metrics['t_delay'])} ({document['reference']['paper_t_delay'][name]})",
         )
-    stderr.print(table)
-    stderr.print(kinematics)
+    if _verbosity >= NORMAL:
+        stderr.print(table)
+        stderr.print(kinematics)
     for skipped in document["skipped"]:
-        stderr.print(f"skipped {skipped['mode']} {skipped['path']}: {skipped['reason']}")
+        where = f"{skipped['sweep']}/{skipped['path']}" if skipped["sweep"] else skipped["path"]
+        say(f"skipped {skipped['mode']} {where}: {skipped['reason']}", VERBOSE)
+    if document["skipped"] and _verbosity == NORMAL:
+        say(f"{len(document['skipped'])} trial(s) skipped (-v lists them; the JSON report has them all)")
 
     text = json.dumps(document, indent=2) + "\n"
     if out is not None:
@@ -369,42 +459,133 @@ def fit(
         raise typer.Exit(EXIT_FAILURE)
 
 
+PlotKindChoice = Literal["fitts", "velocity", "activations", "trajectory", "states", "check-noise", "all"]
+PlotKind = enum.Enum("PlotKind", {name: name for name in get_args(PlotKindChoice)}, type=str)
+"""The figure kinds as an enum, for the repeatable ``--kind`` of plot (Typer takes no list of Literals)."""
+FigureFormatChoice = Literal["png", "pdf", "svg"]
+FigureStyleChoice = Literal["paper", "notebook"]
+
+
 @app.command()
 @guarded
 def plot(
     paths: RunPathsArgument,
     kind: Annotated[
-        Optional[list[str]],
-        typer.Option("--kind", help="fitts, velocity, activations, trajectory, states, check-noise or all (repeatable). [default: all]"),
+        Optional[list[PlotKind]],
+        typer.Option("--kind", help="Figure to draw (repeatable); all: every kind that applies.", show_default="all"),
     ] = None,
-    out: Annotated[Optional[Path], typer.Option("--out", help="Folder for the figures [default: PATH/figures].")] = None,
-    file_format: Annotated[str, typer.Option("--format", help="png, pdf or svg.")] = "png",
+    out: Annotated[Optional[Path], typer.Option("--out", help="Folder for the figures.", show_default="PATH/figures")] = None,
+    file_format: Annotated[FigureFormatChoice, typer.Option("--format", help="File format of the figures.")] = "png",
     dpi: Annotated[int, typer.Option("--dpi", help="Resolution of raster output, 10 to 1200.")] = 150,
-    id_formula: Annotated[str, typer.Option("--id-formula", help="ID formula of the fitts figure (as for fit).")] = "fitts",
+    style: Annotated[
+        FigureStyleChoice,
+        typer.Option("--style", help="paper: journal column widths, 8 pt text, thin lines, no titles; notebook: larger, with grids and titles."),
+    ] = "paper",
+    figsize: Annotated[
+        Optional[str],
+        typer.Option("--figsize", help="Size of every figure as W,H in inches, each 1 to 20.", show_default="the style's size per kind"),
+    ] = None,
+    title: Annotated[
+        Optional[str], typer.Option("--title", help="Title of every figure.", show_default="none in paper style, the task in words in notebook style")
+    ] = None,
+    id_formula: Annotated[IdFormulaChoice, typer.Option("--id-formula", help="ID formula of the fitts figure (as for fit).")] = "fitts",
     min_id: MinIdOption = 0.0,
     max_duration: MaxDurationOption = None,
+    allow_duplicates: AllowDuplicatesOption = False,
 ) -> None:
-    """Draw the paper's figures from run folders (headless); prints the files written, one per line."""
-    from fittsctl.fitting import ID_FORMULAS, FitOptions
-    from fittsctl.plotting import DPI_RANGE, FORMATS, KINDS, plot_runs
+    """Draw the paper's figures from run folders (headless); prints the files written, one per line.
 
-    kinds = kind or ["all"]
-    for name in kinds:
-        if name not in (*KINDS, "all"):
-            raise fail(f"--kind: {name!r} is not one of {', '.join((*KINDS, 'all'))}")
-    if file_format not in FORMATS:
-        raise fail(f"--format: {file_format!r} is not one of {', '.join(FORMATS)}")
+    Example: fittsctl plot runs/fitts --kind fitts --style paper --format pdf
+    """
+    from fittsctl.fitting import FitOptions
+    from fittsctl.plot_style import FigureStyle, parse_figsize
+    from fittsctl.plotting import DPI_RANGE, plot_runs
+
     if not DPI_RANGE[0] <= dpi <= DPI_RANGE[1]:
         raise fail(f"--dpi: {dpi} is out of range ({DPI_RANGE[0]} to {DPI_RANGE[1]})")
-    if id_formula not in ID_FORMULAS:
-        raise fail(f"--id-formula: {id_formula!r} is not one of {', '.join(ID_FORMULAS)}")
+    figure_style = FigureStyle(style, parse_figsize(figsize) if figsize is not None else None)
+    kinds = [name.value for name in kind] if kind else ["all"]
     out_dir = out or ((paths[0] if paths[0].is_dir() else paths[0].parent) / "figures")
     try:
-        written = plot_runs(paths, kinds, out_dir, file_format, dpi, FitOptions(id_formula, min_id, max_duration))
+        written = plot_runs(
+            paths, kinds, out_dir, file_format, dpi, FitOptions(id_formula, min_id, max_duration), figure_style, title,
+            allow_duplicates,
+        )
     except OSError as error:
         raise fail(f"--out: cannot create or write {out_dir}: {error.strerror}") from None
     for path in written:
         typer.echo(str(path))
+
+
+@app.command()
+@guarded
+def animate(
+    run: Annotated[
+        Path, typer.Argument(help="A plan run folder, an MPC run folder (its repeats overlaid) or one repeat folder.", show_default=False)
+    ],
+    out: Annotated[
+        Optional[Path], typer.Option("--out", help="The animation: a .gif, or an .mp4 with ffmpeg on PATH.", show_default="RUN/animation.gif")
+    ] = None,
+    speed: Annotated[float, typer.Option("--speed", help="Playback speed, 0.01 to 10: 1 is real time, 0.25 four times slower.")] = 1.0,
+    fps: Annotated[int, typer.Option("--fps", help="Frames per second of playback, 1 to 50.")] = 25,
+) -> None:
+    """Animate a run: the arm as a stick figure, the target, the hand path and the planned 95 % ellipses.
+
+    Example: fittsctl animate runs/reach-mpc --speed 0.25
+    """
+    from fittsctl.animation import animate_run
+
+    result = animate_run(run, out, speed, fps)
+    say(f"{result.frames} frames: {result.movement_s:.3f} s of movement in {result.playback_s:.2f} s of playback "
+        f"(the last frame held), written in {result.write_s:.1f} s")
+    typer.echo(str(result.path))
+
+
+@app.command()
+@guarded
+def show(
+    path: Annotated[
+        Path, typer.Argument(help="A run folder or result.h5, an MPC run folder, or a sweep folder.", show_default=False)
+    ],
+    json_output: Annotated[bool, typer.Option("--json", help="Print one JSON document on stdout instead of tables.")] = False,
+) -> None:
+    """Summarize a run (task, outcome, timings, peak speed, bound usage, check-noise), an MPC run (its
+    summary.json) or a sweep (trials by state and mode, failures, the stored fit), reading only.
+
+    Example: fittsctl show runs/fitts
+    """
+    from fittsctl.overview import overview, render
+
+    document = overview(path)
+    if json_output:
+        typer.echo(json.dumps(document))
+    else:
+        Console(highlight=False, markup=False).print(*render(document))
+
+
+ExportFormatChoice = Literal["netcdf", "csv"]
+
+
+@app.command()
+@guarded
+def export(
+    sweep_folder: Annotated[Path, typer.Argument(help="A sweep folder (holding sweep.yaml).", show_default=False)],
+    to: Annotated[
+        ExportFormatChoice,
+        typer.Option("--to", help="netcdf: the whole tidy dataset (h5netcdf); csv: its per-run scalars, one row per run.", show_default=False),
+    ],
+    file: Annotated[Path, typer.Argument(help="The file to write (atomically; replaced if it exists).", show_default=False)],
+) -> None:
+    """Write a sweep's tidy dataset (one row per plan or MPC repeat) to a netCDF or CSV file; prints the file.
+
+    Example: fittsctl export runs/fitts --to netcdf runs/fitts/fitts.nc
+    """
+    from fittsctl.dataset import export_sweep
+
+    dataset = export_sweep(sweep_folder, to, file)
+    absent = len(json.loads(dataset.attrs["absent_trials"]))
+    stderr.print(f"{dataset.sizes['trial']} rows written to {file} ({dataset.attrs['trials_in_sweep']} trials in the sweep, {absent} absent)")
+    typer.echo(str(file))
 
 
 @app.command("check-noise")
@@ -414,10 +595,15 @@ def check_noise(
     samples: Annotated[int, typer.Option("--samples", help="Monte Carlo executions.")] = 1000,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the Monte Carlo draws.")] = 0,
     json_output: JsonOption = False,
+    quiet: QuietOption = False,
 ) -> None:
-    """Monte Carlo check of the propagated covariance of a plan; stores /check_noise in its result.h5."""
+    """Monte Carlo check of the propagated covariance of a plan; stores /check_noise in its result.h5.
+
+    Example: fittsctl check-noise runs/reach-r2 --samples 2000
+    """
     from fittsctl.noise_check import check_noise as run_check, store_noise_check
 
+    set_verbosity(quiet, False)
     if not run.exists():
         raise fail(f"{run}: no such file or folder")
     folder = run if run.is_dir() else run.parent
@@ -431,13 +617,29 @@ def check_noise(
         typer.echo(json.dumps(summary))
     else:
         predicted, empirical, error = summary["predicted_endpoint_std"], summary["empirical_endpoint_std"], summary["relative_error"]
-        stderr.print(
+        say(
             f"{samples} executions: end-point std x {empirical[0] * 1e3:.2f} mm (predicted {predicted[0] * 1e3:.2f}, "
             f"{_percent(error[0])}), y {empirical[1] * 1e3:.2f} mm (predicted {predicted[1] * 1e3:.2f}, {_percent(error[1])}); "
             f"inside the target circle {summary['inside_target_fraction']:.1%}; "
             f"largest state std error along the plan {_percent(summary['max_state_std_relative_error'], signed=False)}"
         )
-        stderr.print(f"stored /check_noise in {folder / 'result.h5'}")
+        say(f"stored /check_noise in {folder / 'result.h5'}")
+
+
+@app.command()
+@guarded
+def init(
+    folder: Annotated[Path, typer.Argument(help="Folder for the example configs (created if needed).")] = Path("configs"),
+    force: Annotated[bool, typer.Option("--force", help="Overwrite example configs already there.")] = False,
+) -> None:
+    """Write the example configs (the arm model, an example reach and the Fitts sweeps) into a folder.
+
+    Example: fittsctl init my-study && fittsctl plan my-study/reach.yaml
+    """
+    from fittsctl.example_configs import write_example_configs
+
+    for path in write_example_configs(folder, force):
+        typer.echo(str(path))
 
 
 @app.command()
@@ -447,17 +649,22 @@ def reproduce(
     task: Annotated[Path, typer.Option("--task", help="The example task for check-noise and the single-run figures.")] = Path("configs/reach.yaml"),
     out: Annotated[Path, typer.Option("--out", help="Folder for all the runs.")] = Path("runs/reproduce"),
     report: Annotated[Path, typer.Option("--report", help="The Markdown report to write (figures beside it in figures/).")] = Path("docs/REPRODUCTION.md"),
-    workers: Annotated[Optional[int], typer.Option("--workers", help="Sweep worker processes [default: as for sweep].")] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Sweep worker processes.", show_default="as for sweep")] = None,
     samples: Annotated[int, typer.Option("--samples", help="Monte Carlo executions of check-noise.")] = 2000,
+    quiet: QuietOption = False,
 ) -> None:
-    """Run the whole experiment, the checks and the figures, and write the reproduction report."""
+    """Run the whole experiment, the checks and the figures, and write the reproduction report.
+
+    Example: fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --out runs/reproduce
+    """
     from fittsctl.report import reproduce as run_reproduction
     from fittsctl.trials import default_workers
 
+    set_verbosity(quiet, False)
     try:
         result = run_reproduction(sweep_file, task, out, report, default_workers() if workers is None else workers, samples)
     except OSError as error:
         raise fail(f"cannot write {error.filename or report}: {error.strerror}") from None
     for name, seconds, note in result.stage_times:
-        stderr.print(f"{name}: {seconds:.1f} s ({note})")
+        say(f"{name}: {seconds:.1f} s ({note})")
     typer.echo(str(report))

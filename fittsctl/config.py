@@ -9,6 +9,7 @@ against the schema, so a misspelt key is an error rather than a silent no-op.
 from __future__ import annotations
 
 import codecs
+import math
 import os
 import re
 from collections.abc import Hashable, Iterable, Sequence
@@ -19,7 +20,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from fittsctl.errors import ConfigError
-from fittsctl.kinematics import N_MUSCLES, UnreachableError, in_joint_range, inverse_kinematics
+from fittsctl.kinematics import N_MUSCLES, UnreachableError, forward_kinematics, in_joint_range, inverse_kinematics
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -337,6 +338,17 @@ class TaskConfig(_Settings):
                 key, f"{prefix}{list(hand_position_m)} m for segments of {l1:g} and {l2:g} m is beyond floating point"
             ) from None
 
+    def with_changes(self, **changes: Any) -> TaskConfig:
+        """A copy of this task with ``changes``, validated as a task file with ``--set`` is.
+
+        Keys are task keys, dotted for nested ones (model keys included):
+        ``task.with_changes(radius=0.02, target=[0.1, 0.5], **{"solver.max_iter": 500, "model.skeleton.m2": 1.1})``.
+        Values are what the YAML would hold; numpy arrays and numbers are taken as lists and numbers. An
+        unknown key or a bad value raises :class:`ConfigError` with the key and the message ``--set`` gives.
+        """
+        overrides = [(tuple(key.split(".")), _yaml_like(value)) for key, value in changes.items()]
+        return _overridden(TaskConfig, self.model_dump(mode="json"), overrides, WITH_CHANGES_SOURCE)
+
     @property
     def intervals(self) -> int:
         """N, the number of collocation intervals (the YAML key ``nodes``); a plan has N + 1 points."""
@@ -348,6 +360,16 @@ class TaskConfig(_Settings):
         if self.start.joints is not None:
             return self.start.joints
         return inverse_kinematics(self.model.skeleton.l1, self.model.skeleton.l2, self.start.hand)
+
+    @property
+    def start_hand_m(self) -> tuple[float, float]:
+        """Start hand position (m)."""
+        return forward_kinematics(self.model.skeleton.l1, self.model.skeleton.l2, self.start_joints_rad)
+
+    @property
+    def distance_m(self) -> float:
+        """A: the distance from the start hand position to the target centre (m)."""
+        return math.dist(self.start_hand_m, self.target)
 
 
 class SweepConfig(_Settings):
@@ -707,6 +729,44 @@ def _load(schema: type[BaseModel], path: Path, model_path: str | Path | None, ov
         if key == ("name",) and named_by_file:
             message += "; the name defaults to the file's, so set 'name:' in the file"
         raise ConfigError(config_file.source, message, key=_dotted(key), line=config_file.line_of(key)) from None
+
+
+WITH_CHANGES_SOURCE = "with_changes"
+"""The source an error of :meth:`TaskConfig.with_changes` names (the CLI's overrides name ``--set``)."""
+
+
+def _overridden(schema: type[BaseModel], data: dict, overrides: list[tuple[tuple[str, ...], Any]], source: str):
+    """``data`` (a valid config's dump) with ``overrides`` applied and validated: the checks of ``--set``
+    (known key, storable text, the schema), each error one :class:`ConfigError` from ``source``."""
+    for key, _ in overrides:
+        try:
+            check_key_path(schema, key)
+        except ConfigError as error:
+            raise ConfigError(source, error.message, key=error.key) from None
+    apply_overrides(data, overrides)
+    unstorable = _unstorable_text(data)
+    if unstorable is not None:
+        key, problem = unstorable
+        raise ConfigError(source, problem, key=_dotted(key))
+    try:
+        return schema.model_validate(data)
+    except ValidationError as error:
+        key, message = _described(error)
+        raise ConfigError(source, message, key=_dotted(key)) from None
+
+
+def _yaml_like(value: Any) -> Any:
+    """``value`` as YAML would give it: tuples as lists, settings as mappings, and numpy arrays and
+    numbers (anything with ``tolist``) as lists and Python numbers."""
+    if isinstance(value, BaseModel):
+        return value.model_dump(mode="json")
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_yaml_like(item) for item in value]
+    if isinstance(value, dict):
+        return {key: _yaml_like(item) for key, item in value.items()}
+    return value
 
 
 def _unstorable_text(data: Any, key: tuple = ()) -> tuple[tuple, str] | None:

@@ -18,14 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from fittsctl.errors import RunFormatError
-from fittsctl.metrics import summary_statistics, velocity_peak
-from fittsctl.storage import find_results, read_run, run_folder_of
+from fittsctl.metrics import ID_FORMULAS, index_of_difficulty, summary_statistics, velocity_peak
+from fittsctl.storage import find_results, read_run, run_folder_of, sweep_folder_of
 
-ID_FORMULAS = {
-    "fitts": "log2(2A/W)",
-    "shannon": "log2(A/W + 1)",
-    "seed": "log2(A/(2r))",
-}
 PAPER_FITS = {"plan": {"a": 0.25, "b": 0.19, "r2": 0.81}, "mpc": {"a": 0.30, "b": 0.13, "r2": 0.72}}
 PAPER_T_DELAY = {"plan": 0.18, "mpc": 0.17}
 HUMAN_A_RANGE_S = (0.0047, 0.5239)
@@ -38,23 +33,12 @@ class NotEnoughTrials(ValueError):
     """Fewer than two usable trials for a mode (exit code 3): there is no line to fit."""
 
 
-def index_of_difficulty(formula: str, distance_m: float, radius_m: float) -> float:
-    """ID in bits of a task at ``distance_m`` from the start with a target of radius ``radius_m``."""
-    width = 2 * radius_m
-    if formula == "fitts":
-        return math.log2(2 * distance_m / width) if distance_m > 0 else -math.inf
-    if formula == "shannon":
-        return math.log2(distance_m / width + 1)
-    if formula == "seed":
-        return math.log2(distance_m / (2 * radius_m)) if distance_m > 0 else -math.inf
-    raise ValueError(f"unknown ID formula {formula!r}; choose from {', '.join(ID_FORMULAS)}")
-
-
 @dataclass
 class TrialRecord:
     """One task of one mode, read from its run folder(s); MPC repeats already combined."""
 
     path: str
+    """The run folder: relative to ``sweep`` inside a sweep (as in its ``index.csv``), else as found."""
     mode: str
     start: tuple[float, float]
     """Start hand position (m)."""
@@ -71,6 +55,10 @@ class TrialRecord:
     """Why the task has no usable duration (solver failure, not reached), else None."""
     results: list[str] = field(default_factory=list)
     """The ``result.h5`` files behind ``durations``, in the same order."""
+    trial_id: str = ""
+    """The sweep's trial id (the task name of a single run)."""
+    sweep: str = ""
+    """The sweep folder holding the run, as found; empty for a run outside a sweep."""
 
     @property
     def distance(self) -> float:
@@ -150,7 +138,10 @@ class FitReport:
 
     @property
     def skipped(self) -> list[dict]:
-        return [{"path": row["path"], "mode": row["mode"], "reason": row["skip_reason"]} for row in self.rows if not row["used"]]
+        return [
+            {"trial_id": row["trial_id"], "sweep": row["sweep"], "path": row["path"], "mode": row["mode"], "reason": row["skip_reason"]}
+            for row in self.rows if not row["used"]
+        ]
 
     def to_json(self) -> dict:
         fits = {}
@@ -161,7 +152,7 @@ class FitReport:
                 entry.update(error=self.errors[mode], n_trials=len(used))
             else:
                 entry.update(line.to_json())
-                entry["id_range"] = [min(row["id"] for row in used), max(row["id"] for row in used)]
+                entry["id_range"] = [min(row["id_bits"] for row in used), max(row["id_bits"] for row in used)]
                 entry["paper"] = PAPER_FITS[mode]
                 entry["in_human_range"] = {
                     "a": HUMAN_A_RANGE_S[0] <= line.a <= HUMAN_A_RANGE_S[1],
@@ -197,14 +188,14 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
             reason = f"duration {record.duration:.3g} s > {options.max_duration:g} s"
         report.rows.append(
             {
-                "path": record.path, "mode": record.mode,
-                "start_x": record.start[0], "start_y": record.start[1],
-                "target_x": record.target[0], "target_y": record.target[1], "radius": record.radius,
-                "distance": record.distance, "width": 2 * record.radius, "id": identifier,
-                "duration": record.duration,
-                "duration_std": float(np.std(record.durations, ddof=1)) if len(record.durations) > 1 else 0.0,
+                "trial_id": record.trial_id, "mode": record.mode, "sweep": record.sweep, "path": record.path,
+                "start_x_m": record.start[0], "start_y_m": record.start[1],
+                "target_x_m": record.target[0], "target_y_m": record.target[1], "radius_m": record.radius,
+                "distance_m": record.distance, "width_m": 2 * record.radius, "id_bits": identifier,
+                "duration_s": record.duration,
+                "duration_std_s": float(np.std(record.durations, ddof=1)) if len(record.durations) > 1 else 0.0,
                 "repeats": record.repeats, "repeats_used": len(record.durations),
-                "peak_speed": float(np.mean(record.peak_speeds)) if record.peak_speeds else math.nan,
+                "peak_speed_m_s": float(np.mean(record.peak_speeds)) if record.peak_speeds else math.nan,
                 "peak_time_normalized": float(np.mean(record.peak_times)) if record.peak_times else math.nan,
                 "used": reason is None, "skip_reason": reason or "",
             }
@@ -215,15 +206,15 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
             continue
         used = [row for row in mode_rows if row["used"]]
         try:
-            report.fits[mode] = fit_line(np.array([row["id"] for row in used]), np.array([row["duration"] for row in used]))
+            report.fits[mode] = fit_line(np.array([row["id_bits"] for row in used]), np.array([row["duration_s"] for row in used]))
         except NotEnoughTrials as error:
             report.fits[mode], report.errors[mode] = None, str(error)
         used_records = [record for record, row in zip(records, report.rows) if row["mode"] == mode and row["used"]]
         delay, targets = peak_delay(used_records)
-        spreads = [row["duration_std"] for row in used if row["repeats_used"] > 1]
+        spreads = [row["duration_std_s"] for row in used if row["repeats_used"] > 1]
         report.metrics[mode] = {
-            "duration_s": summary_statistics([row["duration"] for row in used]),
-            "peak_speed_m_s": summary_statistics([row["peak_speed"] for row in used]),
+            "duration_s": summary_statistics([row["duration_s"] for row in used]),
+            "peak_speed_m_s": summary_statistics([row["peak_speed_m_s"] for row in used]),
             "peak_time_normalized": summary_statistics([row["peak_time_normalized"] for row in used]),
             "t_delay": delay,
             "t_delay_targets": targets,
@@ -239,6 +230,7 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
 class _Run:
     path: Path
     mode: str
+    name: str
     success: bool
     status: str
     group: str
@@ -261,7 +253,7 @@ def _read_run(path: Path) -> _Run:
     except (ValueError, TypeError) as error:
         raise RunFormatError(f"{path}: not a valid fittsctl result ({type(error).__name__}: {error})") from None
     return _Run(
-        path=path, mode=run.mode, success=success, status=status,
+        path=path, mode=run.mode, name=run.config.name, success=success, status=status,
         group=_task_identity(run.config.model_dump(mode="json"), run.mode, path),
         start=tuple(float(v) for v in run.trajectory.hand_position[0]),
         target=tuple(float(v) for v in run.config.target), radius=run.config.radius,
@@ -279,10 +271,11 @@ def _task_identity(config: dict, mode: str, path: Path) -> str:
     return json.dumps({**config, "mpc": mpc}, sort_keys=True)
 
 
-def read_records(paths: list[Path], modes: tuple[str, ...] = MODES) -> list[TrialRecord]:
-    """The trials under ``paths``: one record per plan run, one per MPC task (its repeats combined)."""
+def read_records(paths: list[Path], modes: tuple[str, ...] = MODES, allow_duplicates: bool = False) -> list[TrialRecord]:
+    """The trials under ``paths``: one record per plan run, one per MPC task (its repeats combined). The same run
+    found twice is refused (:class:`fittsctl.storage.DuplicateRunsError`) unless ``allow_duplicates``."""
     groups: dict[str, list[_Run]] = defaultdict(list)
-    for result in find_results(paths):
+    for result in find_results(paths, allow_duplicates):
         run = _read_run(result)
         if run.mode in modes:
             groups[run.group].append(run)
@@ -294,12 +287,14 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES) -> list[Tria
         if not reached:
             failure = "solver failure: " + first.status if first.mode == "plan" else f"not reached: {first.status}"
         folder = run_folder_of(first.path, first.mode)
+        sweep = sweep_folder_of(folder)
         records.append(
             TrialRecord(
-                path=str(folder), mode=first.mode, start=first.start, target=first.target, radius=first.radius,
+                path=str(folder.relative_to(sweep) if sweep else folder), sweep=str(sweep or ""),
+                trial_id=first.name, mode=first.mode, start=first.start, target=first.target, radius=first.radius,
                 durations=[run.duration for run in reached], peak_speeds=[run.peak_speed for run in reached],
                 peak_times=[run.peak_time for run in reached], repeats=len(runs), failure=failure,
                 results=[str(run.path) for run in reached],
             )
         )
-    return sorted(records, key=lambda record: (record.mode, record.path))
+    return sorted(records, key=lambda record: (record.mode, record.sweep, record.path))

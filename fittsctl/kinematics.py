@@ -46,6 +46,16 @@ def inverse_kinematics(l1: float, l2: float, hand_position_m: Sequence[float]) -
     return shoulder, elbow
 
 
+def forward_kinematics(l1: float, l2: float, joints_rad: Sequence[float]) -> tuple[float, float]:
+    """The hand position (m) of an arm with segments ``l1``, ``l2`` (m) at joint angles ``joints_rad``
+    (shoulder from the x axis, elbow relative to the upper arm)."""
+    shoulder, elbow = joints_rad[0], joints_rad[1]
+    return (
+        l1 * math.cos(shoulder) + l2 * math.cos(shoulder + elbow),
+        l1 * math.sin(shoulder) + l2 * math.sin(shoulder + elbow),
+    )
+
+
 def in_joint_range(joints_rad: Sequence[float]) -> bool:
     """Whether every joint angle lies strictly inside (0, pi)."""
     return all(JOINT_LOWER_RAD < q < JOINT_UPPER_RAD for q in joints_rad)

@@ -1,4 +1,5 @@
-"""Online nonlinear MPC of MODEL.md (the paper's Algorithm 1), and the ``mpc`` stage.
+"""Online nonlinear MPC of MODEL.md (the paper's Algorithm 1), and the ``mpc`` stage: in memory
+(:func:`solve_mpc`) or into a run folder (:func:`run_mpc`, the same reaches, each written as it ends).
 
 The first plan starts at rest. Each plan executes ``min(ceil(t_iter / dt), N)`` of its intervals on
 the noisy arm (one motor noise sample per interval, from a seeded generator); then the plan is
@@ -13,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,8 +27,16 @@ from fittsctl.metrics import summary_statistics, velocity_peak
 from fittsctl.model import ArmModel, HandTrajectory
 from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for
 from fittsctl.outputs import undone_if_nothing_written
+from fittsctl.plan import SolvedPlan
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
-from fittsctl.storage import MpcSummary, RepeatSummary, prepare_mpc_folder, prepare_repeat_folder, write_execution
+from fittsctl.storage import (
+    MpcSummary,
+    RepeatSummary,
+    prepare_mpc_folder,
+    prepare_repeat_folder,
+    repeat_folder_name,
+    write_execution,
+)
 
 
 class ModelPredictiveController:
@@ -116,15 +126,177 @@ class ModelPredictiveController:
         )
 
 
-def kinematics_summary(model: ArmModel, execution: Execution) -> dict:
-    """Duration, peak hand speed and its time (absolute and normalized by the duration) of one reach."""
-    peak_speed, peak_time = velocity_peak(execution.time, HandTrajectory.of(model, execution.state).velocity)
-    return {
-        "duration": execution.duration,
-        "peak_speed": peak_speed,
-        "peak_speed_time_s": peak_time * execution.duration,
-        "peak_speed_time_normalized": peak_time,
-    }
+@dataclass(frozen=True, eq=False)
+class MpcPlan(SolvedPlan):
+    """One plan solved during an MPC reach, its times in simulation time (as under ``/plans`` of a repeat)."""
+
+    start_time_s: float
+    """Simulation time at which the plan starts, s."""
+    executed_intervals: int
+    """How many of its intervals were executed (0 for a failed replan)."""
+
+
+@dataclass(frozen=True, eq=False)
+class MpcRepeat:
+    """One noisy MPC reach, in memory: what a ``repeat-NNN`` folder holds, and its numbers in ``summary.json``.
+
+    K executed points; interval k runs from ``time[k]`` to ``time[k + 1]`` with ``noise[k]`` held over it."""
+
+    repeat: int
+    """Index k of the repeat: its noise comes from ``numpy.random.default_rng([mpc.seed, k])``."""
+    reached: bool
+    """The hand stopped inside the target (per axis) and slower than ``velocity_accuracy`` (per axis)."""
+    status: str
+    """``reached``, or why not (see docs/FORMAT.md)."""
+    time: np.ndarray = field(repr=False)
+    """(K,), s: the executed points."""
+    state: np.ndarray = field(repr=False)
+    """(K, 4), rad and rad/s: the executed state."""
+    activation: np.ndarray = field(repr=False)
+    """(K, 6): the planned activations at the executed points (the muscles received ``u + u w``)."""
+    noise: np.ndarray = field(repr=False)
+    """(K - 1, 6), dimensionless: the motor noise sample ``w`` of each executed interval."""
+    hand: HandTrajectory = field(repr=False)
+    """Executed hand position (K, 2) m and velocity (K, 2) m/s; no position covariance (``None``)."""
+    plans: list[MpcPlan] = field(repr=False)
+    """Every plan solved, the first (from rest) and each replan, failed ones included."""
+    replans: int
+    """Plans solved after the first."""
+    failed_replans: int
+    """Replans that did not converge (the previous plan was continued)."""
+    duration: float
+    """Executed movement duration until the stop, s."""
+    peak_speed: float
+    """Peak executed hand speed, m/s."""
+    peak_speed_time_normalized: float
+    """Time of the peak speed divided by the duration."""
+    wall_time_s: float
+    """Wall time of this repeat, s (its folder's writing included when run by :func:`run_mpc`)."""
+
+    @classmethod
+    def of(cls, model: ArmModel, repeat: int, execution: Execution, wall_time_s: float) -> MpcRepeat:
+        """Repeat ``repeat``'s ``execution`` with the hand kinematics of it and of each of its plans."""
+        hand = HandTrajectory.of(model, execution.state)
+        peak_speed, peak_time = velocity_peak(execution.time, hand.velocity)
+        plans = [
+            MpcPlan(**SolvedPlan.fields_of(model, record.solution, record.start_time_s),
+                    start_time_s=record.start_time_s, executed_intervals=record.executed_intervals)
+            for record in execution.plans
+        ]
+        return cls(
+            repeat=repeat, reached=execution.reached, status=execution.status, time=execution.time, state=execution.state,
+            activation=execution.activation, noise=execution.noise, hand=hand, plans=plans, replans=execution.replans,
+            failed_replans=execution.failed_replans, duration=execution.duration, peak_speed=peak_speed,
+            peak_speed_time_normalized=peak_time, wall_time_s=wall_time_s,
+        )
+
+    @property
+    def peak_speed_time_s(self) -> float:
+        """Time of the peak speed, s."""
+        return self.peak_speed_time_normalized * self.duration
+
+    def summary(self) -> dict:
+        """This repeat's entry of ``summary.json``'s ``per_repeat`` (without its ``folder``)."""
+        replans = self.plans[1:]
+        return {
+            "repeat": self.repeat,
+            "reached": self.reached,
+            "status": self.status,
+            "replans": self.replans,
+            "failed_replans": self.failed_replans,
+            "first_plan_iterations": self.plans[0].iterations,
+            "first_plan_solve_time_s": self.plans[0].solve_time_s,
+            "replan_iterations": [plan.iterations for plan in replans],
+            "replan_solve_time_s": [plan.solve_time_s for plan in replans],
+            "wall_time_s": self.wall_time_s,
+            "duration": self.duration,
+            "peak_speed": self.peak_speed,
+            "peak_speed_time_s": self.peak_speed_time_s,
+            "peak_speed_time_normalized": self.peak_speed_time_normalized,
+        }
+
+
+STATISTICS = ("duration", "peak_speed", "peak_speed_time_s", "peak_speed_time_normalized")
+"""The per-repeat numbers that ``summary.json`` summarizes over the reached repeats."""
+
+
+@dataclass(frozen=True, eq=False)
+class MpcResult:
+    """What :func:`solve_mpc` returns: every noisy reach of ``task`` and their statistics, in memory."""
+
+    task: TaskConfig = field(repr=False)
+    """The task that was executed (``mpc.seed``, ``mpc.repeats`` and ``mpc.first_repeat`` included)."""
+    repeats: list[MpcRepeat]
+    """One per repeat, in order from ``mpc.first_repeat``."""
+    build_time_s: float
+    """One-off wall time to build the plan NLP this process used, s."""
+    warm_build_time_s: float
+    """One-off wall time to build the warm-started replan solver over it, s."""
+    wall_time_s: float
+    """Wall time of the whole call, s."""
+
+    @property
+    def reached(self) -> list[bool]:
+        """Per repeat, whether it reached the target."""
+        return [repeat.reached for repeat in self.repeats]
+
+    @property
+    def success(self) -> bool:
+        """Every repeat reached the target."""
+        return all(self.reached)
+
+    def statistics(self, name: str) -> dict | None:
+        """``{"mean", "std" (ddof = 1), "n"}`` of one of :data:`STATISTICS` over the reached repeats, None if none did."""
+        if name not in STATISTICS:
+            raise ValueError(f"unknown statistic {name!r}; choose from {', '.join(STATISTICS)}")
+        return summary_statistics([getattr(repeat, name) for repeat in self.repeats if repeat.reached])
+
+    def summary(self) -> dict:
+        """The numbers of ``summary.json`` (and ``fittsctl mpc --json``), without the folder names:
+        durations and times in s, speeds in m/s."""
+        return {
+            "task": self.task.name,
+            "seed": self.task.mpc.seed,
+            "repeats": len(self.repeats),
+            "reached": sum(self.reached),
+            "success": self.success,
+            **{name: self.statistics(name) for name in STATISTICS},
+            "build_time_s": self.build_time_s,
+            "warm_build_time_s": self.warm_build_time_s,
+            "wall_time_s": self.wall_time_s,
+            "per_repeat": [repeat.summary() for repeat in self.repeats],
+        }
+
+
+RepeatWriter = Callable[[int, Execution, float], None]
+"""Called with each repeat's index, execution and wall time so far (s) as soon as it is executed."""
+
+
+def _execute_repeats(task: TaskConfig, problem: ReachingProblem, write: RepeatWriter | None = None
+                     ) -> tuple[list[Execution], list[MpcRepeat]]:
+    """Run ``task.mpc.repeats`` noisy reaches; repeat k draws its noise from ``default_rng([seed, k])``."""
+    controller = ModelPredictiveController(problem, task)
+    executions, repeats = [], []
+    for repeat in range(task.mpc.first_repeat, task.mpc.first_repeat + task.mpc.repeats):
+        started = time.perf_counter()
+        execution = controller.execute(np.random.default_rng([task.mpc.seed, repeat]))
+        if write is not None:
+            write(repeat, execution, time.perf_counter() - started)
+        executions.append(execution)
+        repeats.append(MpcRepeat.of(problem.model, repeat, execution, time.perf_counter() - started))
+    return executions, repeats
+
+
+def solve_mpc(task: TaskConfig) -> MpcResult:
+    """Execute ``task`` by online MPC ``task.mpc.repeats`` times in memory; nothing is written.
+
+    The same reaches, noise and numbers as :func:`run_mpc` with the same seed. The plan NLP is built on
+    the first solve of its arm, N, formulation and solver settings in this process and reused after.
+    """
+    started = time.perf_counter()
+    problem = problem_for(task)
+    _, repeats = _execute_repeats(task, problem)
+    return MpcResult(task, repeats, problem.build_time_s, problem.warm_build_time_s, time.perf_counter() - started)
 
 
 @dataclass(frozen=True)
@@ -132,68 +304,37 @@ class MpcRun:
     """What ``run_mpc`` did."""
 
     out_dir: Path
+    result: MpcResult
     executions: list[Execution]
+    """Each repeat's execution, with every plan's IPOPT primal-dual point."""
     summary: MpcSummary
     kept: list[str] = field(default_factory=list)
     """Entries of ``out_dir`` that fittsctl did not write, left in place by ``--force``."""
 
     @property
     def reached(self) -> bool:
-        return all(execution.reached for execution in self.executions)
+        return self.result.success
 
 
 def run_mpc(task: TaskConfig, out_dir: Path, force: bool = False) -> MpcRun:
     """Run ``task.mpc.repeats`` noisy MPC reaches into ``out_dir/repeat-NNN/`` and ``out_dir/summary.json``.
 
     Repeat k draws its noise from ``numpy.random.default_rng([seed, k])``: a run is reproducible and
-    repeats are independent. Every repeat is written, reached or not.
+    repeats are independent. Every repeat is written, reached or not, as soon as it is executed.
     """
     started = time.perf_counter()
     problem = problem_for(task)
+
+    def write(repeat: int, execution: Execution, wall_time_s: float) -> None:
+        single = task.model_copy(update={"mpc": task.mpc.model_copy(update={"first_repeat": repeat, "repeats": 1})})
+        write_execution(prepare_repeat_folder(out_dir, repeat), single, problem, execution, repeat, wall_time_s)
+
     with undone_if_nothing_written(out_dir):
         kept = prepare_mpc_folder(out_dir, task.mpc.first_repeat, task.mpc.repeats, force)
-        controller = ModelPredictiveController(problem, task)
-        executions, repeats = [], []
-        for repeat in range(task.mpc.first_repeat, task.mpc.first_repeat + task.mpc.repeats):
-            repeat_started = time.perf_counter()
-            execution = controller.execute(np.random.default_rng([task.mpc.seed, repeat]))
-            folder = prepare_repeat_folder(out_dir, repeat)
-            single = task.model_copy(update={"mpc": task.mpc.model_copy(update={"first_repeat": repeat, "repeats": 1})})
-            write_execution(folder, single, problem, execution, repeat, time.perf_counter() - repeat_started)
-            replan_records = execution.plans[1:]
-            repeats.append(
-                RepeatSummary(
-                    repeat=repeat,
-                    folder=folder.name,
-                    reached=execution.reached,
-                    status=execution.status,
-                    replans=execution.replans,
-                    failed_replans=execution.failed_replans,
-                    first_plan_iterations=execution.plans[0].solution.iterations,
-                    first_plan_solve_time_s=execution.plans[0].solution.solve_time_s,
-                    replan_iterations=[record.solution.iterations for record in replan_records],
-                    replan_solve_time_s=[record.solution.solve_time_s for record in replan_records],
-                    wall_time_s=time.perf_counter() - repeat_started,
-                    **kinematics_summary(problem.model, execution),
-                )
-            )
-            executions.append(execution)
-    reached = [entry for entry in repeats if entry.reached]
-    summary = MpcSummary(
-        task=task.name,
-        seed=task.mpc.seed,
-        repeats=len(repeats),
-        reached=len(reached),
-        success=len(reached) == len(repeats),
-        **{
-            key: summary_statistics([getattr(entry, key) for entry in reached])
-            for key in ("duration", "peak_speed", "peak_speed_time_s", "peak_speed_time_normalized")
-        },
-        build_time_s=problem.build_time_s,
-        warm_build_time_s=problem.warm_build_time_s,
-        wall_time_s=time.perf_counter() - started,
-        per_repeat=repeats,
-        output=str(out_dir),
-    )
+        executions, repeats = _execute_repeats(task, problem, write)
+    result = MpcResult(task, repeats, problem.build_time_s, problem.warm_build_time_s, time.perf_counter() - started)
+    document = result.summary()
+    per_repeat = [RepeatSummary(folder=repeat_folder_name(entry["repeat"]), **entry) for entry in document.pop("per_repeat")]
+    summary = MpcSummary(**document, per_repeat=per_repeat, output=str(out_dir))
     summary.write(out_dir)
-    return MpcRun(out_dir, executions, summary, kept)
+    return MpcRun(out_dir, result, executions, summary, kept)

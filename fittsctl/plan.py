@@ -1,4 +1,5 @@
-"""The ``plan`` stage: one offline stochastic plan from a task config into a run folder."""
+"""The ``plan`` stage: one offline stochastic plan of a task, in memory (:func:`solve_plan`) or into a
+run folder (:func:`run_plan`, the same solve and then the write)."""
 
 from __future__ import annotations
 
@@ -6,39 +7,133 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from fittsctl.config import TaskConfig
-from fittsctl.ocp import plan_parameters, problem_for
+from fittsctl.model import ArmModel, HandTrajectory
+from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for
 from fittsctl.outputs import undone_if_nothing_written
 from fittsctl.storage import RESULT_FILE, prepare_plan_folder, write_plan_run
 from fittsctl.transcription import PlanSolution
 
 
+@dataclass(frozen=True, eq=False)
+class SolvedPlan:
+    """One solved plan as plain numpy arrays: K = N + 1 points, the layout of a plan in ``result.h5``."""
+
+    time: np.ndarray = field(repr=False)
+    """(K,), s: point times; 0 .. T for an offline plan, simulation time for a plan of an MPC reach."""
+    state: np.ndarray = field(repr=False)
+    """(K, 4), rad and rad/s: the mean state ``[q_s, q_e, dq_s, dq_e]``."""
+    activation: np.ndarray = field(repr=False)
+    """(K, 6), dimensionless: muscle activations u, in the model's muscle order."""
+    covariance: np.ndarray = field(repr=False)
+    """(K, 4, 4): the state covariance P of the propagation (rad^2, rad^2/s, (rad/s)^2 by entry); ``[0]`` is P_0."""
+    hand: HandTrajectory = field(repr=False)
+    """Hand position (K, 2) m, velocity (K, 2) m/s and position covariance (K, 2, 2) m^2 along the plan."""
+    duration: float
+    """Planned movement duration T, s."""
+    success: bool
+    """IPOPT converged."""
+    status: str
+    """IPOPT's return status, e.g. ``Solve_Succeeded``."""
+    iterations: int
+    """IPOPT iterations."""
+    solve_time_s: float
+    """Wall time of the IPOPT solve, s."""
+    objective: float
+    """Final cost."""
+
+    @staticmethod
+    def fields_of(model: ArmModel, solution: PlanSolution, time_offset_s: float = 0.0) -> dict:
+        """The fields of a :class:`SolvedPlan` for ``solution``, its times moved by ``time_offset_s``."""
+        return {
+            "time": solution.time + time_offset_s,
+            "state": solution.state,
+            "activation": solution.activation,
+            "covariance": solution.covariance,
+            "hand": HandTrajectory.of(model, solution.state, solution.covariance),
+            "duration": solution.duration,
+            "success": solution.success,
+            "status": solution.return_status,
+            "iterations": solution.iterations,
+            "solve_time_s": solution.solve_time_s,
+            "objective": solution.objective,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class PlanResult(SolvedPlan):
+    """What :func:`solve_plan` returns: the offline plan of ``task`` and what solving it took."""
+
+    task: TaskConfig = field(repr=False)
+    """The task that was solved."""
+    build_time_s: float
+    """One-off wall time to build the NLP this process used (s); a later solve of the same NLP reuses it."""
+    wall_time_s: float
+    """Wall time of this call, s (the NLP's build included only if this call built it)."""
+
+    def summary(self) -> dict:
+        """The numbers of ``fittsctl plan --json``: success, status, duration (s), iterations, solve and
+        build time (s), objective."""
+        return {
+            "success": self.success,
+            "status": self.status,
+            "duration": self.duration,
+            "iterations": self.iterations,
+            "solve_time_s": self.solve_time_s,
+            "build_time_s": self.build_time_s,
+            "objective": self.objective,
+        }
+
+
+def _solve(task: TaskConfig, problem: ReachingProblem) -> PlanSolution:
+    parameters = plan_parameters(task)
+    return problem.solve(parameters, problem.initial_guess(parameters, task.initial_guess))
+
+
+def _result(task: TaskConfig, problem: ReachingProblem, solution: PlanSolution, started: float) -> PlanResult:
+    return PlanResult(
+        **SolvedPlan.fields_of(problem.model, solution),
+        task=task,
+        build_time_s=problem.build_time_s,
+        wall_time_s=time.perf_counter() - started,
+    )
+
+
+def solve_plan(task: TaskConfig) -> PlanResult:
+    """Solve the offline plan of ``task`` in memory; nothing is written.
+
+    The NLP is built on the first solve of its arm, N, formulation and solver settings in this process
+    and reused after (``task.with_changes(radius=0.02)`` is solved on the same NLP). A solve that does
+    not converge is returned with ``success = False`` and IPOPT's status.
+    """
+    started = time.perf_counter()
+    problem = problem_for(task)
+    return _result(task, problem, _solve(task, problem), started)
+
+
 @dataclass(frozen=True)
 class PlanRun:
-    """What ``run_plan`` did: the solution and where it was written."""
+    """What ``run_plan`` did: the plan and where it was written."""
 
     out_dir: Path
+    result: PlanResult
     solution: PlanSolution
-    build_time_s: float
-    """One-off build time of the NLP this process used (s)."""
+    """The solve itself, with IPOPT's primal-dual point."""
     wall_time_s: float
+    """Wall time of the whole run, the write included, s."""
     kept: list[str] = field(default_factory=list)
     """Entries of ``out_dir`` that fittsctl did not write, left in place by ``--force``."""
 
+    @property
+    def build_time_s(self) -> float:
+        """One-off build time of the NLP this process used (s)."""
+        return self.result.build_time_s
+
     def summary(self) -> dict:
         """The ``--json`` document of ``fittsctl plan``."""
-        solution = self.solution
-        return {
-            "success": solution.success,
-            "status": solution.return_status,
-            "duration": solution.duration,
-            "iterations": solution.iterations,
-            "solve_time_s": solution.solve_time_s,
-            "build_time_s": self.build_time_s,
-            "objective": solution.objective,
-            "output": str(self.out_dir / RESULT_FILE),
-            "kept": self.kept,
-        }
+        return {**self.result.summary(), "output": str(self.out_dir / RESULT_FILE), "kept": self.kept}
 
 
 def run_plan(task: TaskConfig, out_dir: Path, force: bool = False) -> PlanRun:
@@ -51,7 +146,7 @@ def run_plan(task: TaskConfig, out_dir: Path, force: bool = False) -> PlanRun:
     problem = problem_for(task)
     with undone_if_nothing_written(out_dir):
         kept = prepare_plan_folder(out_dir, force)
-        parameters = plan_parameters(task)
-        solution = problem.solve(parameters, problem.initial_guess(parameters, task.initial_guess))
-    write_plan_run(out_dir, task, problem, solution, time.perf_counter() - started)
-    return PlanRun(out_dir, solution, problem.build_time_s, time.perf_counter() - started, kept)
+        solution = _solve(task, problem)
+    result = _result(task, problem, solution, started)
+    write_plan_run(out_dir, task, problem, solution, result.wall_time_s)
+    return PlanRun(out_dir, result, solution, time.perf_counter() - started, kept)

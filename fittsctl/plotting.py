@@ -1,22 +1,27 @@
 """The ``plot`` stage: the paper's figures from run folders (matplotlib, Agg; nothing is solved).
 
-Each figure function takes data read from run folders and returns a :class:`matplotlib.figure.Figure`
-(no pyplot state), so a script or test can inspect it; :func:`save_figure` writes it atomically.
+Each figure function takes data read from run folders and a :class:`~fittsctl.plot_style.FigureStyle` and
+returns a :class:`matplotlib.figure.Figure` (no pyplot state), so a script or test can inspect it;
+:func:`save_figure` writes it atomically. Legends speak in task terms (``A = 15 cm, r = 3.0 cm``: the
+distance from the start hand position to the target centre, and the target radius), titles never show
+a path, and every role has the colour of :data:`~fittsctl.plot_style.ROLE_COLOURS` in every figure.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle
+from matplotlib.ticker import MaxNLocator
 
-matplotlib.use("Agg")
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from matplotlib.patches import Circle, Ellipse  # noqa: E402
-
-from fittsctl.fitting import (  # noqa: E402
+from fittsctl.errors import InputError
+from fittsctl.fitting import (
     HUMAN_B_RANGE_S_PER_BIT,
     ID_FORMULAS,
     MODES,
@@ -26,44 +31,69 @@ from fittsctl.fitting import (  # noqa: E402
     fit_records,
     read_records,
 )
-from fittsctl.errors import InputError  # noqa: E402
-from fittsctl.kinematics import STATE_NAMES, STATE_UNITS  # noqa: E402
-from fittsctl.metrics import velocity_peak  # noqa: E402
-from fittsctl.outputs import atomic_path  # noqa: E402
-from fittsctl.storage import RunData, find_results, read_run  # noqa: E402
+from fittsctl.kinematics import STATE_NAMES, STATE_UNITS
+from fittsctl.metrics import velocity_peak
+from fittsctl.outputs import atomic_path
+from fittsctl.plot_style import (
+    CHI2_95_2DOF,
+    LEGEND_HANDLERS,
+    LINE_STYLES,
+    MODE_MARKERS,
+    ROLE_COLOURS,
+    FigureStyle,
+    displayable,
+    ellipse,
+    grid,
+    key_below,
+    legend_below_panels,
+    new_figure,
+    settle,
+    radius_colour,
+    radius_colours,
+    shades,
+)
+from fittsctl.storage import RunData, Trajectory, find_results, read_run
 
 FORMATS = ("png", "pdf", "svg")
 DPI_RANGE = (10, 1200)
 """Raster resolutions allowed: a 7 x 4.8 in figure at 1200 dpi is 8400 x 5760 pixels."""
 SINGLE_RUN_KINDS = ("activations", "trajectory", "states", "check-noise")
 KINDS = ("fitts", "velocity", *SINGLE_RUN_KINDS)
-FIGURE_SIZE_IN = (7.0, 4.8)
-MODE_COLOURS = {"plan": "tab:blue", "mpc": "tab:orange"}
-# chi-square quantile with 2 degrees of freedom at 95 %: the 2-D 95 % ellipse is sqrt(5.991) std wide
-CHI2_95_2DOF = 5.991464547107979
+AXIS_REACH = math.sqrt(CHI2_95_2DOF) / 2
+"""How far (in r) a final 95 % ellipse may reach along x or y when the plan bounds each axis's std by r/2."""
+DIAGONAL_REACH = math.sqrt(CHI2_95_2DOF / 2)
+"""... and along a diagonal, when x and y are fully correlated (largest variance 2 (r/2)^2)."""
 MAX_CHOSEN_TASKS = 6
 STATE_LABELS = tuple(f"{name.replace('_', ' ')} ({unit})" for name, unit in zip(STATE_NAMES, STATE_UNITS))
+MODE_TITLES = {"plan": "offline plan", "mpc": "online MPC (executed)"}
 
 
-def _figure(size=FIGURE_SIZE_IN) -> Figure:
-    figure = Figure(figsize=size, layout="constrained")
-    return figure
-
-
-def save_figure(figure: Figure, path: Path, file_format: str, dpi: int) -> Path:
-    """Write ``figure`` to ``path`` atomically (a temporary file in the same folder, then a rename)."""
-    with atomic_path(path) as temporary:
+def save_figure(figure: Figure, path: Path, file_format: str, dpi: int, style: FigureStyle = FigureStyle()) -> Path:
+    """Write ``figure`` to ``path`` atomically (a temporary file in the same folder, then a rename), drawn
+    under ``style``, the style it was built with."""
+    with style.context(), atomic_path(path) as temporary:
         figure.savefig(temporary, format=file_format, dpi=dpi)
     return path
 
 
-def _caption(figure: Figure, text: str) -> None:
-    figure.suptitle(displayable(text), fontsize=10)
+def task_label(distance_m: float, radius_m: float) -> str:
+    """A task in the paper's terms: ``A = 15 cm, r = 3.0 cm`` (A from the start hand position to the target
+    centre, r the target radius)."""
+    return f"A = {_centimetres(distance_m, 1, 0)} cm, r = {_centimetres(radius_m, 2, 1)} cm"
 
 
-def displayable(text: str) -> str:
-    """``text`` with any byte of a non-UTF-8 file name (held as a lone surrogate) shown as ``\\xNN``."""
-    return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+def _centimetres(value_m: float, most: int, least: int) -> str:
+    """``value_m`` in cm with ``most`` decimals, trailing zeros dropped down to ``least`` decimals."""
+    text = f"{value_m * 100:.{most}f}"
+    while most > least and text.endswith("0"):
+        text, most = text[:-1], most - 1
+    return text.rstrip(".")
+
+
+def run_task_label(run: RunData) -> str:
+    """:func:`task_label` of a run: its first hand position to its target."""
+    distance = float(np.linalg.norm(np.asarray(run.task["target"]) - run.trajectory.hand_position[0]))
+    return task_label(distance, float(run.task["radius"]))
 
 
 # --- Fitts -----------------------------------------------------------------------------------
@@ -74,45 +104,63 @@ def fit_label(mode: str, line) -> str:
     return f"{mode}: MD = {line.a:.3f} + {line.b:.3f} ID  (R² = {line.r2:.3f}, n = {line.n_trials})"
 
 
-def fitts_figure(report: FitReport, title: str) -> Figure:
-    """Movement duration against index of difficulty, one colour per mode, with the fitted lines and the
-    human experimental band of slopes drawn through the data's centroid."""
+def fitts_figure(report: FitReport, style: FigureStyle = FigureStyle(), title: str | None = None) -> Figure:
+    """Movement duration against index of difficulty, one colour and marker per mode, with the fitted lines
+    and the human experimental band of slopes drawn through the data's centroid."""
     used = [row for row in report.rows if row["used"]]
     if not any(line is not None for line in report.fits.values()):
         raise InputError("kind 'fitts' needs at least two usable trials with different IDs in one mode")
-    figure = _figure()
-    axes = figure.add_subplot()
-    ids = np.array([row["id"] for row in used])
-    span = np.linspace(ids.min() - 0.1, ids.max() + 0.1, 50)
-    centre_id, centre_md = ids.mean(), np.mean([row["duration"] for row in used])
-    low, high = HUMAN_B_RANGE_S_PER_BIT
-    axes.fill_between(
-        span, centre_md + low * (span - centre_id), centre_md + high * (span - centre_id), color="0.85",
-        label=f"human slopes {low}–{high} s/bit (through the data's centre)",
-    )
-    for mode in MODES:
-        rows = [row for row in used if row["mode"] == mode]
-        if not rows:
-            continue
-        colour = MODE_COLOURS[mode]
-        x = np.array([row["id"] for row in rows])
-        y = np.array([row["duration"] for row in rows])
-        spread = np.array([row["duration_std"] for row in rows])
-        if mode == "mpc" and np.any(spread > 0):
-            axes.errorbar(x, y, yerr=spread, fmt="o", ms=3.5, color=colour, alpha=0.7, elinewidth=0.8, label=f"{mode} trials (mean ± std of repeats)")
+    counts = " and ".join(f"{sum(row['mode'] == mode for row in report.rows)} {mode}" for mode in MODES
+                          if any(row["mode"] == mode for row in report.rows))
+    with style.context():
+        figure = new_figure(style, "fitts", title, f"Fitts' law over {counts} tasks")
+        axes = figure.add_subplot()
+        ids = np.array([row["id_bits"] for row in used])
+        durations = np.array([row["duration_s"] for row in used])
+        span = np.linspace(ids.min() - 0.1, ids.max() + 0.1, 50)
+        centre_id, centre_md = ids.mean(), durations.mean()
+        low, high = HUMAN_B_RANGE_S_PER_BIT
+        axes.fill_between(
+            span, centre_md + low * (span - centre_id), centre_md + high * (span - centre_id), color=ROLE_COLOURS["human"],
+            linewidth=0, label=f"human slopes {low}–{high} s/bit (at the data's mean)",
+        )
+        entries = [axes.collections[0]]
+        labels = [entries[0].get_label()]
+        spread_shown = False
+        for mode in MODES:
+            rows = [row for row in used if row["mode"] == mode]
+            if not rows:
+                continue
+            colour, marker = ROLE_COLOURS[mode], MODE_MARKERS[mode]
+            x = np.array([row["id_bits"] for row in rows])
+            y = np.array([row["duration_s"] for row in rows])
+            spread = np.array([row["duration_std_s"] for row in rows])
+            if mode == "mpc" and np.any(spread > 0):
+                points = axes.errorbar(x, y, yerr=spread, fmt=marker, color=colour, alpha=0.75, elinewidth=0.6)
+                spread_shown = True
+            else:
+                (points,) = axes.plot(x, y, marker, color=colour, alpha=0.75)
+            line = report.fits.get(mode)
+            if line is not None:
+                (fitted,) = axes.plot(span, line.a + line.b * span, "-", color=colour, lw=1.6 * matplotlib.rcParams["lines.linewidth"])
+                entries.append((points, fitted))
+                labels.append(fit_label(mode, line))
+            else:
+                entries.append(points)
+                labels.append(f"{mode} tasks (no fit: {report.errors.get(mode, '')})")
+        if spread_shown:
+            entries.append(Line2D([], [], linestyle="none"))
+            labels.append("error bars: std over each task's MPC repeats")
+        axes.set_ylim(max(0.0, durations.min() - 0.25 * np.ptp(durations) - 0.02), durations.max() + (0.1 if style.paper else 0.6) * np.ptp(durations) + 0.02)
+        axes.set_xlim(span[0], span[-1])
+        axes.set_xlabel(f"index of difficulty ID = {ID_FORMULAS[report.options.id_formula]} (bits)")
+        axes.set_ylabel("movement duration MD (s)")
+        grid(axes, style)
+        if style.paper:
+            key_below(figure, axes, style, None, entries=entries, labels=labels, columns=1)
         else:
-            axes.plot(x, y, "o", ms=3.5, color=colour, alpha=0.7, label=f"{mode} trials")
-        line = report.fits.get(mode)
-        if line is not None:
-            axes.plot(span, line.a + line.b * span, "-", color=colour, lw=2, label=fit_label(mode, line))
-    durations = np.array([row["duration"] for row in used])
-    axes.set_ylim(max(0.0, durations.min() - 0.25 * np.ptp(durations) - 0.02), durations.max() + 0.5 * np.ptp(durations) + 0.02)
-    axes.set_xlim(span[0], span[-1])
-    axes.set_xlabel(f"index of difficulty ID = {ID_FORMULAS[report.options.id_formula]} (bits)")
-    axes.set_ylabel("movement duration MD (s)")
-    axes.grid(alpha=0.3)
-    axes.legend(fontsize=8, loc="upper left")
-    _caption(figure, title)
+            axes.legend(entries, labels, loc="upper left", handler_map=LEGEND_HANDLERS)
+        settle(figure)
     return figure
 
 
@@ -121,8 +169,11 @@ def fitts_figure(report: FitReport, title: str) -> Figure:
 
 @dataclass(frozen=True)
 class VelocityCurve:
+    """One movement's hand speed profile: ``label`` in task terms, the run's ``mode`` and target ``radius`` (m)."""
+
     label: str
     mode: str
+    radius: float
     time: np.ndarray
     hand_velocity: np.ndarray
 
@@ -141,148 +192,202 @@ def select_extremes(records: list[TrialRecord], report: FitReport) -> list[tuple
     return chosen
 
 
-def velocity_figure(curves: list[VelocityCurve], title: str) -> Figure:
-    """Normalized hand speed against normalized time, one panel per mode, peaks marked."""
+def velocity_figure(curves: list[VelocityCurve], style: FigureStyle = FigureStyle(), title: str | None = None,
+                    default_title: str = "hand speed profiles", panel_note: str = "") -> Figure:
+    """Normalized hand speed against normalized time, one panel per mode, peaks marked. With several target
+    sizes a curve has its size's colour (the same in both panels); with one, its mode's (MPC repeats in its
+    shades), as in the other figures of one run. Line styles tell the curves of a panel apart."""
     modes = [mode for mode in MODES if any(curve.mode == mode for curve in curves)]
-    figure = _figure((5.2 * len(modes) + 0.8, 5.0))
-    axes_by_mode = dict(zip(modes, figure.subplots(1, len(modes), squeeze=False)[0]))
-    for index, curve in enumerate(curves):
-        axes = axes_by_mode[curve.mode]
-        peak_speed, peak_time = velocity_peak(curve.time, curve.hand_velocity)
-        duration = curve.time[-1] - curve.time[0]
-        colour = f"C{index % 10}"
-        axes.plot((curve.time - curve.time[0]) / duration, np.linalg.norm(curve.hand_velocity, axis=1) / peak_speed,
-                  color=colour, label=displayable(f"{curve.label}: MD {duration:.3f} s, V_max {peak_speed:.2f} m/s at t/MD = {peak_time:.2f}"))
-        axes.axvline(peak_time, color=colour, ls=":", lw=1)
-        axes.plot(peak_time, 1.0, "v", color=colour)
-    for mode, axes in axes_by_mode.items():
-        axes.set_title("offline plan" if mode == "plan" else "online MPC (executed)", fontsize=10)
-        axes.set_xlabel("normalized time t / MD")
-        axes.set_ylabel("normalized hand speed |v| / V_max")
-        axes.set_xlim(0, 1)
-        axes.set_ylim(0, 1.08)
-        axes.grid(alpha=0.3)
-        axes.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16))
-    _caption(figure, title)
+    by_size = len(radius_colours(curve.radius for curve in curves)) > 1
+    colours = _curve_colours(curves, by_size)
+    with style.context():
+        figure = new_figure(style, "velocity", title, default_title, panels=len(modes))
+        axes_by_mode = dict(zip(modes, figure.subplots(1, len(modes), squeeze=False, sharey=True)[0]))
+        drawn = {mode: 0 for mode in modes}
+        for index, curve in enumerate(curves):
+            axes = axes_by_mode[curve.mode]
+            peak_speed, peak_time = velocity_peak(curve.time, curve.hand_velocity)
+            duration = curve.time[-1] - curve.time[0]
+            colour, line_style = colours[index], LINE_STYLES[drawn[curve.mode] % len(LINE_STYLES)]
+            drawn[curve.mode] += 1
+            numbers = f"MD {duration:.3f} s, V_max {peak_speed:.2f} m/s at t/MD {peak_time:.2f}"
+            axes.plot((curve.time - curve.time[0]) / duration, np.linalg.norm(curve.hand_velocity, axis=1) / peak_speed,
+                      line_style, color=colour, label=displayable(f"{curve.label}{_separator(style, curve.label)}{numbers}"))
+            axes.plot(peak_time, 1.0, "v", color=colour, markersize=1.3 * matplotlib.rcParams["lines.markersize"])
+        for index, (mode, axes) in enumerate(axes_by_mode.items()):
+            axes.set_title(MODE_TITLES[mode] + (f", {panel_note}" if panel_note else ""))
+            axes.set_xlabel("normalized time t / MD")
+            if index == 0:
+                axes.set_ylabel("normalized hand speed |v| / V_max")
+            axes.set_xlim(0, 1)
+            axes.set_ylim(0, 1.08)
+            grid(axes, style)
+            key_below(figure, axes, style, None, columns=1)
+        settle(figure)
     return figure
+
+
+def _curve_colours(curves: list[VelocityCurve], by_size: bool) -> list[str]:
+    """A colour per curve: its target size's, or its mode's (several curves of a mode in its shades)."""
+    if by_size:
+        sizes = radius_colours(curve.radius for curve in curves)
+        return [radius_colour(sizes, curve.radius) for curve in curves]
+    per_mode = {mode: iter(shades(ROLE_COLOURS[mode], sum(curve.mode == mode for curve in curves))) for mode in MODES}
+    return [next(per_mode[curve.mode]) for curve in curves]
+
+
+def _separator(style: FigureStyle, label: str) -> str:
+    """Between a curve's label and its numbers: a new line in the narrow paper style unless the label is short."""
+    return "\n" if style.paper and len(label) > 12 else ": "
 
 
 # --- single runs -----------------------------------------------------------------------------
 
 
-def _plans(run: RunData):
+def _plans(run: RunData) -> list[Trajectory]:
     return run.plans if run.mode == "mpc" else []
 
 
-def activations_figure(run: RunData, title: str) -> Figure:
+def _plan_label(number: int, plan: Trajectory) -> str:
+    return f"plan {number} (from {float(plan.attrs.get('start_time', 0.0)):.2f} s)"
+
+
+def _run_lines(run: RunData) -> list[tuple[Trajectory, dict]]:
+    """What a time-series figure draws, with its line properties: for MPC every plan (shades of the plan colour,
+    dashed) and the executed movement (the MPC colour); for a plan the plan."""
+    plans = _plans(run)
+    thin = 0.8 * matplotlib.rcParams["lines.linewidth"]
+    lines = [(plan, {"color": colour, "ls": "--", "lw": thin, "label": _plan_label(number, plan)})
+             for number, (plan, colour) in enumerate(zip(plans, shades(ROLE_COLOURS["plan"], len(plans))))]
+    role = "mpc" if run.mode == "mpc" else "plan"
+    lines.append((run.trajectory, {"color": ROLE_COLOURS[role], "ls": "-", "label": "executed" if run.mode == "mpc" else "plan"}))
+    return lines
+
+
+def activations_figure(run: RunData, style: FigureStyle = FigureStyle(), title: str | None = None, default_title: str = "") -> Figure:
     """The six muscle activations against time; for MPC the executed activations and every plan."""
-    figure = _figure((9.0, 5.2))
-    grid = figure.subplots(2, 3, sharex=True, sharey=True)
-    executed = run.trajectory
-    for muscle, axes in enumerate(grid.ravel()):
-        for number, plan in enumerate(_plans(run)):
-            axes.plot(plan.time, plan.activation[:, muscle], "--", lw=0.9, color=f"C{number % 10}", alpha=0.8,
-                      label=f"plan {number} (from {plan.attrs.get('start_time', 0):.2f} s)")
-        axes.plot(executed.time, executed.activation[:, muscle], "-", lw=1.8, color="black",
-                  label="executed" if run.mode == "mpc" else "planned")
-        axes.set_title(run.muscle_names[muscle].replace("_", " "), fontsize=9)
-        axes.grid(alpha=0.3)
-    highest = max(float(np.max(trajectory.activation)) for trajectory in [executed, *_plans(run)])
-    grid[0, 0].set_ylim(0, 1.05 * highest)
-    for axes in grid[-1]:
-        axes.set_xlabel("time (s)")
-    for axes in grid[:, 0]:
-        axes.set_ylabel("activation u")
-    grid[0, 0].legend(fontsize=6, loc="upper right")
-    _caption(figure, title)
+    with style.context():
+        figure = new_figure(style, "activations", title, default_title or f"muscle activations, {run_task_label(run)}")
+        panels = figure.subplots(2, 3, sharex=True, sharey=True)
+        lines = _run_lines(run)
+        for muscle, axes in enumerate(panels.ravel()):
+            for trajectory, properties in lines:
+                axes.plot(trajectory.time, trajectory.activation[:, muscle], **properties)
+            axes.set_title(run.muscle_names[muscle].replace("_", " "))
+            grid(axes, style)
+        highest = max(float(np.max(trajectory.activation)) for trajectory, _ in lines)
+        panels[0, 0].set_ylim(0, 1.05 * highest)
+        for axes in panels[-1]:
+            axes.set_xlabel("time (s)")
+        for axes in panels[:, 0]:
+            axes.set_ylabel("activation u")
+        if run.mode == "mpc":
+            legend_below_panels(figure, panels[0, 0].get_lines(), min(len(lines), 4))
+        settle(figure)
     return figure
 
 
-def _plane(figure: Figure, axes, title: str, what: str) -> Figure:
-    """Equal-aspect axes of the hand plane, labelled, with legend and caption."""
+def states_figure(run: RunData, style: FigureStyle = FigureStyle(), title: str | None = None, default_title: str = "") -> Figure:
+    """Joint angles (left) and velocities (right) against time; for MPC executed and every plan."""
+    with style.context():
+        figure = new_figure(style, "states", title, default_title or f"joint angles and velocities, {run_task_label(run)}")
+        panels = figure.subplots(2, 2, sharex=True)
+        lines = _run_lines(run)
+        for column, axes in enumerate(panels.T.ravel()):
+            for trajectory, properties in lines:
+                axes.plot(trajectory.time, trajectory.state[:, column], **properties)
+            axes.set_ylabel(STATE_LABELS[column])
+            grid(axes, style)
+        for axes in panels[-1]:
+            axes.set_xlabel("time (s)")
+        if run.mode == "mpc":
+            legend_below_panels(figure, panels[0, 0].get_lines(), min(len(lines), 4))
+        settle(figure)
+    return figure
+
+
+def ellipse_note(subject: str) -> str:
+    """The caption-like note of a figure with 95 % ellipses and the target circle: why an ellipse may pass it."""
+    return (
+        f"Ellipses: 95 % regions of {subject} (2-D normal, {math.sqrt(CHI2_95_2DOF):.2f} std). The plan bounds the end "
+        f"point's std along x and along y by r/2, not the ellipse by the circle: a final ellipse reaches up "
+        f"to {AXIS_REACH:.2f} r from the target centre along x or y, and up to {DIAGONAL_REACH:.2f} r along a diagonal "
+        f"when x and y are correlated."
+    )
+
+
+def _target(axes, run: RunData) -> None:
+    target, radius = np.asarray(run.task["target"]), float(run.task["radius"])
+    axes.add_patch(Circle(target, radius, facecolor=ROLE_COLOURS["target"], alpha=0.15, edgecolor="none",
+                          label=f"target, r = {_centimetres(radius, 2, 1)} cm"))
+    axes.add_patch(Circle(target, radius, fill=False, edgecolor=ROLE_COLOURS["target"], lw=0.6 * matplotlib.rcParams["lines.linewidth"]))
+
+
+def _plane(axes, style: FigureStyle, what: str) -> None:
+    """Equal-aspect axes of the hand plane, labelled."""
     axes.set_aspect("equal", adjustable="datalim")
+    if style.paper:
+        axes.xaxis.set_major_locator(MaxNLocator(5))
     axes.set_xlabel(f"{what} x (m)")
     axes.set_ylabel(f"{what} y (m)")
-    axes.grid(alpha=0.3)
-    axes.legend(fontsize=7, loc="best")
-    _caption(figure, title)
-    return figure
+    grid(axes, style)
 
 
-def _ellipse(centre, covariance, **style) -> Ellipse:
-    values, vectors = np.linalg.eigh(covariance)
-    values = np.clip(values, 0, None)
-    angle = np.degrees(np.arctan2(vectors[1, 1], vectors[0, 1]))
-    width, height = 2 * np.sqrt(CHI2_95_2DOF * values[1]), 2 * np.sqrt(CHI2_95_2DOF * values[0])
-    return Ellipse(centre, width, height, angle=angle, fill=False, **style)
-
-
-def trajectory_figure(run: RunData, title: str, ellipses: int = 8) -> Figure:
+def trajectory_figure(run: RunData, style: FigureStyle = FigureStyle(), title: str | None = None, default_title: str = "",
+                      ellipses: int = 8) -> Figure:
     """The hand path in the plane with the start, the target circle and 95 % position ellipses of the
     propagated covariance along the path; for MPC the executed path and every plan."""
-    figure = _figure((6.4, 6.0))
-    axes = figure.add_subplot()
-    target, radius = np.asarray(run.task["target"]), float(run.task["radius"])
-    axes.add_patch(Circle(target, radius, color="tab:green", alpha=0.25, label=f"target, radius {radius:g} m"))
-    sources = _plans(run) if run.mode == "mpc" else [run.trajectory]
-    for number, plan in enumerate(sources):
-        colour = f"C{number % 10}"
-        style = "--" if run.mode == "mpc" else "-"
-        label = f"plan {number}" if run.mode == "mpc" else "planned mean path"
-        axes.plot(plan.hand_position[:, 0], plan.hand_position[:, 1], style, color=colour, lw=1.2, label=label)
-        if plan.hand_position_covariance is not None:
-            points = np.unique(np.linspace(0, len(plan.time) - 1, ellipses).round().astype(int))
-            for k, point in enumerate(points):
-                axes.add_patch(_ellipse(plan.hand_position[point], plan.hand_position_covariance[point], color=colour,
-                                        lw=0.8, label="95 % ellipse of the hand position" if number == 0 and k == 0 else None))
-    if run.mode == "mpc":
-        executed = run.trajectory.hand_position
-        axes.plot(executed[:, 0], executed[:, 1], "-", color="black", lw=1.8, label="executed path")
-        axes.plot(executed[-1, 0], executed[-1, 1], "x", color="black", ms=8, label="stop")
-    start = run.trajectory.hand_position[0]
-    axes.plot(start[0], start[1], "o", color="black", label="start")
-    return _plane(figure, axes, title, "hand")
-
-
-def states_figure(run: RunData, title: str) -> Figure:
-    """Joint angles and velocities against time; for MPC executed (solid) and planned (dashed)."""
-    figure = _figure((8.0, 5.6))
-    grid = figure.subplots(2, 2, sharex=True)
-    for column, axes in enumerate(grid.T.ravel()):
-        for number, plan in enumerate(_plans(run)):
-            axes.plot(plan.time, plan.state[:, column], "--", lw=0.9, color=f"C{number % 10}", label=f"plan {number}")
-        axes.plot(run.trajectory.time, run.trajectory.state[:, column], "-", color="black", lw=1.6,
-                  label="executed" if run.mode == "mpc" else "planned")
-        axes.set_ylabel(STATE_LABELS[column])
-        axes.grid(alpha=0.3)
-    for axes in grid[-1]:
-        axes.set_xlabel("time (s)")
-    grid[0, 0].legend(fontsize=7)
-    _caption(figure, title)
+    with style.context():
+        figure = new_figure(style, "trajectory", title, default_title or f"hand path, {run_task_label(run)}")
+        axes = figure.add_subplot()
+        _target(axes, run)
+        plans = _plans(run) if run.mode == "mpc" else [run.trajectory]
+        thin = 0.7 * matplotlib.rcParams["lines.linewidth"]
+        for number, (plan, colour) in enumerate(zip(plans, shades(ROLE_COLOURS["plan"], len(plans)))):
+            label = _plan_label(number, plan) if run.mode == "mpc" else "planned mean path"
+            axes.plot(plan.hand_position[:, 0], plan.hand_position[:, 1], "--" if run.mode == "mpc" else "-", color=colour, label=label)
+            if plan.hand_position_covariance is not None:
+                points = np.unique(np.linspace(0, len(plan.time) - 1, ellipses).round().astype(int))
+                for k, point in enumerate(points):
+                    axes.add_patch(ellipse(plan.hand_position[point], plan.hand_position_covariance[point], edgecolor=colour, lw=thin,
+                                            label="planned 95 % ellipses" if number == 0 and k == 0 else None))
+        if run.mode == "mpc":
+            executed = run.trajectory.hand_position
+            axes.plot(executed[:, 0], executed[:, 1], "-", color=ROLE_COLOURS["mpc"], lw=1.5 * matplotlib.rcParams["lines.linewidth"],
+                      label="executed path")
+            axes.plot(executed[-1, 0], executed[-1, 1], "x", color=ROLE_COLOURS["mpc"], label="stop")
+        start = run.trajectory.hand_position[0]
+        axes.plot(start[0], start[1], "o", color=ROLE_COLOURS["start"], label="start")
+        _plane(axes, style, "hand")
+        key_below(figure, axes, style, ellipse_note(f"the hand position propagated by {'each plan' if run.mode == 'mpc' else 'the plan'}"))
+        settle(figure)
     return figure
 
 
-def check_noise_figure(run: RunData, title: str) -> Figure:
+def check_noise_figure(run: RunData, style: FigureStyle = FigureStyle(), title: str | None = None, default_title: str = "") -> Figure:
     """The Monte Carlo end points of ``fittsctl check-noise`` with the predicted (propagated) and the
     empirical 95 % ellipses of the final hand position, and the target circle."""
     if run.check_noise is None:
         raise InputError(f"{run.path}: no /check_noise results; run 'fittsctl check-noise {run.path.parent}' first")
     check = run.check_noise
-    figure = _figure((6.4, 6.0))
-    axes = figure.add_subplot()
-    target, radius = np.asarray(run.task["target"]), float(run.task["radius"])
     end_points = check["end_points"]
-    axes.add_patch(Circle(target, radius, color="tab:green", alpha=0.2, label=f"target, radius {radius:g} m"))
-    axes.plot(end_points[:, 0], end_points[:, 1], ".", ms=2, color="0.35", alpha=0.5,
-              label=f"{len(end_points)} executions ({check['inside_target_fraction']:.1%} inside the circle)")
-    predicted = run.trajectory.hand_position_covariance[-1]
-    axes.add_patch(_ellipse(run.trajectory.hand_position[-1], predicted, color="tab:blue", lw=2,
-                            label="predicted 95 % ellipse (propagation)"))
-    axes.add_patch(_ellipse(check["hand_mean"][-1], check["hand_covariance"][-1], color="tab:red", lw=2, ls="--",
-                            label="empirical 95 % ellipse (Monte Carlo)"))
-    error = check["relative_error"]
-    axes.plot([], [], " ", label=f"end-point std error x {error[0]:+.1%}, y {error[1]:+.1%}")
-    return _plane(figure, axes, title, "final hand")
+    with style.context():
+        figure = new_figure(style, "check-noise", title, default_title or f"end points of {len(end_points)} noisy executions, {run_task_label(run)}")
+        axes = figure.add_subplot()
+        _target(axes, run)
+        axes.plot(end_points[:, 0], end_points[:, 1], ".", ms=0.8 * matplotlib.rcParams["lines.markersize"], color=ROLE_COLOURS["samples"],
+                  alpha=0.5, label=f"{len(end_points)} executions ({check['inside_target_fraction']:.1%} inside the circle)")
+        wide = 1.5 * matplotlib.rcParams["lines.linewidth"]
+        axes.add_patch(ellipse(run.trajectory.hand_position[-1], run.trajectory.hand_position_covariance[-1], edgecolor=ROLE_COLOURS["plan"],
+                                lw=wide, label="predicted 95 % ellipse (propagation)"))
+        axes.add_patch(ellipse(check["hand_mean"][-1], check["hand_covariance"][-1], edgecolor=ROLE_COLOURS["empirical"], lw=wide, ls="--",
+                                label="empirical 95 % ellipse (Monte Carlo)"))
+        error = check["relative_error"]
+        axes.plot([], [], " ", label=f"end-point std error x {error[0]:+.1%}, y {error[1]:+.1%}")
+        _plane(axes, style, "final hand")
+        key_below(figure, axes, style, ellipse_note("the final hand position"), columns=1)
+        settle(figure)
+    return figure
 
 
 SINGLE_RUN_FIGURES = {
@@ -293,27 +398,35 @@ SINGLE_RUN_FIGURES = {
 }
 
 
-def _run_title(kind: str, run: RunData, note: str = "") -> str:
-    return f"{kind}: {run.task.get('name', run.path.parent.name)} ({run.mode}, {run.attrs.get('status', '')}) {note}— {run.path.parent}"
+def _run_title(run: RunData, repeats: int) -> str:
+    """A notebook title of one run, in task terms (no path)."""
+    if run.mode == "mpc":
+        which = f", repeat {int(run.attrs.get('repeat', 0))} of {repeats}" if repeats > 1 else ""
+        return f"online MPC{which}, {run_task_label(run)} ({run.attrs.get('status', '')})"
+    verdict = "converged" if bool(run.attrs.get("success")) else f"failed: {run.attrs.get('status', '')}"
+    return f"offline plan, {run_task_label(run)} ({verdict})"
 
 
 def plot_runs(
     paths: list[Path], kinds: list[str], out_dir: Path, file_format: str = "png", dpi: int = 150,
-    fit_options: FitOptions = FitOptions(),
+    fit_options: FitOptions = FitOptions(), style: FigureStyle = FigureStyle(), title: str | None = None,
+    allow_duplicates: bool = False,
 ) -> list[Path]:
     """Render ``kinds`` (or ``["all"]``) from the runs under ``paths`` into ``out_dir/KIND.FORMAT``;
-    the fitts figure fits with ``fit_options``, as ``fittsctl fit`` with the same options would.
+    the fitts figure fits with ``fit_options``, as ``fittsctl fit`` with the same options would. ``title``
+    replaces every figure's title; the same run found twice is refused unless ``allow_duplicates``.
 
-    ``all`` is every kind that applies: for one task velocity, activations, trajectory and states; for
-    several tasks fitts and velocity. Raises :class:`InputError` for a kind that does not apply.
+    ``all`` is every kind that applies: for one task velocity, activations, trajectory and states (and
+    check-noise when it ran); for several tasks fitts and velocity. Raises :class:`InputError` for a kind
+    that does not apply.
     """
-    records = read_records(paths)
+    records = read_records(paths, allow_duplicates=allow_duplicates)
     if not records:
         raise InputError(f"no runs found under {', '.join(map(str, paths))}")
     single = len(records) == 1
     if "all" in kinds:
         kinds = ["velocity", "activations", "trajectory", "states"] if single else ["fitts", "velocity"]
-        if single and _has_noise_check(records[0], paths):
+        if single and _has_noise_check(records[0], paths, allow_duplicates):
             kinds.append("check-noise")
     for kind in kinds:
         if kind == "fitts" and single:
@@ -325,55 +438,57 @@ def plot_runs(
     written = []
     for kind in dict.fromkeys(kinds):
         if kind == "fitts":
-            counts = ", ".join(f"{sum(r.mode == m for r in records)} {m}" for m in MODES if any(r.mode == m for r in records))
-            title = f"Fitts' law over {counts} tasks — {_where(paths)}"
-            figure = fitts_figure(report, title)
+            figure = fitts_figure(report, style, title)
         elif kind == "velocity":
-            figure = velocity_figure(*_velocity_curves(records, report, paths))
+            curves, default_title, panel_note = _velocity_curves(records, report, paths, allow_duplicates)
+            figure = velocity_figure(curves, style, title, default_title, panel_note)
         else:
             record = records[0]
-            result = _first_result(record, paths)
-            run = read_run(result, with_plans=True)
-            note = f"[{result.parent.name} of {record.repeats} repeats] " if record.repeats > 1 else ""
-            figure = SINGLE_RUN_FIGURES[kind](run, _run_title(kind, run, note))
-        written.append(save_figure(figure, out_dir / f"{kind}.{file_format}", file_format, dpi))
+            run = read_run(_first_result(record, paths, allow_duplicates), with_plans=True)
+            figure = SINGLE_RUN_FIGURES[kind](run, style, title, f"{kind}: {_run_title(run, record.repeats)}")
+        written.append(save_figure(figure, out_dir / f"{kind}.{file_format}", file_format, dpi, style))
     return written
 
 
-def _where(paths: list[Path]) -> str:
-    """The paths for a title: one as it is, several as their count."""
-    return str(paths[0]) if len(paths) == 1 else f"{len(paths)} run folders"
-
-
-def _first_result(record: TrialRecord, paths: list[Path]) -> Path:
+def _first_result(record: TrialRecord, paths: list[Path], allow_duplicates: bool) -> Path:
     """The run a one-run figure draws: the task's first reached (converged) run, else the first found."""
-    return Path(record.results[0]) if record.results else find_results(paths)[0]
+    return Path(record.results[0]) if record.results else find_results(paths, allow_duplicates=allow_duplicates)[0]
 
 
-def _has_noise_check(record: TrialRecord, paths: list[Path]) -> bool:
-    return read_run(_first_result(record, paths)).check_noise is not None
+def _has_noise_check(record: TrialRecord, paths: list[Path], allow_duplicates: bool) -> bool:
+    return read_run(_first_result(record, paths, allow_duplicates)).check_noise is not None
 
 
-def _velocity_curves(records: list[TrialRecord], report: FitReport, paths: list[Path]) -> tuple[list[VelocityCurve], str]:
-    """One task: each of its runs (MPC repeats). Up to :data:`MAX_CHOSEN_TASKS` tasks (a chosen set of run
-    folders): each task's first used run. More (a sweep): the fastest and slowest task per mode."""
-    where = _where(paths)
+def _record_label(record: TrialRecord) -> str:
+    return task_label(record.distance, record.radius)
+
+
+def _velocity_curves(records: list[TrialRecord], report: FitReport, paths: list[Path],
+                     allow_duplicates: bool) -> tuple[list[VelocityCurve], str, str]:
+    """The curves, the notebook title and a note for the panel titles. One task: each of its runs (MPC
+    repeats). Up to :data:`MAX_CHOSEN_TASKS` tasks (a chosen set of run folders): each task's first used run.
+    More (a sweep): the fastest and slowest task per mode by peak hand speed."""
+    panel_note = ""
     if len(records) == 1:
-        chosen = [(Path(result).parent.name, records[0], result) for result in records[0].results]
-        title = f"velocity profiles: {Path(records[0].path).name}"
+        record = records[0]
+        results = record.results or [str(_first_result(record, paths, allow_duplicates))]
+        chosen = [(None, record, result) for result in results]
+        title, panel_note = "hand speed profile" + ("s of its repeats" if record.repeats > 1 else ""), _record_label(record)
     elif len(records) <= MAX_CHOSEN_TASKS:
-        chosen = [(Path(record.path).name, record, record.results[0]) for record in records if record.results]
-        title = f"velocity profiles of {len(records)} tasks — {where}"
+        chosen = [(_record_label(record), record, record.results[0]) for record in records if record.results]
+        title = f"hand speed profiles of {len(records)} tasks"
     else:
-        chosen = [(f"{speed} {Path(record.path).name}", record, record.results[0])
-                  for speed, record in select_extremes(records, report)]
-        title = f"velocity profiles of the fastest and slowest trials (peak hand speed) — {where}"
+        chosen = [(f"{speed}est: {_record_label(record)}", record, record.results[0]) for speed, record in select_extremes(records, report)]
+        title = "hand speed profiles of the fastest and slowest tasks (by peak hand speed)"
     if not chosen:
         raise InputError("kind 'velocity' needs at least one converged (or reached) run")
     curves = []
     for label, record, result in chosen:
         run = read_run(Path(result))
-        if record.repeats > 1 and len(records) > 1:
-            label += f" ({Path(result).parent.name})"
-        curves.append(VelocityCurve(label, record.mode, run.trajectory.time, run.trajectory.hand_velocity))
-    return curves, title
+        repeat = f"repeat {int(run.attrs.get('repeat', 0))}"
+        if label is None:
+            label = repeat if run.mode == "mpc" else "plan"
+        elif record.repeats > 1:
+            label += f" ({repeat})"
+        curves.append(VelocityCurve(label, record.mode, record.radius, run.trajectory.time, run.trajectory.hand_velocity))
+    return curves, title, panel_note

@@ -91,7 +91,7 @@ class _Stage:
 
 
 def reproduce(
-    sweep_file: Path, task_file: Path, out_dir: Path, report_path: Path, workers: int, samples: int = 2000, dpi: int = 80
+    sweep_file: Path, task_file: Path, out_dir: Path, report_path: Path, workers: int, samples: int = 2000, dpi: int = 160
 ) -> Reproduction:
     """Run every stage into ``out_dir`` and write the report to ``report_path`` (figures beside it).
     Every input (the sweep, the task, ``workers``, ``samples``) is validated before the first solve."""
@@ -305,9 +305,9 @@ def _noise(result: Reproduction) -> list[str]:
 def _differences(result: Reproduction) -> list[str]:
     fitts, seed_formula = result.reports["fitts"], result.reports["seed"]
     plan_rows = [row for row in fitts.rows if row["mode"] == "plan"] or fitts.rows
-    durations = [row["duration"] for row in plan_rows if row["used"]]
-    shoulder_ids = [index_of_difficulty("seed", math.hypot(*row_target), row["radius"])
-                    for row in plan_rows for row_target in [(row["target_x"], row["target_y"])]]
+    durations = [row["duration_s"] for row in plan_rows if row["used"]]
+    shoulder_ids = [index_of_difficulty("seed", math.hypot(*row_target), row["radius_m"])
+                    for row in plan_rows for row_target in [(row["target_x_m"], row["target_y_m"])]]
     lines = []
     line_fitts, line_seed = fitts.fits.get("plan"), seed_formula.fits.get("plan")
     skipped_by_seed = sum(not row["used"] for row in seed_formula.rows if row["mode"] == "plan")
@@ -388,7 +388,7 @@ def _differences(result: Reproduction) -> list[str]:
     if delay is not None:
         by_target: dict[tuple, dict[float, float]] = {}
         for row in plan_rows:
-            by_target.setdefault((row["target_x"], row["target_y"]), {})[row["radius"]] = row["duration"]
+            by_target.setdefault((row["target_x_m"], row["target_y_m"]), {})[row["radius_m"]] = row["duration_s"]
         pairs = [values for values in by_target.values() if len(values) > 1]
         unchanged = sum(abs(values[max(values)] - values[min(values)]) < 0.01 * values[min(values)] for values in pairs)
         later = "later" if delay > 0 else "earlier"

@@ -10,15 +10,13 @@ fit, plot, check-noise) reads runs through :func:`read_run`, :func:`read_result_
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import io
 import json
-import platform
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 
-import casadi as ca
 import h5py
 import numpy as np
 import yaml
@@ -31,6 +29,7 @@ from fittsctl.execution import Execution
 from fittsctl.kinematics import HAND_AXES, N_HAND_AXES, N_MUSCLES, N_STATES, STATE_NAMES, STATE_UNITS
 from fittsctl.model import HandTrajectory
 from fittsctl.ocp import ReachingProblem, plan_parameters
+from fittsctl.provenance import provenance
 from fittsctl.outputs import (
     add_to_manifest,
     claim_folder,
@@ -47,6 +46,9 @@ SUMMARY_FILE = "summary.json"
 ERROR_FILE = "error.json"
 REPEAT_PREFIX = "repeat-"
 CHECK_NOISE_GROUP = "check_noise"
+SWEEP_FILE = "sweep.yaml"
+SWEEP_TRIALS = "trials"
+"""A sweep folder holds its resolved ``sweep.yaml`` and its trials' run folders in ``trials/`` (see ``sweep``)."""
 
 
 def prepare_plan_folder(path: Path, force: bool) -> list[str]:
@@ -101,31 +103,43 @@ def write_run_folder(folder: Path, config_text: str, attributes: dict, fill: Cal
     write_result(folder / RESULT_FILE, fill_result)
 
 
-def provenance() -> dict[str, str]:
-    """Root attributes that say what made a file."""
-    return {
-        "fittsctl_version": __version__,
-        "casadi_version": ca.__version__,
-        "numpy_version": np.__version__,
-        "h5py_version": h5py.__version__,
-        "hdf5_version": h5py.version.hdf5_version,
-        "python_version": platform.python_version(),
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-    }
+# --- datasets and their dimension scales --------------------------------------------------------
 
 
-def dimension_scale(group: h5py.Group, name: str, values, units: str | None = None) -> h5py.Dataset:
+STATE_VARIABLE_UNITS = ", ".join(STATE_UNITS)
+LABEL_SCALES = {
+    "state_variable": (STATE_NAMES, STATE_VARIABLE_UNITS, "state variables x = [q_s, q_e, dq_s, dq_e]"),
+    "state_row": (STATE_NAMES, STATE_VARIABLE_UNITS, "state variables, the rows of a state covariance"),
+    "state_column": (STATE_NAMES, STATE_VARIABLE_UNITS, "state variables, the columns of a state covariance"),
+    "axis": (HAND_AXES, "m", "hand position axes, origin at the shoulder"),
+    "axis_row": (HAND_AXES, "m", "hand axes, the rows of a hand covariance"),
+    "axis_column": (HAND_AXES, "m", "hand axes, the columns of a hand covariance"),
+}
+"""Dimension scales whose values are names: (names, units of the quantity along them, description)."""
+PLAN_TIME = "plan_time"
+"""The time dimension of a plan under ``/plans/NNN`` of an MPC repeat: its points are not the executed ones."""
+
+
+def dimension_scale(group: h5py.Group, name: str, values, units: str, description: str) -> h5py.Dataset:
+    """A dimension scale ``name`` in ``group`` (a netCDF dimension with its coordinate values)."""
     data = np.asarray(values)
     if data.dtype.kind == "U":
         data = data.astype(h5py.string_dtype())
     scale = group.create_dataset(name, data=data)
-    if units is not None:
-        scale.attrs["units"] = units
+    scale.attrs["units"] = units
+    scale.attrs["description"] = description
     scale.make_scale(name)
     return scale
 
 
+def label_scale(group: h5py.Group, name: str) -> h5py.Dataset:
+    """One of :data:`LABEL_SCALES` in ``group``."""
+    names, units, description = LABEL_SCALES[name]
+    return dimension_scale(group, name, list(names), units, description)
+
+
 def write_dataset(group: h5py.Group, name: str, data, units: str, dims: list[h5py.Dataset], description: str):
+    """A float dataset with its units, description and dimension scales (which must be in ``group``)."""
     dataset = group.create_dataset(name, data=np.asarray(data, dtype=float))
     dataset.attrs["units"] = units
     dataset.attrs["description"] = description
@@ -144,29 +158,33 @@ def write_trajectory(
     muscle_names: tuple[str, ...],
     covariance: np.ndarray | None = None,
     hand_position_covariance: np.ndarray | None = None,
+    time_name: str = "time",
+    time_description: str = "point times from 0 to the duration T",
 ) -> None:
-    """The trajectory datasets of FORMAT.md into ``group``, each with units and named dimensions."""
-    time_scale = dimension_scale(group, "time", time, "s")
-    state_scale = dimension_scale(group, "state_variable", list(STATE_NAMES))
-    muscle_scale = dimension_scale(group, "muscle", list(muscle_names))
-    state_units = ", ".join(STATE_UNITS)
-    write_dataset(group, "state", state, state_units, [time_scale, state_scale], "joint angles and velocities")
-    write_dataset(group, "activation", activation, "1", [time_scale, muscle_scale], "muscle activations u")
-    hand = group.create_group("hand")
-    axis_scale = dimension_scale(hand, "axis", list(HAND_AXES))
-    write_dataset(hand, "position", hand_position, "m", [time_scale, axis_scale], "hand position p(q)")
-    write_dataset(hand, "velocity", hand_velocity, "m/s", [time_scale, axis_scale], "hand velocity J(q) dq")
+    """The trajectory datasets of FORMAT.md into ``group`` and its ``hand`` subgroup, each with units and named
+    dimensions. Each group holds every dimension scale its datasets use, ``hand`` an identical copy of the time:
+    netCDF (and so xarray) finds a dimension only in a variable's group or its ancestors, and xarray's datatree
+    takes an identical coordinate in a child for the parent's."""
+    times = dimension_scale(group, time_name, time, "s", time_description)
+    state_scale = label_scale(group, "state_variable")
+    muscle_scale = dimension_scale(group, "muscle", list(muscle_names), "1", "muscles in control order")
+    write_dataset(group, "state", state, STATE_VARIABLE_UNITS, [times, state_scale], "joint angles and velocities")
+    write_dataset(group, "activation", activation, "1", [times, muscle_scale], "muscle activations u")
     if covariance is not None:
-        row, column = dimension_scale(group, "state_row", list(STATE_NAMES)), dimension_scale(group, "state_column", list(STATE_NAMES))
         write_dataset(
             group, "covariance", covariance, "rad^2, rad^2/s, (rad/s)^2 by entry",
-            [time_scale, row, column], "state covariance P from the propagation",
+            [times, label_scale(group, "state_row"), label_scale(group, "state_column")],
+            "state covariance P from the propagation",
         )
+    hand = group.create_group("hand")
+    hand_times, axis_scale = dimension_scale(hand, time_name, time, "s", time_description), label_scale(hand, "axis")
+    write_dataset(hand, "position", hand_position, "m", [hand_times, axis_scale], "hand position p(q)")
+    write_dataset(hand, "velocity", hand_velocity, "m/s", [hand_times, axis_scale], "hand velocity J(q) dq")
     if hand_position_covariance is not None:
-        row, column = dimension_scale(hand, "axis_row", list(HAND_AXES)), dimension_scale(hand, "axis_column", list(HAND_AXES))
         write_dataset(
             hand, "position_covariance", hand_position_covariance, "m^2",
-            [time_scale, row, column], "hand position covariance H P H^T",
+            [hand_times, label_scale(hand, "axis_row"), label_scale(hand, "axis_column")],
+            "hand position covariance H P H^T",
         )
 
 
@@ -198,12 +216,16 @@ def write_task_group(result: h5py.File, task: TaskConfig) -> None:
     )
 
 
-def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: PlanSolution, time_offset_s: float = 0.0) -> None:
-    """One plan in the FORMAT.md plan layout, with its ``/solver`` attributes, into ``group``."""
+def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: PlanSolution, time_offset_s: float = 0.0,
+                     time_name: str = "time") -> None:
+    """One plan in the FORMAT.md plan layout, with its ``/solver`` attributes, into ``group``; its time
+    dimension is ``time_name`` (``plan_time`` for the plans of an MPC repeat, whose root ``time`` is executed)."""
     hand = HandTrajectory.of(problem.model, solution.state, solution.covariance)
     write_trajectory(
         group, solution.time + time_offset_s, solution.state, solution.activation, hand.position, hand.velocity,
-        problem.model.config.muscles.names, solution.covariance, hand.position_covariance,
+        problem.model.config.muscles.names, solution.covariance, hand.position_covariance, time_name,
+        "plan point times in simulation time, from the plan's start_time" if time_name == PLAN_TIME
+        else "point times from 0 to the duration T",
     )
     solver = group.create_group("solver")
     solver.attrs.update(
@@ -259,9 +281,9 @@ def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, ex
         hand = HandTrajectory.of(problem.model, execution.state)
         write_trajectory(
             result, execution.time, execution.state, execution.activation, hand.position, hand.velocity,
-            problem.model.config.muscles.names,
+            problem.model.config.muscles.names, time_description="executed point times from 0 to the stop",
         )
-        interval = dimension_scale(result, "interval", execution.time[:-1], "s")
+        interval = dimension_scale(result, "interval", execution.time[:-1], "s", "start time of each executed interval")
         write_dataset(
             result, "noise", execution.noise, "1", [interval, result["muscle"]],
             "motor noise w applied over each executed interval (indexed by its start time)",
@@ -271,7 +293,7 @@ def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, ex
         plans = result.create_group("plans")
         for index, record in enumerate(execution.plans):
             group = plans.create_group(f"{index:03d}")
-            write_plan_group(group, problem, record.solution, time_offset_s=record.start_time_s)
+            write_plan_group(group, problem, record.solution, record.start_time_s, PLAN_TIME)
             group.attrs.update(
                 {
                     "start_time": record.start_time_s,
@@ -296,20 +318,24 @@ def write_check_noise(result_path: Path, attributes: dict, state_mean: np.ndarra
             del result[CHECK_NOISE_GROUP]
         group = result.create_group(CHECK_NOISE_GROUP)
         group.attrs.update(attributes)
-        time = result["time"]
-        sample = dimension_scale(group, "sample", np.arange(end_points.shape[0]))
-        state, axis = result["state_variable"], result["hand/axis"]
-        write_dataset(group, "state_mean", state_mean, "rad, rad/s", [time, state], "empirical mean state")
+        time = dimension_scale(group, "time", result["time"][:], "s", "point times of the plan from 0 to the duration T")
+        scale = {name: label_scale(group, name) for name in LABEL_SCALES}
+        sample = dimension_scale(group, "sample", np.arange(end_points.shape[0]), "1", "Monte Carlo execution number")
         write_dataset(
-            group, "state_covariance", state_covariance, "rad^2 ...",
-            [time, result["state_row"], result["state_column"]], "empirical state covariance",
+            group, "state_mean", state_mean, STATE_VARIABLE_UNITS, [time, scale["state_variable"]], "empirical mean state",
         )
-        write_dataset(group, "hand_mean", hand_mean, "m", [time, axis], "empirical mean hand position")
+        write_dataset(
+            group, "state_covariance", state_covariance, "rad^2, rad^2/s, (rad/s)^2 by entry",
+            [time, scale["state_row"], scale["state_column"]], "empirical state covariance",
+        )
+        write_dataset(group, "hand_mean", hand_mean, "m", [time, scale["axis"]], "empirical mean hand position")
         write_dataset(
             group, "hand_covariance", hand_covariance, "m^2",
-            [time, result["hand/axis_row"], result["hand/axis_column"]], "empirical hand position covariance",
+            [time, scale["axis_row"], scale["axis_column"]], "empirical hand position covariance",
         )
-        write_dataset(group, "end_points", end_points, "m", [sample, axis], "final hand position of every execution")
+        write_dataset(
+            group, "end_points", end_points, "m", [sample, scale["axis"]], "final hand position of every execution",
+        )
 
     remove_stale_temporaries(result_path.parent)  # of an earlier check killed mid-write
     update_result(result_path, add)
@@ -493,21 +519,36 @@ class RunData:
 
 
 def _trajectory(group: h5py.Group) -> Trajectory:
+    """The trajectory of a group; a plan under ``/plans`` has its time as ``plan_time`` (as ``time`` in files of
+    fittsctl before the xarray-compatible layout)."""
+
     def optional(name: str):
         return group[name][:] if name in group else None
 
     return Trajectory(
-        time=group["time"][:], state=group["state"][:], activation=group["activation"][:],
+        time=group[PLAN_TIME if PLAN_TIME in group else "time"][:], state=group["state"][:], activation=group["activation"][:],
         hand_position=group["hand/position"][:], hand_velocity=group["hand/velocity"][:],
         covariance=optional("covariance"), hand_position_covariance=optional("hand/position_covariance"),
         attrs=dict(group.attrs),
     )
 
 
+def _check_noise(group: h5py.Group) -> dict:
+    """The attributes and the data of ``/check_noise``, without its dimension scales (which earlier files kept
+    in the root and ``/hand`` groups)."""
+    data = {name: item[:] for name, item in group.items() if isinstance(item, h5py.Dataset) and not item.is_scale}
+    return {**group.attrs, **data}
+
+
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+"""libyaml's safe loader where PyYAML has it: the same documents, parsed about 8x faster (reading a sweep
+parses one stored config per run)."""
+
+
 def _stored_config(path: Path, text: str) -> TaskConfig:
     """The task config stored in a result, validated; a config this version cannot read is named by key."""
     try:
-        return TaskConfig.model_validate(yaml.safe_load(text))
+        return TaskConfig.model_validate(yaml.load(text, Loader=_YAML_LOADER))
     except ValidationError as error:
         problem = error.errors()[0]
         key = ".".join(str(part) for part in problem["loc"]) or "(top level)"
@@ -527,10 +568,7 @@ def read_run(path: Path, with_plans: bool = False) -> RunData:
                 raise RunFormatError(f"{path}: not a fittsctl result (no fittsctl_version/mode attributes)")
             config = _stored_config(path, str(attrs["config"]))
             plans = [_trajectory(result["plans"][name]) for name in sorted(result["plans"])] if with_plans and "plans" in result else []
-            check = None
-            if CHECK_NOISE_GROUP in result:
-                group = result[CHECK_NOISE_GROUP]
-                check = {**group.attrs, **{name: group[name][:] for name in group}}
+            check = _check_noise(result[CHECK_NOISE_GROUP]) if CHECK_NOISE_GROUP in result else None
             run = RunData(
                 path=path, mode=str(attrs["mode"]), attrs=attrs, config=config, task=dict(result["task"].attrs),
                 muscle_names=[name.decode() if isinstance(name, bytes) else str(name) for name in result["muscle"][:]],
@@ -576,27 +614,122 @@ def _shown_value(value: np.ndarray) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
-def find_results(paths: list[Path]) -> list[Path]:
+# --- finding results ---------------------------------------------------------------------------
+
+
+class DuplicateRunsError(RunFormatError):
+    """The same run found more than once (copies of a run or sweep folder), which a fit would count as more trials.
+
+    ``duplicates`` holds every group of paths that are one run, each sorted, the groups in path order."""
+
+    SHOWN_PAIRS = 3
+
+    def __init__(self, duplicates: list[list[Path]]):
+        self.duplicates = duplicates
+        pairs = [(group[0], other) for group in duplicates for other in group[1:]]
+        shown = "; ".join(f"{first} = {second}" for first, second in pairs[:self.SHOWN_PAIRS])
+        more = f"; and {len(pairs) - self.SHOWN_PAIRS} more pairs" if len(pairs) > self.SHOWN_PAIRS else ""
+        files = sum(len(group) for group in duplicates)
+        super().__init__(
+            f"{len(duplicates)} run(s) found more than once ({files} files): {shown}{more}; "
+            "pass --allow-duplicates to merge them anyway"
+        )
+
+
+def find_results(paths: list[Path], allow_duplicates: bool = False) -> list[Path]:
     """Every ``result.h5`` under ``paths`` (run folders, sweep folders or result files). Searching a folder
-    skips the repeats of an MPC run that has no ``summary.json`` (interrupted or failed: incomplete)."""
-    found: list[Path] = []
+    skips the repeats of an MPC run that has no ``summary.json`` (interrupted or failed: incomplete). One file
+    reached by two paths is listed once.
+
+    The same run found twice raises :class:`DuplicateRunsError` unless ``allow_duplicates``: two results of one
+    mode with the same stored ``config`` text (an MPC repeat's names its repeat index), or the same trial (and
+    repeat) in two sweep folders whose ``sweep.yaml`` texts are the same."""
+    found: dict[Path, Path] = {}
     for path in paths:
         if not path.exists():
             raise RunFormatError(f"{path}: no such file or folder")
         if path.is_file():
-            found.append(path)
+            found.setdefault(path.resolve(), path)
             continue
         for result in sorted(path.rglob(RESULT_FILE)):
             repeat = result.parent
             incomplete = repeat.name.startswith(REPEAT_PREFIX) and repeat != path and not (repeat.parent / SUMMARY_FILE).is_file()
             if not incomplete:
-                found.append(result)
+                found.setdefault(result.resolve(), result)
     if not found:
         raise RunFormatError(f"no run folders (result.h5) found under {', '.join(map(str, paths))}")
-    return sorted(set(found))
+    results = sorted(found.values())
+    if not allow_duplicates:
+        duplicates = duplicate_runs(results)
+        if duplicates:
+            raise DuplicateRunsError(duplicates)
+    return results
+
+
+def duplicate_runs(results: list[Path]) -> list[list[Path]]:
+    """The groups of ``results`` that are one run (see :func:`find_results`), by their identities: each file's
+    root attributes ``mode`` and ``config`` (no dataset is read) and its place in a sweep folder."""
+    group_of: dict[tuple, int] = {}
+    parent = list(range(len(results)))  # union-find over the results sharing any identity
+
+    def root(index: int) -> int:
+        while parent[index] != index:
+            parent[index] = parent[parent[index]]
+            index = parent[index]
+        return index
+
+    sweep_digests: dict[Path, str | None] = {}
+    for index, result in enumerate(results):
+        for identity in (_config_identity(result), _sweep_trial_identity(result, sweep_digests)):
+            if identity is None:
+                continue
+            if identity in group_of:
+                parent[root(index)] = root(group_of[identity])
+            else:
+                group_of[identity] = index
+    groups: dict[int, list[Path]] = {}
+    for index, result in enumerate(results):
+        groups.setdefault(root(index), []).append(result)
+    return sorted((members for members in groups.values() if len(members) > 1), key=lambda members: members[0])
+
+
+def _config_identity(result: Path) -> tuple | None:
+    """(mode, sha256 of the stored config text), or None for a file without them (reading reports it later)."""
+    try:
+        with h5py.File(result, "r") as file:
+            mode, config = file.attrs["mode"], file.attrs["config"]
+    except (OSError, KeyError, TypeError, ValueError):
+        return None
+    text = config if isinstance(config, bytes) else str(config).encode("utf-8", "surrogatepass")
+    return ("config", str(mode), hashlib.sha256(text).hexdigest())
+
+
+def _sweep_trial_identity(result: Path, sweep_digests: dict[Path, str | None]) -> tuple | None:
+    """(sha256 of the sweep's ``sweep.yaml``, the result's path inside the sweep folder) for a result of a sweep
+    trial (``SWEEP/trials/ID/result.h5`` or ``SWEEP/trials/ID/repeat-NNN/result.h5``), else None."""
+    trial = result.parent.parent if result.parent.name.startswith(REPEAT_PREFIX) else result.parent
+    if trial.parent.name != SWEEP_TRIALS:
+        return None
+    sweep = trial.parent.parent
+    if sweep not in sweep_digests:
+        try:
+            sweep_digests[sweep] = hashlib.sha256((sweep / SWEEP_FILE).read_bytes()).hexdigest()
+        except OSError:
+            sweep_digests[sweep] = None
+    if sweep_digests[sweep] is None:
+        return None
+    return ("trial", sweep_digests[sweep], result.relative_to(sweep).as_posix())
 
 
 def run_folder_of(result_path: Path, mode: str) -> Path:
     """The run folder a result belongs to: an MPC repeat's parent, else the result's own folder."""
     folder = result_path.parent
     return folder.parent if mode == "mpc" and folder.name.startswith(REPEAT_PREFIX) else folder
+
+
+def sweep_folder_of(run_folder: Path) -> Path | None:
+    """The sweep folder holding ``run_folder`` (``SWEEP/trials/ID`` beside ``SWEEP/sweep.yaml``), else None."""
+    trials = run_folder.parent
+    if trials.name == SWEEP_TRIALS and (trials.parent / SWEEP_FILE).is_file():
+        return trials.parent
+    return None

@@ -12,9 +12,11 @@ cannot write (a full disk) stops the sweep: what is complete is kept, and the er
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
+import os
 import time
 import traceback
 from collections.abc import Callable
@@ -22,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fittsctl.claims import TrialClaim
+from fittsctl.metrics import ID_FORMULAS, index_of_difficulty
 from fittsctl.config import SweepConfig
 from fittsctl.errors import ConfigError, InputError, OutputError, RunFormatError
 from fittsctl.mpc import run_mpc
@@ -41,6 +44,8 @@ from fittsctl.plan import run_plan
 from fittsctl.storage import (
     RESULT_FILE,
     SUMMARY_FILE,
+    SWEEP_FILE,
+    SWEEP_TRIALS,
     MpcSummary,
     is_complete,
     mpc_run_complete,
@@ -51,15 +56,13 @@ from fittsctl.storage import (
 from fittsctl.trials import Trial, select_shard
 from fittsctl.workers import WorkerPool
 
-TRIALS_DIR = "trials"
 CLAIMS_DIR = "claims"
-SWEEP_FILE = "sweep.yaml"
 INDEX_FILE = "index.csv"
 
 
 def trial_folder(out_dir: Path, trial: Trial) -> Path:
     """The run folder of ``trial``: a plain name inside ``DIR/trials``."""
-    return subfolder(out_dir / TRIALS_DIR, trial.trial_id)
+    return subfolder(out_dir / SWEEP_TRIALS, trial.trial_id)
 
 
 def trial_complete(folder: Path, trial: Trial) -> bool:
@@ -82,9 +85,30 @@ class TrialOutcome:
     """A failure that stops the sweep (the trial could not write: a full disk, say)."""
     elsewhere: bool = False
     """Another run holds the trial's claim, or finished it meanwhile: not run here."""
+    worker_pid: int = 0
+    """The process that ran the trial (each worker builds its NLP on its first trial)."""
+
+
+@dataclass(frozen=True)
+class SweepProgress:
+    """The state of a shard after a trial finished (``outcome``), or at the start (``outcome`` None)."""
+
+    done: int
+    """Selected trials complete: skipped as complete before the run, or finished since."""
+    failed: int
+    total: int
+    """Trials selected in this shard."""
+    ran: int
+    """Trials finished by this run so far (not counting those found complete)."""
+    outcome: TrialOutcome | None = None
 
 
 def run_trial(trial: Trial, out_dir: Path, redo_before: float | None = None) -> TrialOutcome:
+    """Run one trial (see :func:`_run_trial`), recording the process that ran it."""
+    return dataclasses.replace(_run_trial(trial, out_dir, redo_before), worker_pid=os.getpid())
+
+
+def _run_trial(trial: Trial, out_dir: Path, redo_before: float | None) -> TrialOutcome:
     """Run one trial into its folder, after claiming it. A complete trial is left alone (another run
     finished it meanwhile) unless ``redo_before`` is given and its results are older than that time
     (``--force``: redo what was there when this sweep started, not what a concurrent run just wrote).
@@ -132,15 +156,15 @@ def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, trials: list[Trial],
     existing = out_dir / SWEEP_FILE
     if out_dir.exists() and not out_dir.is_dir():  # --out itself may be a symlink to a folder (scratch space)
         raise ConfigError("--out", f"{out_dir} exists and is not a folder")
-    for folder in (out_dir / TRIALS_DIR, out_dir / CLAIMS_DIR):
+    for folder in (out_dir / SWEEP_TRIALS, out_dir / CLAIMS_DIR):
         if folder.is_symlink() or folder.exists() and not folder.is_dir():
             raise ConfigError("--out", f"{folder} exists and is not a folder fittsctl made")
     if out_dir.is_dir() and any(out_dir.iterdir()) and not existing.is_file() and not read_manifest(out_dir):
         raise ConfigError("--out", f"{out_dir} is not empty and holds no fittsctl sweep; use another --out")
     make_folder(out_dir)
     remove_stale_temporaries(out_dir)
-    write_manifest(out_dir, "sweep", [SWEEP_FILE, INDEX_FILE, TRIALS_DIR, CLAIMS_DIR])
-    make_folder(out_dir / TRIALS_DIR)
+    write_manifest(out_dir, "sweep", [SWEEP_FILE, INDEX_FILE, SWEEP_TRIALS, CLAIMS_DIR])
+    make_folder(out_dir / SWEEP_TRIALS)
     kept: list[str] = []
     try:
         previous = existing.read_text() if existing.is_file() else None
@@ -150,7 +174,7 @@ def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, trials: list[Trial],
         if not force:
             raise ConfigError("--out", f"{out_dir} holds a different sweep (its sweep.yaml differs); use another --out or --force")
         current = {trial.trial_id for trial in trials}
-        for entry in sorted((out_dir / TRIALS_DIR).iterdir()):
+        for entry in sorted((out_dir / SWEEP_TRIALS).iterdir()):
             if entry.name in current:
                 continue
             written_by_fittsctl = entry.is_dir() and not entry.is_symlink() and (entry / MANIFEST_FILE).is_file()
@@ -216,11 +240,11 @@ def run_sweep(
     workers: int,
     shard: tuple[int, int] = (0, 1),
     force: bool = False,
-    on_progress: Callable[[int, int, int], None] | None = None,
+    on_progress: Callable[[SweepProgress], None] | None = None,
 ) -> SweepRun:
     """Run the shard's incomplete trials (all of them with ``force``) on ``workers`` processes.
 
-    ``on_progress(done, failed, total)`` is called as trials finish. The index is rebuilt at the end,
+    ``on_progress`` is called at the start and as each trial finishes. The index is rebuilt at the end,
     also after Ctrl-C (the interrupted trials are then simply incomplete). A trial that cannot write
     stops the sweep with an :class:`OutputError` that says how many trials are complete.
     """
@@ -245,11 +269,11 @@ def run_sweep(
             return False
         if on_progress:
             failed = failed_complete + sum(not o.success and not o.elsewhere for o in outcomes)
-            on_progress(len(complete) + len(outcomes), failed, len(selected))
+            on_progress(SweepProgress(len(complete) + len(outcomes), failed, len(selected), len(outcomes), outcome))
         return True
 
     if on_progress:
-        on_progress(len(complete), failed_complete, len(selected))
+        on_progress(SweepProgress(len(complete), failed_complete, len(selected), 0))
     try:
         if workers <= 1 or len(pending) <= 1:
             for trial in pending:
@@ -285,15 +309,23 @@ def _recorded_success(folder: Path, trial: Trial) -> bool:
 
 
 INDEX_COLUMNS = [
-    "index", "trial_id", "mode", "state", "success", "status", "duration_s",
-    "iterations", "solve_time_s", "wall_time_s", "repeats_reached", "path",
+    "index", "trial_id", "mode", "target_x_m", "target_y_m", "radius_m", "distance_m", *(f"id_{name}" for name in ID_FORMULAS),
+    "state", "success", "status", "duration_s", "iterations", "solve_time_s", "wall_time_s", "repeats_reached", "path",
 ]
+_TASK_COLUMNS = 8
+"""The index, id, mode and task geometry lead; the grid keys follow them."""
 
 
-def _index_row(out_dir: Path, trial: Trial) -> dict:
+def index_row(out_dir: Path, trial: Trial) -> dict:
+    """One row of ``index.csv``: the trial, its geometry and grid values, and its state read from its folder."""
     folder = trial_folder(out_dir, trial)
-    row = {"index": trial.index, "trial_id": trial.trial_id, "mode": trial.mode, "path": str(folder.relative_to(out_dir))}
-    row.update({key: json.dumps(value) if not isinstance(value, (int, float)) else value for key, value in trial.values.items()})
+    task = trial.task
+    row = {
+        "index": trial.index, "trial_id": trial.trial_id, "mode": trial.mode, "path": str(folder.relative_to(out_dir)),
+        "target_x_m": task.target[0], "target_y_m": task.target[1], "radius_m": task.radius, "distance_m": task.distance_m,
+    }
+    row.update({f"id_{name}": index_of_difficulty(name, task.distance_m, task.radius) for name in ID_FORMULAS})
+    row.update({key: _grid_text(value) for key, value in trial.values.items() if key not in _GEOMETRY_KEYS})
     if trial_complete(folder, trial):
         row["state"] = "complete"
         try:
@@ -324,15 +356,24 @@ def _index_row(out_dir: Path, trial: Trial) -> dict:
     return row
 
 
+_GEOMETRY_KEYS = ("target", "radius")
+"""Grid keys that the geometry columns already show (as numbers, not JSON text)."""
+
+
+def _grid_text(value) -> int | float | str:
+    return value if isinstance(value, (int, float)) and not isinstance(value, bool) else json.dumps(value)
+
+
 def write_index(out_dir: Path, trials: list[Trial]) -> Path:
-    """Rebuild ``index.csv`` from the run folders: one row per trial, complete or not."""
-    grid_keys = list(trials[0].values) if trials else []
-    columns = INDEX_COLUMNS[:3] + grid_keys + INDEX_COLUMNS[3:]
+    """Rebuild ``index.csv`` from the run folders: one row per trial, complete or not, with the task's
+    geometry (target in m, A, the IDs in bits) and each grid key's value."""
+    grid_keys = [key for key in (trials[0].values if trials else []) if key not in _GEOMETRY_KEYS]
+    columns = INDEX_COLUMNS[:_TASK_COLUMNS] + grid_keys + INDEX_COLUMNS[_TASK_COLUMNS:]
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=columns, restval="", lineterminator="\n")
     writer.writeheader()
     for trial in trials:
-        writer.writerow(_index_row(out_dir, trial))
+        writer.writerow(index_row(out_dir, trial))
     path = out_dir / INDEX_FILE
     write_text_atomic(path, buffer.getvalue())
     return path

@@ -62,5 +62,5 @@ def quick_sweep(tmp_path_factory) -> QuickSweep:
     sweep = load_sweep_config(sweep_file)
     trials = enumerate_trials(sweep, sweep_file)
     progress: list[tuple[int, int, int]] = []
-    run = run_sweep(sweep, trials, root / "sweep", workers=2, on_progress=lambda *state: progress.append(state))
+    run = run_sweep(sweep, trials, root / "sweep", workers=2, on_progress=lambda state: progress.append((state.done, state.failed, state.total)))
     return QuickSweep(root / "sweep", sweep_file, sweep, trials, run, progress)

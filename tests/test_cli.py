@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import get_args
 
 import h5py
 import pytest
+from typer.core import TyperOption
+from typer.main import get_command
 from typer.testing import CliRunner
 
 from fittsctl import __version__
@@ -16,6 +20,7 @@ from fittsctl.cli import app
 from tests.conftest import CONFIGS
 
 runner = CliRunner()
+click_option_type = TyperOption
 REACH = str(CONFIGS / "reach.yaml")
 
 
@@ -124,3 +129,69 @@ def test_ctrl_c_during_a_solve_stops_the_plan_and_leaves_nothing(tmp_path: Path)
     assert process.returncode == 130, stderr
     assert stderr.strip().splitlines()[-1] == "fittsctl: error: interrupted: what was complete is kept"
     assert not out.exists()  # the run had written nothing: no trace of it
+
+
+# --- help, choices, completion, verbosity -------------------------------------------------------
+
+COMMANDS = sorted(get_command(app).commands)
+
+
+def _help_rows(command: str) -> list[str]:
+    """The rendered ``--help`` of ``command``, one table row per line (wide enough never to wrap)."""
+    result = runner.invoke(app, [command, "--help"], env={"COLUMNS": "400"})
+    assert result.exit_code == 0, result.output
+    return result.output.splitlines()
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_shows_every_options_default_and_an_example(command: str):
+    rows = _help_rows(command)
+    assert any("Example: fittsctl " in row for row in rows), f"{command} --help has no example"
+    for option in get_command(app).commands[command].params:
+        if not isinstance(option, click_option_type) or option.name == "help" or option.is_flag and not option.default:
+            continue  # a flag that is off unless given has no default to show
+        if option.default is None and not isinstance(option.show_default, str):
+            continue  # nothing unless given (--model, --set): a None that means something says what in show_default
+        long_name = max(option.opts, key=len)
+        row = next(row for row in rows if f"│ {long_name} " in row)
+        assert "[default: " in row, f"{command} {long_name}: no default shown in {row.strip()!r}"
+        if option.default is not None and not isinstance(option.show_default, str):
+            default = option.default[0] if isinstance(option.default, (list, tuple)) else option.default
+            assert f"[default: {getattr(default, 'value', default)}" in row
+
+
+def test_choices_are_the_science_modules_own():
+    from fittsctl.cli import IdFormula, IdFormulaChoice, ModeChoice
+    from fittsctl.fitting import ID_FORMULAS, MODES
+
+    assert get_args(ModeChoice) == (*MODES, "all")
+    assert get_args(IdFormulaChoice) == tuple(ID_FORMULAS) == tuple(formula.value for formula in IdFormula)
+
+
+def test_a_choice_outside_the_list_is_one_line_and_exit_2(tmp_path: Path):
+    result = subprocess.run(
+        [sys.executable, "-m", "fittsctl", "fit", str(tmp_path), "--mode", "both"], capture_output=True, text=True
+    )
+    assert result.returncode == 2 and result.stdout == ""
+    assert result.stderr.splitlines() == [
+        "fittsctl: error: Invalid value for '--mode': 'both' is not one of 'plan', 'mpc', 'all'. (see fittsctl fit --help)"
+    ]
+
+
+def test_shell_completion_lists_the_choices():
+    environment = {**os.environ, "_FITTSCTL_COMPLETE": "complete_bash", "COMP_WORDS": "fittsctl fit --mode ", "COMP_CWORD": "3"}
+    result = subprocess.run([sys.executable, "-m", "fittsctl"], env=environment, capture_output=True, text=True)
+    assert set(result.stdout.split()) >= {"plan", "mpc", "all"}, result.stdout + result.stderr
+    shown = subprocess.run([sys.executable, "-m", "fittsctl", "--show-completion", "bash"], capture_output=True, text=True)
+    assert shown.returncode == 0 and "_FITTSCTL_COMPLETE" in shown.stdout
+
+
+def test_quiet_keeps_only_errors_and_verbose_adds_detail(tmp_path: Path):
+    quiet = runner.invoke(app, ["plan", REACH, "--out", str(tmp_path / "q"), "-q"])
+    assert quiet.exit_code == 0 and quiet.stderr == "" and quiet.stdout == ""
+    verbose = runner.invoke(app, ["plan", REACH, "--out", str(tmp_path / "v"), "-v"])
+    assert verbose.exit_code == 0 and "A = 15.0 cm" in verbose.stderr and "objective" in verbose.stderr
+    normal = runner.invoke(app, ["plan", REACH, "--out", str(tmp_path / "n")])
+    assert "converged" in normal.stderr and "objective" not in normal.stderr
+    both = runner.invoke(app, ["plan", REACH, "-q", "-v"])
+    assert both.exit_code == 2 and "exclude each other" in both.stderr

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -424,3 +425,95 @@ def test_text_that_cannot_be_stored_is_refused_at_load(tmp_path: Path):
         load_task(tmp_path / "task.yaml")
     with pytest.raises(ConfigError, match="--set: model.description: text that is not valid Unicode"):
         load_task(CONFIGS / "reach.yaml", overrides=['model.description="\\ud800"'])
+
+
+# --- TaskConfig.with_changes: the notebook's --set -----------------------------------------------
+
+CHANGES = {
+    "radius": 0.02,
+    "target": [0.1, 0.5],
+    "solver.max_iter": 500,
+    "solver.ipopt.mu_strategy": "adaptive",
+    "mpc.repeats": 2,
+    "model.skeleton.m2": 1.1,
+}
+
+
+def test_with_changes_gives_the_config_the_yaml_file_and_set_give(tmp_path: Path):
+    base = load_task(_task_file(tmp_path, MINIMAL))
+    model = yaml.safe_load((CONFIGS / "model.yaml").read_text())
+    model["skeleton"]["m2"] = 1.1
+    changed_dir = tmp_path / "changed"
+    changed_dir.mkdir()
+    (changed_dir / "model.yaml").write_text(yaml.safe_dump(model))
+    (changed_dir / "task.yaml").write_text(
+        "model: model.yaml\nstart: {hand: [0.0, 0.30]}\ntarget: [0.1, 0.5]\nradius: 0.02\n"
+        "solver: {max_iter: 500, ipopt: {mu_strategy: adaptive}}\nmpc: {repeats: 2}\n"
+    )
+    from_yaml = load_task(changed_dir / "task.yaml")
+    from_set = load_task(_task_file(tmp_path, MINIMAL), overrides=[f"{key}={value}" for key, value in CHANGES.items()])
+    changed = base.with_changes(**CHANGES)
+    assert changed == from_yaml == from_set
+    assert (changed.radius, changed.target, changed.model.skeleton.m2) == (0.02, (0.1, 0.5), 1.1)
+    assert base.radius == 0.03 and base.model.skeleton.m2 == 1.0 and base.solver.max_iter == 3000
+
+
+def test_with_changes_takes_numpy_values_as_the_numbers_and_lists_they_hold(reach_task: TaskConfig):
+    changed = reach_task.with_changes(target=np.array([0.1, 0.5]), radius=np.float64(0.02), **{"mpc.seed": np.int64(4)})
+    assert changed == reach_task.with_changes(target=[0.1, 0.5], radius=0.02, **{"mpc.seed": 4})
+    assert type(changed.mpc.seed) is int
+    assert TaskConfig.model_validate(yaml.safe_load(changed.to_yaml())) == changed
+
+
+def test_with_changes_of_a_whole_section_replaces_it_as_the_yaml_would(reach_task: TaskConfig):
+    changed = reach_task.with_changes(solver={"max_iter": 7}, start={"joints": [0.5, 2.0]})
+    assert changed.solver.max_iter == 7 and changed.solver.tol == 1e-3
+    assert changed.start_joints_rad == (0.5, 2.0) and changed.start.hand is None
+
+
+@pytest.mark.parametrize(
+    "key, value, set_text",
+    [
+        ("radius", -1, "radius=-1"),
+        ("radius", "wide", "radius=wide"),
+        ("solver.max_itr", 3, "solver.max_itr=3"),
+        ("start.hand.x", 1, "start.hand.x=1"),
+        ("model.skeleton.m9", 1, "model.skeleton.m9=1"),
+        ("mpc.repeats", 0, "mpc.repeats=0"),
+        ("nodes", 1, "nodes=1"),
+        ("target", [0, 0.9], "target=[0, 0.9]"),
+        ("solver.linear_solver", "superlu", "solver.linear_solver=superlu"),
+        ("solver.ipopt.output_file", "log.txt", "solver.ipopt.output_file=log.txt"),
+        ("name", "two words", "name=two words"),
+        ("name", "a\0b", 'name="a\\0b"'),
+        ("model.skeleton.joint_friction", [[0.05, 0.025]], "model.skeleton.joint_friction=[[0.05, 0.025]]"),
+    ],
+)
+def test_a_bad_change_is_the_error_set_gives(tmp_path: Path, key: str, value, set_text: str):
+    path = _task_file(tmp_path, MINIMAL)
+    with pytest.raises(ConfigError) as by_set:
+        load_task(path, overrides=[set_text])
+    with pytest.raises(ConfigError) as by_change:
+        load_task(path).with_changes(**{key: value})
+    error = by_change.value
+    assert (error.source, error.key, error.message) == ("with_changes", by_set.value.key, by_set.value.message)
+    assert str(error) == str(by_set.value).replace("--set", "with_changes", 1)
+    assert error.key.startswith(key) and "\n" not in str(error)
+
+
+def test_a_bad_value_is_named_in_the_error(reach_task: TaskConfig):
+    with pytest.raises(ConfigError, match=r"^with_changes: solver.max_iter: -5: Input should be greater than 0$"):
+        reach_task.with_changes(**{"solver.max_iter": -5})
+
+
+def test_a_change_that_breaks_another_key_names_that_key(reach_task: TaskConfig):
+    with pytest.raises(ConfigError, match=r"^with_changes: target: out of the arm's reach") as raised:
+        reach_task.with_changes(**{"model.skeleton.l1": 0.2, "model.skeleton.l2": 0.15})
+    assert raised.value.key == "target"
+
+
+def test_load_task_needs_only_the_path():
+    import fittsctl
+
+    task = fittsctl.load_task(str(CONFIGS / "reach.yaml"))
+    assert task == load_task(CONFIGS / "reach.yaml") and task.name == "reach"

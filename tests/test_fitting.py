@@ -3,6 +3,7 @@ over run folders of a real small sweep."""
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from pathlib import Path
@@ -99,7 +100,7 @@ def test_skipping_rules_are_recorded():
         _record(target=(0.0, 0.55), durations=(), failure="solver failure: Maximum_Iterations_Exceeded"),
     ]
     report = fit_records(records, FitOptions(max_duration=1.0))
-    reasons = {row["target_y"]: row["skip_reason"] for row in report.rows}
+    reasons = {row["target_y_m"]: row["skip_reason"] for row in report.rows}
     assert reasons[0.4] == reasons[0.5] == ""
     assert reasons[0.6] == "duration 1.4 s > 1 s" and reasons[0.31].startswith("ID -") and "Maximum_Iterations" in reasons[0.55]
     fit = report.to_json()["fits"]["plan"]
@@ -116,8 +117,8 @@ def test_mpc_repeats_are_averaged_before_fitting():
         _record("mpc", target=(0.0, 0.60), durations=(0.35,)),
     ]
     report = fit_records(records, FitOptions())
-    assert [row["duration"] for row in report.rows] == pytest.approx([0.20, 0.28, 0.35])
-    assert report.rows[0]["duration_std"] == pytest.approx(np.std([0.18, 0.22], ddof=1))
+    assert [row["duration_s"] for row in report.rows] == pytest.approx([0.20, 0.28, 0.35])
+    assert report.rows[0]["duration_std_s"] == pytest.approx(np.std([0.18, 0.22], ddof=1))
     ids = [index_of_difficulty("fitts", 0.1 * k, 0.03) for k in (1, 2, 3)]
     expected = np.polyfit(ids, [0.20, 0.28, 0.35], 1)
     fit = report.fits["mpc"]
@@ -158,7 +159,18 @@ def test_json_schema_of_a_real_sweep_fit(plan_runs: list[str], tmp_path: Path):
     assert plan["n_trials"] == 4 and plan["n_skipped"] == 0 and "mpc" not in document["fits"]
     assert {"duration_s", "peak_speed_m_s", "peak_time_normalized", "t_delay"} <= set(document["metrics"]["plan"])
     assert document["skipped"] == [] and document["reference"]["human_b_range_s_per_bit"] == [0.0393, 0.1987]
-    assert len(table.read_text().splitlines()) == 5
+    with open(table, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 4
+    assert list(rows[0])[:4] == ["trial_id", "mode", "sweep", "path"]
+    assert {"duration_s", "radius_m", "distance_m", "id_bits", "peak_speed_m_s", "target_x_m"} <= set(rows[0])
+    sweep = Path(plan_runs[0]).parents[1]
+    for row, folder in zip(rows, sorted(plan_runs)):
+        # as in the sweep's index.csv: the trial id, and the path relative to the sweep folder
+        assert row["sweep"] == str(sweep) and row["path"] == f"trials/{Path(folder).name}" == str(Path(folder).relative_to(sweep))
+        assert row["trial_id"] == Path(folder).name
+        with h5py.File(Path(folder) / "result.h5") as result:
+            assert float(row["duration_s"]) == pytest.approx(result.attrs["duration"], rel=1e-12)
 
 
 def test_fit_over_run_folders_matches_an_independent_reading(quick_sweep):

@@ -119,7 +119,7 @@ def test_run_folder_layout_and_summary(noisy_run):
         assert result["hand/position"].shape == (steps + 1, 2) and result["noise"].attrs["units"] == "1"
         second = result["plans/001"]
         assert second.attrs["start_time"] > 0 and second.attrs["return_status"] == "Solve_Succeeded"
-        assert second["time"][0] == pytest.approx(second.attrs["start_time"])
+        assert second["plan_time"][0] == pytest.approx(second.attrs["start_time"])
         assert second["covariance"].shape == (41, 4, 4) and second["solver"].attrs["iterations"] > 0
         # a replan starts from the executed state at its start time
         node = int(np.argmin(np.abs(result["time"][:] - second.attrs["start_time"])))

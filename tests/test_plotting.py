@@ -1,34 +1,66 @@
-"""Figures rendered from real small run folders; the Fitts legend carries the numbers `fit` returns."""
+"""Figures rendered from real small run folders: legends in task terms, no paths in titles, one colour per
+role in every figure, the two styles and the figure size; the Fitts legend carries the numbers `fit` returns."""
 
 from __future__ import annotations
 
+import io
 import json
+import math
+import re
+import shutil
 import struct
+import sys
 from pathlib import Path
+from typing import get_args
 
+import numpy as np
 import pytest
+from matplotlib.colors import same_color
+from matplotlib.text import Text
 from typer.testing import CliRunner
 
+from fittsctl import cli, plot_style, plotting
 from fittsctl.cli import app
 from fittsctl.config import load_task
+from fittsctl.errors import ConfigError
 from fittsctl.fitting import FitOptions, fit_records, read_records
 from fittsctl.mpc import run_mpc
+from fittsctl.noise_check import check_noise, store_noise_check
 from fittsctl.plan import run_plan
-from fittsctl.plotting import FIGURE_SIZE_IN, fit_label, fitts_figure
+from fittsctl.plot_style import ROLE_COLOURS, FigureStyle, parse_figsize
+from fittsctl.plotting import fit_label, fitts_figure, task_label
+from fittsctl.storage import read_run
 from tests.conftest import CONFIGS
 
 runner = CliRunner()
+REACH_LABEL = "A = 15 cm, r = 3.0 cm"
+"""configs/reach.yaml: start (0, 0.30) m, target (0, 0.45) m, radius 0.03 m."""
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, quick_sweep):
-    """A plan run, an MPC run of 2 repeats, and (linked) the session's quick sweep of both modes."""
+    """A plan run (checked by Monte Carlo), an MPC run of 2 repeats, and (linked) the session's quick sweep."""
     root = tmp_path_factory.mktemp("plots")
     task = load_task(CONFIGS / "reach.yaml", overrides=["mpc.repeats=2"])
     run_plan(task, root / "plan")
+    store_noise_check(root / "plan", check_noise(root / "plan", samples=200, seed=1))
     run_mpc(task, root / "mpc")
     (root / "sweep").symlink_to(quick_sweep.out, target_is_directory=True)
     return root
+
+
+@pytest.fixture
+def drawn(monkeypatch):
+    """Every figure ``plot_runs`` saves, by file name, as it was saved."""
+    figures = {}
+    original = plotting.save_figure
+
+    def keep(figure, path, *arguments):
+        figures[Path(path).name] = figure
+        return original(figure, path, *arguments)
+
+    monkeypatch.setattr(plotting, "save_figure", keep)
+    return figures
 
 
 def _png_size(path: Path) -> tuple[int, int]:
@@ -37,23 +69,54 @@ def _png_size(path: Path) -> tuple[int, int]:
     return struct.unpack(">II", header[16:24])
 
 
+def _texts(figure) -> list[str]:
+    return [text.get_text() for text in figure.findobj(Text) if text.get_text()]
+
+
+def _legend_texts(figure) -> list[str]:
+    legends = [*figure.legends, *(axes.get_legend() for axes in figure.axes if axes.get_legend() is not None)]
+    return [text.get_text() for legend in legends for text in legend.get_texts()]
+
+
+def _line(figure, label: str):
+    """The first line of any axes labelled ``label``."""
+    return next(line for axes in figure.axes for line in axes.get_lines() if line.get_label() == label)
+
+
+@pytest.mark.parametrize("style", ["paper", "notebook"])
 @pytest.mark.parametrize("folder", ["plan", "mpc"])
-def test_every_single_run_kind_renders(runs: Path, tmp_path: Path, folder: str):
-    result = runner.invoke(app, ["plot", str(runs / folder), "--out", str(tmp_path), "--dpi", "50"])
+def test_every_single_run_kind_renders_at_its_styles_size(runs: Path, tmp_path: Path, folder: str, style: str):
+    result = runner.invoke(app, ["plot", str(runs / folder), "--out", str(tmp_path), "--dpi", "50", "--style", style])
     assert result.exit_code == 0, result.output
     written = [Path(line) for line in result.stdout.split()]
-    assert [path.name for path in written] == ["velocity.png", "activations.png", "trajectory.png", "states.png"]
-    for path in written:
-        width, height = _png_size(path)
-        assert path.stat().st_size > 5000 and 200 < width < 800 and 150 < height < 600
+    kinds = ["velocity", "activations", "trajectory", "states"] + (["check-noise"] if folder == "plan" else [])
+    assert [path.name for path in written] == [f"{kind}.png" for kind in kinds]
+    panels = {"velocity": 1}
+    for path, kind in zip(written, kinds):
+        width, height = FigureStyle(style).size(kind, panels.get(kind, 1))
+        assert _png_size(path) == (round(width * 50), round(height * 50)) and path.stat().st_size > 3000
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(path.name for path in written)
 
 
-def test_sweep_default_is_fitts_and_velocity_with_the_expected_size(runs: Path, tmp_path: Path):
+def test_the_paper_style_is_a_journal_column_wide_and_small_type(runs: Path):
+    report = fit_records(read_records([runs / "sweep"]), FitOptions())
+    figure = fitts_figure(report, FigureStyle("paper"))
+    assert tuple(figure.get_size_inches()) == (3.5, plot_style._SIZES_IN["paper"]["fitts"][1])
+    sizes = {text.get_fontsize() for text in figure.findobj(Text) if text.get_text()}
+    assert sizes and max(sizes) <= 9 and min(sizes) >= 6
+    figure.savefig(io.BytesIO(), format="png")  # drawn again outside the style (a notebook would): its ticks keep it
+    assert {label.get_fontsize() for label in figure.axes[0].get_xticklabels()} == {7.0}
+    assert not figure.axes[0].spines["top"].get_visible()
+    notebook = fitts_figure(report, FigureStyle("notebook"))
+    assert notebook.get_size_inches()[0] > 6 and max(text.get_fontsize() for text in notebook.findobj(Text)) > 10
+
+
+def test_sweep_default_is_fitts_and_velocity(runs: Path, tmp_path: Path):
     result = runner.invoke(app, ["plot", str(runs / "sweep"), "--out", str(tmp_path), "--dpi", "100"])
     assert result.exit_code == 0, result.output
     assert [Path(line).name for line in result.stdout.split()] == ["fitts.png", "velocity.png"]
-    assert _png_size(tmp_path / "fitts.png") == (round(FIGURE_SIZE_IN[0] * 100), round(FIGURE_SIZE_IN[1] * 100))
+    assert _png_size(tmp_path / "fitts.png") == (350, round(plot_style._SIZES_IN["paper"]["fitts"][1] * 100))
+    assert _png_size(tmp_path / "velocity.png")[0] == 700  # two panels, one column each
 
 
 @pytest.mark.parametrize("file_format, signature", [("pdf", b"%PDF"), ("svg", b"<svg")])
@@ -62,18 +125,184 @@ def test_vector_formats(runs: Path, tmp_path: Path, file_format: str, signature:
     assert result.exit_code == 0, result.output
     content = (tmp_path / f"fitts.{file_format}").read_bytes()
     assert signature in content[:400] and len(content) > 5000
+    if file_format == "pdf":  # TrueType fonts embedded, no Type 3 (which journals refuse)
+        assert b"/FontFile2" in content and b"/Type3" not in content
 
 
 def test_fitts_legend_shows_the_numbers_fit_returns(runs: Path):
     report = fit_records(read_records([runs / "sweep"]), FitOptions())
-    figure = fitts_figure(report, "test")
-    legend = [text.get_text() for text in figure.axes[0].get_legend().get_texts()]
+    figure = fitts_figure(report)
+    legend = _legend_texts(figure)
     fit = CliRunner().invoke(app, ["fit", str(runs / "sweep"), "--json"])
     fits = json.loads(fit.stdout)["fits"]
     for mode in ("plan", "mpc"):
         expected = f"{mode}: MD = {fits[mode]['a']:.3f} + {fits[mode]['b']:.3f} ID  (R² = {fits[mode]['r2']:.3f}, n = {fits[mode]['n_trials']})"
         assert expected in legend and fit_label(mode, report.fits[mode]) == expected
     assert any(text.startswith("human slopes 0.0393–0.1987 s/bit") for text in legend)
+
+
+def test_task_label_is_distance_and_radius_in_centimetres():
+    assert task_label(0.15, 0.03) == "A = 15 cm, r = 3.0 cm"
+    assert task_label(math.hypot(0.05, 0.1), 0.0325) == "A = 11.2 cm, r = 3.25 cm"
+    assert task_label(0.25, 0.04) == "A = 25 cm, r = 4.0 cm"
+
+
+def test_legends_speak_in_task_terms_not_trial_ids(runs: Path, tmp_path: Path, drawn: dict):
+    result = runner.invoke(app, ["plot", str(runs / "sweep"), "--out", str(tmp_path / "sweep")])
+    assert result.exit_code == 0, result.output
+    # the quick sweep: start (0, 0.30) m, targets (0, 0.40) and (0, 0.55) m, radii 3 and 4 cm
+    tasks = {task_label(distance, radius) for distance in (0.10, 0.25) for radius in (0.03, 0.04)}
+    labels = _legend_texts(drawn["velocity.png"])
+    assert len(labels) == 4  # fastest and slowest of each mode
+    for label in labels:
+        _, task = re.match(r"(fastest|slowest): (A = [\d.]+ cm, r = [\d.]+ cm)", label).groups()
+        assert task in tasks and "MD " in label and "V_max" in label
+    for figure in drawn.values():
+        assert not any(re.search(r"(plan|mpc)-\d{4}|trials|repeat-\d{3}", text) for text in _texts(figure))
+    result = runner.invoke(app, ["plot", str(runs / "mpc"), "--kind", "velocity", "--out", str(tmp_path / "mpc")])
+    assert result.exit_code == 0, result.output
+    figure = drawn["velocity.png"]
+    assert [label.split("\n")[0].split(":")[0] for label in _legend_texts(figure)] == ["repeat 0", "repeat 1"]
+    assert figure.axes[0].get_title() == f"online MPC (executed), {REACH_LABEL}"
+
+
+@pytest.mark.parametrize("style", ["paper", "notebook"])
+def test_no_path_in_any_title_by_default(runs: Path, tmp_path: Path, drawn: dict, style: str):
+    for folder in ("plan", "mpc", "sweep"):
+        result = runner.invoke(app, ["plot", str(runs / folder), "--out", str(tmp_path / folder), "--style", style])
+        assert result.exit_code == 0, result.output
+        for name, figure in drawn.items():
+            titles = [figure._suptitle.get_text() if figure._suptitle else "", *(axes.get_title() for axes in figure.axes)]
+            for title in titles:
+                assert "/" not in title and str(tmp_path) not in title and runs.name not in title, (name, title)
+            if style == "paper":
+                assert figure._suptitle is None, name
+            elif folder != "sweep":
+                assert REACH_LABEL in " ".join(titles), name
+
+
+def test_the_title_option_is_every_figures_title(runs: Path, tmp_path: Path, drawn: dict):
+    result = runner.invoke(app, ["plot", str(runs / "mpc"), "--out", str(tmp_path), "--title", "Reach to a 3 cm target"])
+    assert result.exit_code == 0, result.output
+    assert len(drawn) == 4
+    assert {figure._suptitle.get_text() for figure in drawn.values()} == {"Reach to a 3 cm target"}
+
+
+def test_the_same_role_has_the_same_colour_in_every_figure(runs: Path, tmp_path: Path, drawn: dict):
+    figures = {}
+    for folder in ("plan", "mpc", "sweep"):
+        assert runner.invoke(app, ["plot", str(runs / folder), "--out", str(tmp_path / folder)]).exit_code == 0
+        figures.update({f"{folder}/{name}": figure for name, figure in drawn.items()})
+    plan, mpc = ROLE_COLOURS["plan"], ROLE_COLOURS["mpc"]
+    assert not same_color(plan, mpc)
+    fitts = figures["sweep/fitts.png"].axes[0]
+    # the plan's markers, and the MPC error bars' markers, in the mode colours
+    assert any(line.get_marker() == "o" and same_color(line.get_color(), plan) for line in fitts.get_lines())
+    assert any(line.get_marker() == "s" and same_color(line.get_color(), mpc) for line in fitts.get_lines())
+    assert same_color(_line(figures["plan/trajectory.png"], "planned mean path").get_color(), plan)
+    assert same_color(_line(figures["plan/activations.png"], "plan").get_color(), plan)
+    assert same_color(_line(figures["plan/states.png"], "plan").get_color(), plan)
+    for name in ("trajectory", "activations", "states"):
+        executed = "executed path" if name == "trajectory" else "executed"
+        assert same_color(_line(figures[f"mpc/{name}.png"], executed).get_color(), mpc), name
+        assert same_color(_line(figures[f"mpc/{name}.png"], "plan 0 (from 0.00 s)").get_color(), plan), name
+    # one task's speed profiles in its mode's colour (the first MPC repeat in it, the next in a lighter shade)
+    assert same_color(_line(figures["plan/velocity.png"], next(
+        line.get_label() for line in figures["plan/velocity.png"].axes[0].get_lines() if line.get_label().startswith("plan"))).get_color(), plan)
+    repeats = [line for line in figures["mpc/velocity.png"].axes[0].get_lines() if line.get_label().startswith("repeat")]
+    assert same_color(repeats[0].get_color(), mpc) and not same_color(repeats[1].get_color(), mpc)
+    predicted = [patch for patch in figures["plan/check-noise.png"].axes[0].patches if patch.get_label().startswith("predicted")]
+    assert same_color(predicted[0].get_edgecolor(), plan)
+    # a target size has one colour in both panels of the velocity figure, and sizes differ in colour
+    by_radius: dict[str, set] = {}
+    for axes in figures["sweep/velocity.png"].axes:
+        for line in axes.get_lines():
+            if line.get_label().startswith(("fastest", "slowest")):
+                radius = re.search(r"r = ([\d.]+) cm", line.get_label()).group(1)
+                by_radius.setdefault(radius, set()).add(line.get_color())
+    assert all(len(colours) == 1 for colours in by_radius.values())
+    assert len({next(iter(colours)) for colours in by_radius.values()}) == len(by_radius)
+    no_pair = {plot_style.OKABE_ITO["vermillion"], plot_style.OKABE_ITO["bluish_green"]}
+    for figure in figures.values():  # no figure pairs red with green
+        colours = {line.get_color().upper() for axes in figure.axes for line in axes.get_lines() if isinstance(line.get_color(), str)}
+        assert not no_pair <= colours
+
+
+def test_figsize_sets_every_figures_size(runs: Path, tmp_path: Path, drawn: dict):
+    result = runner.invoke(app, ["plot", str(runs / "plan"), "--out", str(tmp_path), "--figsize", "4,3.2", "--dpi", "50"])
+    assert result.exit_code == 0, result.output
+    assert len(drawn) == 5
+    for name, figure in drawn.items():
+        assert tuple(figure.get_size_inches()) == (4.0, 3.2)
+        assert _png_size(tmp_path / name) == (200, 160)
+
+
+def test_ellipse_notes_say_how_far_a_final_ellipse_may_reach(runs: Path, drawn: dict, tmp_path: Path):
+    assert runner.invoke(app, ["plot", str(runs / "plan"), "--out", str(tmp_path)]).exit_code == 0
+    chi2 = -2 * math.log(0.05)  # the 95 % quantile of the chi-square distribution with 2 degrees of freedom
+    for name in ("trajectory.png", "check-noise.png"):
+        note = " ".join(drawn[name]._supxlabel.get_text().split())
+        assert f"{math.sqrt(chi2) / 2:.2f} r" in note and f"{math.sqrt(chi2 / 2):.2f} r" in note and "r/2" in note
+    assert drawn["velocity.png"]._supxlabel is None
+    # the reach, checked on the drawn ellipse: per-axis std r/2 with correlation rho between x and y reaches
+    # sqrt(chi2 (1 + rho)) r/2, so at most sqrt(chi2/2) r (rho -> 1); along x always sqrt(chi2) r/2
+    radius = 0.03
+    half = (radius / 2) ** 2
+    for rho in (0.0, 0.5, 0.999):
+        covariance = half * np.array([[1.0, rho], [rho, 1.0]])
+        ellipse = plot_style.ellipse((0.0, 0.0), covariance)
+        turn, angle = np.linspace(0, 2 * np.pi, 20001), np.radians(ellipse.angle)
+        local = np.column_stack([ellipse.width / 2 * np.cos(turn), ellipse.height / 2 * np.sin(turn)])
+        points = local @ np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
+        inverse = np.linalg.inv(covariance)  # every drawn point lies on the 95 % contour
+        assert np.allclose(np.einsum("ki,ij,kj->k", points, inverse, points), chi2, rtol=1e-9)
+        reach = np.max(np.linalg.norm(points, axis=1))
+        assert reach == pytest.approx(math.sqrt(chi2 * (1 + rho)) * radius / 2, rel=1e-6) and reach < math.sqrt(chi2 / 2) * radius
+        assert np.max(np.abs(points[:, 0])) == pytest.approx(math.sqrt(chi2) / 2 * radius, rel=1e-6)
+
+
+def test_parse_figsize():
+    assert parse_figsize("3.5,2.8") == (3.5, 2.8)
+    for text in ("3.5", "3.5,2.8,1", "a,b", "nan,2", "0,2", "-3,2", "21,2", "3,inf"):
+        with pytest.raises(ConfigError, match="--figsize"):
+            parse_figsize(text)
+
+
+@pytest.mark.parametrize(
+    "arguments, expected",
+    [
+        (["--figsize", "3"], "--figsize: '3' is not W,H in inches"),
+        (["--figsize", "0,2"], "--figsize: '0,2' is out of range"),
+        (["--style", "poster"], "'--style': 'poster' is not one of 'paper', 'notebook'"),
+        (["--kind", "spectrum"], "'--kind': 'spectrum' is not one of"),
+        (["--format", "bmp"], "'--format': 'bmp' is not one of 'png', 'pdf', 'svg'"),
+        (["--id-formula", "euler"], "'--id-formula': 'euler' is not one of"),
+    ],
+)
+def test_bad_options_are_one_line_and_exit_2(runs: Path, tmp_path: Path, monkeypatch, capsys, arguments, expected):
+    monkeypatch.setattr(sys, "argv", ["fittsctl", "plot", str(runs / "plan"), *arguments, "--out", str(tmp_path / "figs")])
+    with pytest.raises(SystemExit) as stopped:
+        cli.run()
+    error = capsys.readouterr().err
+    assert stopped.value.code == 2 and expected in error and len(error.strip().splitlines()) == 1, error
+    assert not (tmp_path / "figs").exists()
+
+
+def test_choices_are_the_modules(runs: Path):
+    assert get_args(cli.PlotKindChoice) == (*plotting.KINDS, "all")
+    assert get_args(cli.FigureFormatChoice) == plotting.FORMATS
+    assert get_args(cli.FigureStyleChoice) == plot_style.STYLES
+
+
+def test_allow_duplicates_merges_a_copied_run(runs: Path, tmp_path: Path):
+    copy = tmp_path / "copy-of-plan"
+    shutil.copytree(runs / "plan", copy)
+    arguments = ["plot", str(runs / "plan"), str(copy), "--kind", "velocity", "--out", str(tmp_path / "figs")]
+    refused = runner.invoke(app, arguments)
+    assert refused.exit_code == 2 and "--allow-duplicates" in refused.stderr and not (tmp_path / "figs").exists()
+    merged = runner.invoke(app, [*arguments, "--allow-duplicates"])
+    assert merged.exit_code == 0, merged.output
+    assert (tmp_path / "figs" / "velocity.png").is_file()
 
 
 def test_default_out_is_the_run_folder(runs: Path):
@@ -86,8 +315,7 @@ def test_default_out_is_the_run_folder(runs: Path):
     [
         (["plan", "--kind", "fitts"], "kind 'fitts' needs several tasks"),
         (["sweep", "--kind", "trajectory"], "kind 'trajectory' draws one run"),
-        (["plan", "--kind", "spectrum"], "--kind: 'spectrum' is not one of"),
-        (["plan", "--format", "bmp"], "--format: 'bmp' is not one of png, pdf, svg"),
+        (["mpc", "--kind", "check-noise"], "no /check_noise results"),
         (["plan", "--dpi", "0"], "--dpi: 0 is out of range (10 to 1200)"),
         (["plan", "--dpi", "100000"], "--dpi: 100000 is out of range (10 to 1200)"),
         (["missing"], "no such file or folder"),
@@ -108,3 +336,11 @@ def test_no_runs_and_unwritable_out(runs: Path, tmp_path: Path):
     blocker.write_text("x")
     result = runner.invoke(app, ["plot", str(runs / "plan"), "--out", str(blocker / "figures")])
     assert result.exit_code == 2 and "--out: cannot create or write" in result.stderr
+
+
+def test_a_run_figure_reads_the_run_it_names(runs: Path):
+    """The trajectory figure of a plan draws its stored hand path and final covariance (not a recomputation)."""
+    run = read_run(runs / "plan")
+    figure = plotting.trajectory_figure(run)
+    path = _line(figure, "planned mean path")
+    np.testing.assert_array_equal(np.column_stack(path.get_data()), run.trajectory.hand_position)

@@ -1,23 +1,48 @@
-"""Run folders: atomic writes and the documented plan layout."""
+"""Run folders: atomic writes, the documented plan layout and the previous one, duplicate runs."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from fittsctl import storage
+from fittsctl.cli import app
 from fittsctl.config import load_task
-from fittsctl.errors import ConfigError
-from fittsctl.plan import run_plan
+from fittsctl.errors import ConfigError, RunFormatError
+from fittsctl.fitting import read_records
+from fittsctl.mpc import run_mpc
+from fittsctl.noise_check import check_noise, store_noise_check
 from fittsctl.outputs import write_text_atomic
-from fittsctl.storage import is_complete, prepare_mpc_folder, prepare_plan_folder, prepare_repeat_folder, write_result
+from fittsctl.plan import run_plan
+from fittsctl.storage import (
+    DuplicateRunsError,
+    find_results,
+    is_complete,
+    prepare_mpc_folder,
+    prepare_plan_folder,
+    prepare_repeat_folder,
+    read_run,
+    write_result,
+)
+from tests.conftest import CONFIGS
 
 
 @pytest.fixture(scope="module")
 def plan_run(tmp_path_factory, reach_task):
     return run_plan(reach_task, tmp_path_factory.mktemp("plan") / "run")
+
+
+@pytest.fixture(scope="module")
+def mpc_folder(tmp_path_factory) -> Path:
+    """A small MPC run (20 intervals) of two repeats."""
+    folder = tmp_path_factory.mktemp("mpc") / "run"
+    run_mpc(load_task(CONFIGS / "reach.yaml", None, ["nodes=20", "mpc.repeats=2"]), folder)
+    return folder
 
 
 def test_failed_write_leaves_neither_file_nor_temporary(tmp_path: Path):
@@ -122,3 +147,176 @@ def test_result_opens_with_named_dimensions_in_xarray(plan_run):
         assert float(data["time"][-1]) == pytest.approx(plan_run.solution.duration)
     with xarray.open_dataset(plan_run.out_dir / "result.h5", engine="h5netcdf", group="hand") as hand:
         assert hand["position"].dims == ("time", "axis")
+
+
+# --- the previous layout -------------------------------------------------------------------------
+
+
+def _use_other_scales(group: h5py.Group, replacements: dict[str, h5py.Dataset]) -> None:
+    """Attach the datasets of ``group`` to ``replacements`` (own scale name -> another scale) instead of the
+    group's own scales of those names, and delete those."""
+    for dataset in [item for item in group.values() if isinstance(item, h5py.Dataset) and not item.is_scale]:
+        for dimension in dataset.dims:
+            own = dimension[0]
+            name = own.name.rsplit("/", 1)[-1]
+            if name in replacements and own.parent.name == group.name:
+                dimension.detach_scale(own)
+                dimension.attach_scale(replacements[name])
+    for name in replacements:
+        if name in group and group[name].parent.name == group.name and group[name].is_scale:
+            del group[name]
+
+
+def _to_previous_layout(path: Path) -> None:
+    """Rewrite a result.h5 into the layout fittsctl wrote before the xarray-compatible one: ``/hand`` without a
+    time of its own, each plan under ``/plans`` over ``time`` (its ``hand`` on it), ``/check_noise`` on the scales
+    of ``/`` and ``/hand``."""
+    with h5py.File(path, "r+") as result:
+        _use_other_scales(result["hand"], {"time": result["time"]})
+        for plan in result.get("plans", {}).values():
+            plan.move("plan_time", "time")
+            plan["time"].make_scale("time")
+            _use_other_scales(plan["hand"], {"plan_time": plan["time"]})
+        if "check_noise" in result:
+            shared = {name: result[name] for name in ("time", "state_variable", "state_row", "state_column")}
+            shared.update({name: result["hand"][name] for name in ("axis", "axis_row", "axis_column")})
+            _use_other_scales(result["check_noise"], shared)
+
+
+def _assert_same_run(read: storage.RunData, expected: storage.RunData) -> None:
+    for got, want in zip([read.trajectory, *read.plans], [expected.trajectory, *expected.plans], strict=True):
+        for name in ("time", "state", "activation", "hand_position", "hand_velocity", "covariance", "hand_position_covariance"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    assert (read.check_noise is None) == (expected.check_noise is None)
+    if expected.check_noise is not None:
+        assert sorted(read.check_noise) == sorted(expected.check_noise)
+        for name, value in expected.check_noise.items():
+            np.testing.assert_array_equal(read.check_noise[name], value, err_msg=name)
+
+
+def test_files_of_the_previous_layout_read_as_before(tmp_path: Path, plan_run, mpc_folder: Path):
+    checked = tmp_path / "checked"
+    shutil.copytree(plan_run.out_dir, checked)
+    store_noise_check(checked, check_noise(checked, samples=30, seed=1))
+    shutil.copytree(mpc_folder, tmp_path / "mpc")
+    for current in (checked / "result.h5", tmp_path / "mpc" / "repeat-000" / "result.h5"):
+        expected = read_run(current, with_plans=True)
+        previous = current.with_name("previous.h5")
+        shutil.copy(current, previous)
+        _to_previous_layout(previous)
+        with h5py.File(previous) as result:
+            assert "time" not in result["hand"] and "time" in result["hand"]["position"].dims[0]
+            for plan in result.get("plans", {}).values():
+                assert "plan_time" not in plan and plan["hand/position"].dims[0][0] == plan["time"]
+            if "check_noise" in result:
+                assert sorted(result["check_noise"]) == ["end_points", "hand_covariance", "hand_mean", "sample",
+                                                         "state_covariance", "state_mean"]
+        read = read_run(previous, with_plans=True)
+        assert len(read.plans) == len(expected.plans) and (expected.mode == "plan" or len(read.plans) >= 1)
+        _assert_same_run(read, expected)
+    # the check's data, without the dimension scales the group now holds
+    assert sorted(read_run(checked).check_noise) == [
+        "empirical_endpoint_std", "end_points", "hand_covariance", "hand_mean", "inside_target_fraction",
+        "max_state_std_relative_error", "predicted_endpoint_std", "radius", "relative_error", "samples", "seed",
+        "state_covariance", "state_mean"]
+
+
+def test_check_noise_on_a_file_of_the_previous_layout_writes_a_group_xarray_opens(tmp_path: Path, plan_run):
+    xarray = pytest.importorskip("xarray")
+    pytest.importorskip("h5netcdf")
+    old = tmp_path / "old"
+    shutil.copytree(plan_run.out_dir, old)
+    _to_previous_layout(old / "result.h5")
+    check = check_noise(old, samples=40, seed=3)
+    store_noise_check(old, check)
+    np.testing.assert_array_equal(read_run(old).check_noise["end_points"], check.end_points)
+    with xarray.open_dataset(old / "result.h5", engine="h5netcdf", group="check_noise") as group:
+        assert group["end_points"].dims == ("sample", "axis") and group.sizes["sample"] == 40
+        np.testing.assert_array_equal(group["time"].values, read_run(old).trajectory.time)
+
+
+# --- duplicate runs -----------------------------------------------------------------------------
+
+
+def _sweep_folder(root: Path, plan_folder: Path, mpc_folder: Path) -> Path:
+    """A sweep folder as ``fittsctl sweep`` lays it out, holding copies of a plan and an MPC run as its trials."""
+    (root / "trials").mkdir(parents=True)
+    (root / "sweep.yaml").write_text("name: copies\ngrid: {radius: [0.03]}\n")
+    shutil.copytree(plan_folder, root / "trials" / "plan-0000-radius_0.03")
+    shutil.copytree(mpc_folder, root / "trials" / "mpc-0001-radius_0.03")
+    return root
+
+
+def test_copies_of_a_run_folder_are_refused_and_allowed_on_request(tmp_path: Path, plan_run):
+    copies = [tmp_path / name for name in ("a", "b", "c", "d")]
+    for copy in copies:
+        shutil.copytree(plan_run.out_dir, copy)
+    results = [copy / "result.h5" for copy in copies]
+    with pytest.raises(DuplicateRunsError) as refused:
+        find_results([tmp_path])
+    assert isinstance(refused.value, RunFormatError)
+    message = str(refused.value)
+    assert "\n" not in message and message.startswith("1 run(s) found more than once (4 files)")
+    assert f"{results[0]} = {results[1]}" in message and f"{results[0]} = {results[3]}" in message
+    assert "pass --allow-duplicates to merge them anyway" in message
+    assert refused.value.duplicates == [results]
+    assert find_results([tmp_path], allow_duplicates=True) == results
+    with pytest.raises(DuplicateRunsError):
+        read_records([tmp_path])
+    assert len(read_records([tmp_path], allow_duplicates=True)) == 4
+    outcome = CliRunner().invoke(app, ["fit", str(tmp_path)])
+    assert outcome.exit_code == 2 and "found more than once" in outcome.stderr and "Traceback" not in outcome.output
+    # one file found by two paths is one run, listed once
+    assert find_results([copies[0], copies[0] / "result.h5"]) == [results[0]]
+
+
+def test_the_repeats_of_one_mpc_run_are_not_duplicates_but_its_copy_is(tmp_path: Path, mpc_folder: Path):
+    assert len(find_results([mpc_folder])) == 2
+    shutil.copytree(mpc_folder, tmp_path / "copy")
+    with pytest.raises(DuplicateRunsError) as refused:
+        find_results([mpc_folder, tmp_path / "copy"])
+    assert refused.value.duplicates == [
+        [mpc_folder / name / "result.h5", tmp_path / "copy" / name / "result.h5"] for name in ("repeat-000", "repeat-001")
+    ]
+    assert str(refused.value).startswith("2 run(s) found more than once (4 files)")
+
+
+def test_a_plan_and_an_mpc_repeat_of_the_same_config_are_different_runs(tmp_path: Path, mpc_folder: Path):
+    plan = tmp_path / "plan"
+    shutil.copytree(mpc_folder / "repeat-000", plan)
+    with h5py.File(plan / "result.h5", "r+") as result:
+        result.attrs["mode"] = "plan"
+    assert len(find_results([plan, mpc_folder])) == 3
+
+
+def test_copies_of_a_sweep_are_duplicates_by_config_and_by_trial(tmp_path: Path, plan_run, mpc_folder: Path):
+    first = _sweep_folder(tmp_path / "first", plan_run.out_dir, mpc_folder)
+    copy = tmp_path / "copy"
+    shutil.copytree(first, copy)
+    inside = ["trials/mpc-0001-radius_0.03/repeat-000/result.h5", "trials/mpc-0001-radius_0.03/repeat-001/result.h5",
+              "trials/plan-0000-radius_0.03/result.h5"]
+    with pytest.raises(DuplicateRunsError) as refused:
+        find_results([tmp_path])
+    assert refused.value.duplicates == [[copy / name, first / name] for name in inside]
+    # a trial rerun with another config text, in a copy of the same sweep, is still the same trial
+    for name in inside:
+        with h5py.File(copy / name, "r+") as result:
+            result.attrs["config"] = result.attrs["config"] + "# rerun\n"
+    with pytest.raises(DuplicateRunsError) as refused:
+        find_results([first, copy])
+    assert len(refused.value.duplicates) == 3
+    # ... but not in a sweep folder whose sweep.yaml differs
+    (copy / "sweep.yaml").write_text("name: copies\ngrid: {radius: [0.03, 0.04]}\n")
+    assert len(find_results([first, copy])) == 6
+
+
+def test_finding_duplicates_reads_only_attributes(tmp_path: Path, plan_run, monkeypatch):
+    """The duplicate check opens each file for its root attributes; no dataset is read."""
+    for name in ("a", "b"):
+        shutil.copytree(plan_run.out_dir, tmp_path / name)
+    read = []
+    original = h5py.Dataset.__getitem__
+    monkeypatch.setattr(h5py.Dataset, "__getitem__", lambda self, key: read.append(self.name) or original(self, key))
+    with pytest.raises(DuplicateRunsError):
+        find_results([tmp_path])
+    assert read == []

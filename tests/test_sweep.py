@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 import json
 import os
 import re
@@ -95,6 +96,22 @@ def test_list_with_slurm_shard_variables(tmp_path: Path):
 def test_malformed_shard(text):
     with pytest.raises(ConfigError, match="--shard"):
         parse_shard(text)
+
+
+def test_the_index_has_the_task_geometry_as_numbers(quick_sweep):
+    rows = _index(quick_sweep.out)
+    header = list(rows[0])
+    assert header[:10] == ["index", "trial_id", "mode", "target_x_m", "target_y_m", "radius_m", "distance_m",
+                           "id_fitts", "id_shannon", "id_seed"]
+    assert "target" not in header and "radius" not in header  # the grid keys shown as numbers above
+    for row in rows:
+        target_y, radius = float(row["target_y_m"]), float(row["radius_m"])
+        distance = target_y - 0.30  # straight ahead from the start hand (0, 0.30) of fitts-quick.yaml
+        assert float(row["target_x_m"]) == 0.0 and f"target_0_{target_y:g}" in row["trial_id"]
+        assert float(row["distance_m"]) == pytest.approx(distance, abs=1e-12)
+        assert float(row["id_fitts"]) == pytest.approx(math.log2(2 * distance / (2 * radius)))
+        assert float(row["id_shannon"]) == pytest.approx(math.log2(distance / (2 * radius) + 1))
+        assert float(row["id_seed"]) == pytest.approx(math.log2(distance / (2 * radius)))
 
 
 def test_two_workers_run_the_quick_sweep_then_resume_skips_everything(quick_sweep):

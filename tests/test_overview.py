@@ -1,0 +1,141 @@
+"""``fittsctl show``: a run, an MPC run and a sweep, against independent reads of their files."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from fittsctl.cli import app
+from fittsctl.noise_check import check_noise, store_noise_check
+
+runner = CliRunner()
+
+
+def _show_json(path: Path) -> dict:
+    result = runner.invoke(app, ["show", str(path), "--json"])
+    assert result.exit_code == 0, result.output
+    return json.loads(result.stdout)
+
+
+def test_a_plan_run_shows_its_task_outcome_and_bound_usage(tmp_path: Path, quick_sweep):
+    folder = tmp_path / "plan"
+    shutil.copytree(quick_sweep.plan_folders[0], folder)
+    document = _show_json(folder)
+    with h5py.File(folder / "result.h5") as result:
+        task, solver = result["task"].attrs, result["solver"].attrs
+        speed = np.linalg.norm(result["hand/velocity"][:], axis=1)
+        position_std = np.sqrt(np.diag(result["hand/position_covariance"][-1]))
+        assert document["kind"] == "run" and document["mode"] == "plan" and document["repeat"] is None
+        assert document["task"]["name"] == task["name"] == quick_sweep.plan_folders[0].name
+        assert document["task"]["nodes"] == task["nodes"] == 40
+        assert document["task"]["target_m"] == list(task["target"]) and document["task"]["radius_m"] == task["radius"]
+        assert document["task"]["formulation"] == solver["formulation"]
+        assert document["task"]["start_hand_m"] == pytest.approx(result["hand/position"][0].tolist())
+        assert document["success"] == bool(result.attrs["success"]) and document["status"] == result.attrs["status"]
+        assert document["duration_s"] == result.attrs["duration"]
+        assert document["iterations"] == solver["iterations"] and document["solve_time_s"] == solver["solve_time_s"]
+        assert document["peak_speed_m_s"] == pytest.approx(speed.max(), rel=1e-12)
+        assert document["peak_time_normalized"] == pytest.approx(result["time"][np.argmax(speed)] / result["time"][-1])
+        assert [document["position_bound_usage_x"], document["position_bound_usage_y"]] == pytest.approx(
+            (position_std / (task["radius"] / 2)).tolist(), rel=1e-12
+        )
+    assert document["check_noise"] is None
+
+    check = check_noise(folder, samples=200, seed=3)
+    store_noise_check(folder, check)
+    checked = _show_json(folder / "result.h5")["check_noise"]
+    with h5py.File(folder / "result.h5") as result:
+        stored = result["check_noise"].attrs
+        assert checked["samples"] == stored["samples"] == 200 and checked["seed"] == 3
+        assert checked["inside_target_fraction"] == stored["inside_target_fraction"]
+        assert checked["empirical_endpoint_std"] == stored["empirical_endpoint_std"].tolist()
+
+    text = runner.invoke(app, ["show", str(folder)])
+    assert text.exit_code == 0
+    for shown in ("plan run", "Solve_Succeeded", "position bound usage", "check-noise", "inside target fraction"):
+        assert shown in text.stdout, shown
+
+
+def test_an_mpc_run_shows_its_summary(quick_sweep):
+    folder = min((quick_sweep.out / "trials").glob("mpc-*"))
+    document = _show_json(folder)
+    summary = json.loads((folder / "summary.json").read_text())
+    summary.pop("output")
+    assert document.pop("kind") == "mpc" and document.pop("path") == str(folder)
+    assert document == summary
+    text = runner.invoke(app, ["show", str(folder)]).stdout
+    assert "mpc run" in text and f"{summary['reached']} of {summary['repeats']} repeats" in text
+
+    repeat = _show_json(folder / "repeat-001")
+    assert repeat["kind"] == "run" and repeat["mode"] == "mpc" and repeat["repeat"] == 1
+    entry = summary["per_repeat"][1]
+    assert repeat["iterations"] == entry["first_plan_iterations"] + sum(entry["replan_iterations"])
+    assert repeat["duration_s"] == entry["duration"] and repeat["status"] == entry["status"]
+
+
+def test_a_sweep_shows_its_trials_by_state_and_mode_the_failures_and_the_fit(tmp_path: Path, quick_sweep):
+    copy = tmp_path / "sweep"
+    shutil.copytree(quick_sweep.out, copy)
+    fitted = runner.invoke(app, ["fit", str(copy), "--out", str(copy / "fit.json")])
+    assert fitted.exit_code == 0, fitted.output
+    stored_fit = json.loads((copy / "fit.json").read_text())
+
+    plans = sorted((copy / "trials").glob("plan-*"))
+    mpcs = sorted((copy / "trials").glob("mpc-*"))
+    (plans[0] / "result.h5").unlink()
+    (plans[1] / "result.h5").unlink()
+    (plans[1] / "error.json").write_text(json.dumps({"trial_id": plans[1].name, "error": "RuntimeError: boom", "traceback": ""}))
+    (mpcs[2] / "summary.json").write_text("{")
+
+    document = _show_json(copy)
+    assert document["kind"] == "sweep" and document["name"] == "fitts-quick" and document["trials"] == 8
+    assert document["grid"] == {"radius": 2, "target": 2}
+    assert document["states"] == {"complete": 5, "error": 1, "missing": 1, "corrupt": 1}
+    plan_successes = []
+    for folder in plans[2:]:
+        with h5py.File(folder / "result.h5") as result:
+            plan_successes.append(bool(result.attrs["success"]))
+    mpc_successes = [json.loads((folder / "summary.json").read_text())["success"] for folder in (mpcs[0], mpcs[1], mpcs[3])]
+    assert document["modes"] == {
+        "plan": {"trials": 4, "complete": 2, "succeeded": sum(plan_successes), "failed": 2 - sum(plan_successes)},
+        "mpc": {"trials": 4, "complete": 3, "succeeded": sum(mpc_successes), "failed": 3 - sum(mpc_successes)},
+    }
+    failures = {failure["trial_id"]: failure for failure in document["failures"]}
+    error = {"trial_id": plans[1].name, "mode": "plan", "state": "error", "reason": "RuntimeError: boom"}
+    assert failures[plans[1].name] == error
+    assert failures[mpcs[2].name]["state"] == "corrupt" and "summary.json" in failures[mpcs[2].name]["reason"]
+    assert plans[0].name not in failures  # missing is not a failure, only counted
+    for mode, entry in stored_fit["fits"].items():
+        assert document["fit"]["fits"][mode] == {key: entry[key] for key in ("a", "b", "r2", "n_trials")}
+    assert document["fit"]["id_formula"] == stored_fit["id_formula"]
+
+    text = runner.invoke(app, ["show", str(copy)])
+    assert text.exit_code == 0
+    plan_slope = f"{stored_fit['fits']['plan']['b']:.4g}"
+    for shown in ("sweep fitts-quick", "missing", "corrupt", "RuntimeError: boom", "fit MD = a + b ID", plan_slope):
+        assert shown in text.stdout, shown
+
+    (copy / "fit.json").write_text("[1, 2]")
+    assert "not a fittsctl fit report" in _show_json(copy)["fit"]["error"]
+
+
+def test_a_path_that_is_not_fittsctl_exits_2_with_one_line(tmp_path: Path):
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "folder" / "notes.txt").write_text("hello")
+    (tmp_path / "data.h5").write_bytes(b"not an HDF5 file")
+    (tmp_path / "mpc" / "repeat-000").mkdir(parents=True)
+    for path, message in (
+        (tmp_path / "missing", "no such file or folder"),
+        (tmp_path / "mpc", "an incomplete MPC run (repeat folders but no summary.json)"),
+        (tmp_path / "folder", "not a fittsctl run, MPC or sweep folder"),
+        (tmp_path / "data.h5", "corrupt or incomplete result.h5"),
+    ):
+        result = runner.invoke(app, ["show", str(path)])
+        assert result.exit_code == 2 and result.stdout == ""
+        assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1

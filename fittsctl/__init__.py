@@ -5,14 +5,17 @@ The notebook API (imported on first use, so that ``import fittsctl`` stays fast)
 - ``load_task(path)``: a task YAML file as a validated :class:`fittsctl.config.TaskConfig`;
   ``task.with_changes(radius=0.02)`` is a changed copy, validated like the YAML.
 - ``solve_plan(task)``, ``solve_mpc(task)``: solve in memory, without writing a folder.
-- ``load_run(path)``, ``load_sweep(path, mode=None)``: run and sweep folders as ``xarray.Dataset``.
+- ``run_sweep_file(path, out_dir)``: a whole sweep, as ``fittsctl sweep`` runs it.
+- ``load_run(path)``, ``load_sweep(path, mode=None)``: run and sweep folders as ``xarray.Dataset``;
+  ``per_trial(dataset).to_dataframe()`` is the table of scalars, one row per run.
+- ``fit_runs(paths)``, ``plot_runs(paths, kinds, out_dir)``: ``fittsctl fit`` and ``fittsctl plot``.
 """
 
 from __future__ import annotations
 
 import importlib
 
-__version__ = "0.1.0"
+__version__ = "0.2.0.dev0"
 
 _EXPORTS = {
     "load_task": "fittsctl.config",
@@ -20,6 +23,10 @@ _EXPORTS = {
     "solve_mpc": "fittsctl.mpc",
     "load_run": "fittsctl.dataset",
     "load_sweep": "fittsctl.dataset",
+    "per_trial": "fittsctl.dataset",
+    "run_sweep_file": "fittsctl.sweep",
+    "fit_runs": "fittsctl.fitting",
+    "plot_runs": "fittsctl.plotting",
 }
 __all__ = ["__version__", *_EXPORTS]
 

@@ -48,6 +48,8 @@ FPS_RANGE = (1, 50)
 """Frames per second of playback; GIF viewers show delays under 20 ms (over 50 fps) as 100 ms."""
 DEFAULT_FPS = 25
 """25 fps is a whole number of GIF delay units (10 ms) per frame."""
+DEFAULT_SPEED = 0.25
+"""Playback speed by default: a reach lasts a fraction of a second, too short to watch in real time."""
 MAX_FRAMES = 1000
 """At most 40 s of playback at 25 fps; a GIF frame is held in memory as one byte per pixel (about 0.24 MB)."""
 HOLD_S = 0.5
@@ -249,7 +251,7 @@ def read_movements(run_path: Path) -> tuple[list[Movement], RunData]:
     return movements, runs[0]
 
 
-def animate_run(run_path: Path, out: Path | None = None, speed: float = 1.0, fps: int = DEFAULT_FPS) -> AnimationResult:
+def animate_run(run_path: Path, out: Path | None = None, speed: float = DEFAULT_SPEED, fps: int = DEFAULT_FPS) -> AnimationResult:
     """Write the animation of the run at ``run_path`` to ``out`` (default ``RUN/animation.gif``) atomically."""
     folder = run_path if run_path.is_dir() else run_path.parent
     out = out if out is not None else folder / DEFAULT_NAME

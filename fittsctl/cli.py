@@ -105,6 +105,7 @@ def guarded(command: Callable) -> Callable:
 
     @functools.wraps(command)
     def run(*args, **kwargs):
+        set_verbosity(quiet=False, verbose=False)  # a command without -q/-v speaks normally, whatever ran before
         try:
             return command(*args, **kwargs)
         except InputError as error:
@@ -146,7 +147,9 @@ def default_out(task_path: Path) -> Path:
     return Path("runs") / f"{task_path.stem}-{stamp}"
 
 
-TaskArgument = Annotated[Path, typer.Argument(help="Task YAML file (see configs/reach.yaml).", show_default=False)]
+TaskArgument = Annotated[
+    Path, typer.Argument(help="Task YAML file (`fittsctl init` writes examples: reach.yaml).", show_default=False)
+]
 ModelOption = Annotated[
     Optional[Path], typer.Option("--model", help="Model YAML file; replaces the task's 'model' key.")
 ]
@@ -170,8 +173,6 @@ QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="Print only err
 VerboseOption = Annotated[bool, typer.Option("--verbose", "-v", help="Print more detail on stderr.")]
 ModeChoice = Literal["plan", "mpc", "all"]
 IdFormulaChoice = Literal["fitts", "shannon", "seed"]
-IdFormula = enum.Enum("IdFormula", {name: name for name in get_args(IdFormulaChoice)}, type=str)
-"""The ID formulas as an enum, for the repeatable ``--id-formula`` of fit (Typer takes no list of Literals)."""
 AllowDuplicatesOption = Annotated[
     bool, typer.Option("--allow-duplicates", help="Merge runs found twice (copies of one sweep, the same config) instead of refusing.")
 ]
@@ -275,7 +276,7 @@ def mpc(
 @app.command()
 @guarded
 def sweep(
-    sweep_file: Annotated[Path, typer.Argument(help="Sweep YAML file (see configs/fitts.yaml).", show_default=False)],
+    sweep_file: Annotated[Path, typer.Argument(help="Sweep YAML file (`fittsctl init` writes examples: fitts.yaml, fitts-quick.yaml).", show_default=False)],
     out: Annotated[Optional[Path], typer.Option("--out", help="Sweep folder.", show_default="runs/SWEEPNAME")] = None,
     workers: Annotated[
         Optional[int],
@@ -368,11 +369,8 @@ def _number(value: float | None, digits: int = 3) -> str:
 def fit(
     paths: RunPathsArgument,
     id_formula: Annotated[
-        Optional[list[IdFormula]],
-        typer.Option(
-            "--id-formula", help="fitts: log2(2A/W); shannon: log2(A/W+1); seed: log2(A/(2r)); one per fit.", show_default="fitts"
-        ),
-    ] = None,
+        IdFormulaChoice, typer.Option("--id-formula", help="fitts: log2(2A/W); shannon: log2(A/W+1); seed: log2(A/(2r)).")
+    ] = "fitts",
     mode: Annotated[ModeChoice, typer.Option("--mode", help="Which runs to fit.")] = "all",
     min_id: MinIdOption = 0.0,
     max_duration: MaxDurationOption = None,
@@ -398,14 +396,11 @@ def fit(
     from fittsctl.outputs import write_text_atomic
 
     set_verbosity(quiet, verbose)
-    formulas = sorted({formula.value for formula in id_formula or [IdFormula.fitts]})
-    if len(formulas) > 1:
-        raise fail(f"--id-formula: one formula per fit, got {', '.join(formulas)}")
     modes = MODES if mode == "all" else (mode,)
     records = read_records(paths, modes, allow_duplicates=allow_duplicates)
     if not records:
         raise fail(f"no {' or '.join(modes)} runs found under {', '.join(map(str, paths))}")
-    report = fit_records(records, FitOptions(formulas[0], min_id, max_duration, modes))
+    report = fit_records(records, FitOptions(id_formula, min_id, max_duration, modes))
     document = report.to_json()
 
     table = Table(title=f"Fitts' law MD = a + b ID, ID = {document['id_expression']}")
@@ -479,7 +474,7 @@ def plot(
     dpi: Annotated[int, typer.Option("--dpi", help="Resolution of raster output, 10 to 1200.")] = 150,
     style: Annotated[
         FigureStyleChoice,
-        typer.Option("--style", help="paper: journal column widths, 8 pt text, thin lines, no titles; notebook: larger, with grids and titles."),
+        typer.Option("--style", help="paper: journal column widths, 8 pt text, thin lines, no figure title; notebook: larger, with grids and titles."),
     ] = "paper",
     figsize: Annotated[
         Optional[str],
@@ -526,12 +521,14 @@ def animate(
     out: Annotated[
         Optional[Path], typer.Option("--out", help="The animation: a .gif, or an .mp4 with ffmpeg on PATH.", show_default="RUN/animation.gif")
     ] = None,
-    speed: Annotated[float, typer.Option("--speed", help="Playback speed, 0.01 to 10: 1 is real time, 0.25 four times slower.")] = 1.0,
+    speed: Annotated[
+        float, typer.Option("--speed", help="Playback speed, 0.01 to 10: 1 is real time, 0.25 four times slower (a reach lasts a fraction of a second).")
+    ] = 0.25,
     fps: Annotated[int, typer.Option("--fps", help="Frames per second of playback, 1 to 50.")] = 25,
 ) -> None:
     """Animate a run: the arm as a stick figure, the target, the hand path and the planned 95 % ellipses.
 
-    Example: fittsctl animate runs/reach-mpc --speed 0.25
+    Example: fittsctl animate runs/reach-mpc --speed 1 --out reach-real-time.gif
     """
     from fittsctl.animation import animate_run
 
@@ -584,7 +581,7 @@ def export(
 
     dataset = export_sweep(sweep_folder, to, file)
     absent = len(json.loads(dataset.attrs["absent_trials"]))
-    stderr.print(f"{dataset.sizes['trial']} rows written to {file} ({dataset.attrs['trials_in_sweep']} trials in the sweep, {absent} absent)")
+    say(f"{dataset.sizes['trial']} rows written to {file} ({dataset.attrs['trials_in_sweep']} trials in the sweep, {absent} absent)")
     typer.echo(str(file))
 
 

@@ -343,10 +343,12 @@ class TaskConfig(_Settings):
 
         Keys are task keys, dotted for nested ones (model keys included):
         ``task.with_changes(radius=0.02, target=[0.1, 0.5], **{"solver.max_iter": 500, "model.skeleton.m2": 1.1})``.
-        Values are what the YAML would hold; numpy arrays and numbers are taken as lists and numbers. An
-        unknown key or a bad value raises :class:`ConfigError` with the key and the message ``--set`` gives.
+        Values are what the YAML would hold; numpy arrays and numbers are taken as lists and numbers. A
+        mapping changes only the keys it names (``mpc={"repeats": 2}`` keeps the other MPC settings), as
+        the dotted keys do; ``start``, one choice of ``hand`` or ``joints``, is replaced. An unknown key or a bad value raises :class:`ConfigError` with the key and the
+        message ``--set`` gives.
         """
-        overrides = [(tuple(key.split(".")), _yaml_like(value)) for key, value in changes.items()]
+        overrides = _flattened((tuple(key.split(".")), _yaml_like(value)) for key, value in changes.items())
         return _overridden(TaskConfig, self.model_dump(mode="json"), overrides, WITH_CHANGES_SOURCE)
 
     @property
@@ -753,6 +755,22 @@ def _overridden(schema: type[BaseModel], data: dict, overrides: list[tuple[tuple
     except ValidationError as error:
         key, message = _described(error)
         raise ConfigError(source, message, key=_dotted(key)) from None
+
+
+_REPLACED_WHOLE = {("start",)}
+"""Sections that are one choice (``start``: ``hand`` or ``joints``), which a mapping replaces."""
+
+
+def _flattened(changes) -> list[tuple[tuple[str, ...], Any]]:
+    """``(key path, value)`` pairs with every mapping value split into one pair per key it names, so a
+    mapping merges into its section instead of replacing it (but for :data:`_REPLACED_WHOLE`)."""
+    pairs = []
+    for key, value in changes:
+        if isinstance(value, dict) and value and key not in _REPLACED_WHOLE:
+            pairs += _flattened(((*key, str(name)), item) for name, item in value.items())
+        else:
+            pairs.append((key, value))
+    return pairs
 
 
 def _yaml_like(value: Any) -> Any:

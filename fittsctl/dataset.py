@@ -45,6 +45,8 @@ MODES = ("plan", "mpc")
 NO_REPEAT = -1
 """The ``repeat`` of a plan row (MPC repeats count from 0)."""
 EXPORT_FORMATS = ("netcdf", "csv")
+GEOMETRY_GRID_KEYS = ("target",)
+"""Grid keys shown by the geometry coordinates (``target_x``, ``target_y``) rather than as JSON text."""
 
 COORDINATES = {
     "trial_id": ("", "the sweep's trial id (for a run outside a sweep its task name); shared by the repeats of an MPC task"),
@@ -107,8 +109,8 @@ class _Models:
 
 
 def _row(run: RunData, models: _Models, trial_id: str, path: str, grid: dict) -> _Row:
-    """The row of one read run. For an MPC repeat, the bound usage is that of its last plan and the
-    iterations and solve time are summed over all its plans."""
+    """The row of one read run. For an MPC repeat, the bound usage is that of its last converged plan (a
+    failed replan is not executed) and the iterations and solve time are summed over all its plans."""
     trajectory, config = run.trajectory, run.config
     if run.mode == "plan":
         solver = read_result_attributes(run.path)
@@ -118,7 +120,7 @@ def _row(run: RunData, models: _Models, trial_id: str, path: str, grid: dict) ->
     else:
         iterations = sum(int(plan.attrs["iterations"]) for plan in run.plans)
         solve_time_s = sum(float(plan.attrs["solve_time_s"]) for plan in run.plans)
-        final = run.plans[-1] if run.plans else None
+        final = next((plan for plan in reversed(run.plans) if bool(plan.attrs["success"])), None)
     if final is not None and final.covariance is not None:
         position_usage, velocity_usage = bound_usage(
             models.of(run), final.state[-1], final.covariance[-1], config.radius, config.velocity_accuracy
@@ -275,7 +277,7 @@ def _dataset(rows: list[_Row], grid: dict, muscles: list[str], attributes: dict)
     for name, (units, description) in COORDINATES.items():
         coordinates[name] = (TRIAL, _column(rows, name), {"units": units, "description": description})
     for key in grid:
-        if key not in COORDINATES:
+        if key not in COORDINATES and key not in GEOMETRY_GRID_KEYS:
             coordinates[key] = (TRIAL, _grid_coordinate([row.grid[key] for row in rows]), {"description": f"grid key {key} of the sweep"})
     variables = {}
     for name, (units, description) in SCALARS.items():

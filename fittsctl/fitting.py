@@ -176,6 +176,12 @@ class FitReport:
         }
 
 
+def fit_runs(paths: list[Path], options: FitOptions | None = None, allow_duplicates: bool = False) -> FitReport:
+    """``fittsctl fit`` over ``paths`` (sweep folders, run folders, result files): read, then fit."""
+    options = options or FitOptions()
+    return fit_records(read_records([Path(path) for path in paths], options.modes, allow_duplicates), options)
+
+
 def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
     """Fits and metrics of every mode in ``options.modes`` present in ``records``."""
     report = FitReport(options)

@@ -39,6 +39,8 @@ CHECK_NOISE_KEYS = (
     "samples", "seed", "predicted_endpoint_std", "empirical_endpoint_std", "relative_error",
     "inside_target_fraction", "max_state_std_relative_error",
 )
+CHECK_NOISE_UNITS = {"predicted_endpoint_std": "m", "empirical_endpoint_std": "m"}
+"""Units shown beside the check-noise rows that have them (the rest are counts and fractions)."""
 
 
 def overview(path: Path) -> dict:
@@ -215,7 +217,9 @@ def _render_run(document: dict) -> list[RenderableType]:
     tables: list[RenderableType] = [_pairs(title, pairs)]
     check = document["check_noise"]
     if check is not None:
-        tables.append(_pairs("check-noise (Monte Carlo)", [(key.replace("_", " "), value) for key, value in check.items()]))
+        rows = [(key.replace("_", " ") + (f" ({CHECK_NOISE_UNITS[key]})" if key in CHECK_NOISE_UNITS else ""), value)
+                for key, value in check.items()]
+        tables.append(_pairs("check-noise (Monte Carlo)", rows))
     return tables
 
 

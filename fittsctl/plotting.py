@@ -179,16 +179,16 @@ class VelocityCurve:
 
 
 def select_extremes(records: list[TrialRecord], report: FitReport) -> list[tuple[str, TrialRecord]]:
-    """Per mode, the fastest and the slowest used trial by peak hand speed (the paper's Figs. 4-5)."""
+    """Per mode, the used trials of the highest and the lowest peak hand speed V_max (the paper's Figs. 4-5)."""
     chosen = []
     for mode in MODES:
         used = [record for record, row in zip(records, report.rows) if row["mode"] == mode and row["used"]]
         if not used:
             continue
         ordered = sorted(used, key=lambda record: float(np.mean(record.peak_speeds)))
-        chosen.append(("fast", ordered[-1]))
+        chosen.append(("highest V_max", ordered[-1]))
         if len(ordered) > 1:
-            chosen.append(("slow", ordered[0]))
+            chosen.append(("lowest V_max", ordered[0]))
     return chosen
 
 
@@ -218,7 +218,7 @@ def velocity_figure(curves: list[VelocityCurve], style: FigureStyle = FigureStyl
             axes.set_title(MODE_TITLES[mode] + (f", {panel_note}" if panel_note else ""))
             axes.set_xlabel("normalized time t / MD")
             if index == 0:
-                axes.set_ylabel("normalized hand speed |v| / V_max")
+                axes.set_ylabel("hand speed |v| / V_max")
             axes.set_xlim(0, 1)
             axes.set_ylim(0, 1.08)
             grid(axes, style)
@@ -420,6 +420,7 @@ def plot_runs(
     check-noise when it ran); for several tasks fitts and velocity. Raises :class:`InputError` for a kind
     that does not apply.
     """
+    paths, out_dir = [Path(path) for path in paths], Path(out_dir)
     records = read_records(paths, allow_duplicates=allow_duplicates)
     if not records:
         raise InputError(f"no runs found under {', '.join(map(str, paths))}")
@@ -467,7 +468,7 @@ def _velocity_curves(records: list[TrialRecord], report: FitReport, paths: list[
                      allow_duplicates: bool) -> tuple[list[VelocityCurve], str, str]:
     """The curves, the notebook title and a note for the panel titles. One task: each of its runs (MPC
     repeats). Up to :data:`MAX_CHOSEN_TASKS` tasks (a chosen set of run folders): each task's first used run.
-    More (a sweep): the fastest and slowest task per mode by peak hand speed."""
+    More (a sweep): the tasks of the highest and lowest peak hand speed per mode."""
     panel_note = ""
     if len(records) == 1:
         record = records[0]
@@ -478,8 +479,8 @@ def _velocity_curves(records: list[TrialRecord], report: FitReport, paths: list[
         chosen = [(_record_label(record), record, record.results[0]) for record in records if record.results]
         title = f"hand speed profiles of {len(records)} tasks"
     else:
-        chosen = [(f"{speed}est: {_record_label(record)}", record, record.results[0]) for speed, record in select_extremes(records, report)]
-        title = "hand speed profiles of the fastest and slowest tasks (by peak hand speed)"
+        chosen = [(f"{which}: {_record_label(record)}", record, record.results[0]) for which, record in select_extremes(records, report)]
+        title = "hand speed profiles of the tasks with the highest and lowest peak hand speed"
     if not chosen:
         raise InputError("kind 'velocity' needs at least one converged (or reached) run")
     curves = []

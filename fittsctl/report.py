@@ -47,8 +47,8 @@ from fittsctl.trials import enumerate_trials
 
 # The paper's captions of Figs. 4-5: peak hand speed (m/s) at normalized time.
 PAPER_KINEMATICS = {
-    "plan": {"fast": (1.05, 0.68), "slow": (0.76, 0.50)},
-    "mpc": {"fast": (2.04, 0.67), "slow": (0.76, 0.50)},
+    "plan": {"highest V_max": (1.05, 0.68), "lowest V_max": (0.76, 0.50)},
+    "mpc": {"highest V_max": (2.04, 0.67), "lowest V_max": (0.76, 0.50)},
 }
 PAPER_ID_RANGE = (2.14, 3.22)
 # The local-optimum probe: the seed's first guess, alone and with covariance variables scaled ten times coarser.
@@ -272,8 +272,8 @@ def _kinematics(result: Reproduction, fitts: FitReport) -> list[str]:
             f"| {record.mode} | {label} | {Path(record.path).name} | {_f(record.duration)} | {_f(float(np.mean(record.peak_speeds)), 2)} | "
             f"{_f(float(np.mean(record.peak_times)), 2)} | {paper_speed} m/s at {paper_time} |"
         )
-    lines += ["", "Fast and slow are the used trials with the highest and the lowest peak hand speed. "
-              "(The paper's MPC caption repeats the offline slow values.)", "",
+    lines += ["", "The reaches are the used trials with the highest and the lowest peak hand speed (the paper's fast and "
+              "slow). (The paper's MPC caption repeats the offline slow values.)", "",
               "| mode | t_delay (ours) | over targets | paper | human |", "| --- | ---: | ---: | ---: | ---: |"]
     for mode, metrics in fitts.metrics.items():
         lines.append(f"| {mode} | {_f(metrics['t_delay'])} | {metrics['t_delay_targets']} | {PAPER_T_DELAY[mode]} | ~{HUMAN_T_DELAY} |")

@@ -19,13 +19,13 @@ import math
 import os
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 from fittsctl.claims import TrialClaim
 from fittsctl.metrics import ID_FORMULAS, index_of_difficulty
-from fittsctl.config import SweepConfig
+from fittsctl.config import SweepConfig, load_sweep_config
 from fittsctl.errors import ConfigError, InputError, OutputError, RunFormatError
 from fittsctl.mpc import run_mpc
 from fittsctl.ocp import check_solver_settings
@@ -53,7 +53,7 @@ from fittsctl.storage import (
     read_result_attributes,
     write_error,
 )
-from fittsctl.trials import Trial, select_shard
+from fittsctl.trials import Trial, default_workers, enumerate_trials, select_shard
 from fittsctl.workers import WorkerPool
 
 CLAIMS_DIR = "claims"
@@ -309,10 +309,10 @@ def _recorded_success(folder: Path, trial: Trial) -> bool:
 
 
 INDEX_COLUMNS = [
-    "index", "trial_id", "mode", "target_x_m", "target_y_m", "radius_m", "distance_m", *(f"id_{name}" for name in ID_FORMULAS),
+    "index", "trial_id", "mode", "target_x_m", "target_y_m", "radius_m", "distance_m", *(f"id_{name}_bits" for name in ID_FORMULAS),
     "state", "success", "status", "duration_s", "iterations", "solve_time_s", "wall_time_s", "repeats_reached", "path",
 ]
-_TASK_COLUMNS = 8
+_TASK_COLUMNS = INDEX_COLUMNS.index("state")
 """The index, id, mode and task geometry lead; the grid keys follow them."""
 
 
@@ -324,7 +324,7 @@ def index_row(out_dir: Path, trial: Trial) -> dict:
         "index": trial.index, "trial_id": trial.trial_id, "mode": trial.mode, "path": str(folder.relative_to(out_dir)),
         "target_x_m": task.target[0], "target_y_m": task.target[1], "radius_m": task.radius, "distance_m": task.distance_m,
     }
-    row.update({f"id_{name}": index_of_difficulty(name, task.distance_m, task.radius) for name in ID_FORMULAS})
+    row.update({f"id_{name}_bits": index_of_difficulty(name, task.distance_m, task.radius) for name in ID_FORMULAS})
     row.update({key: _grid_text(value) for key, value in trial.values.items() if key not in _GEOMETRY_KEYS})
     if trial_complete(folder, trial):
         row["state"] = "complete"
@@ -377,3 +377,13 @@ def write_index(out_dir: Path, trials: list[Trial]) -> Path:
     path = out_dir / INDEX_FILE
     write_text_atomic(path, buffer.getvalue())
     return path
+
+
+def run_sweep_file(sweep_file: Path, out_dir: Path | None = None, workers: int | None = None,
+                   overrides: Iterable[str] = ()) -> SweepRun:
+    """The whole sweep of ``sweep_file`` (``--set``-style ``overrides``) into ``out_dir`` (default
+    ``runs/NAME``), as ``fittsctl sweep`` runs it without a shard: for scripts and notebooks."""
+    sweep = load_sweep_config(Path(sweep_file), list(overrides))
+    trials = enumerate_trials(sweep, Path(sweep_file))
+    out = Path(out_dir) if out_dir is not None else Path("runs") / sweep.name
+    return run_sweep(sweep, trials, out, workers if workers is not None else default_workers())

@@ -142,7 +142,7 @@ def test_an_mpc_folder_overlays_its_repeats(tiny: Path, tmp_path: Path):
     out = tmp_path / "mpc.gif"
     assert runner.invoke(app, ["animate", str(tiny / "mpc"), "--out", str(out)]).exit_code == 0
     durations = [float(_stored(tiny / "mpc" / f"repeat-00{k}" / "result.h5", "time")[-1]) for k in (0, 1)]
-    assert len(_gif_frames(out)) == round(max(durations) * animation.DEFAULT_FPS) + 1
+    assert len(_gif_frames(out)) == round(max(durations) * animation.DEFAULT_FPS / animation.DEFAULT_SPEED) + 1
     movements, _ = animation.read_movements(tiny / "mpc")
     assert [movement.label for movement in movements] == ["repeat 0", "repeat 1"]
 

@@ -465,9 +465,9 @@ def test_with_changes_takes_numpy_values_as_the_numbers_and_lists_they_hold(reac
     assert TaskConfig.model_validate(yaml.safe_load(changed.to_yaml())) == changed
 
 
-def test_with_changes_of_a_whole_section_replaces_it_as_the_yaml_would(reach_task: TaskConfig):
+def test_with_changes_of_the_start_replaces_the_choice_of_hand_or_joints(reach_task: TaskConfig):
     changed = reach_task.with_changes(solver={"max_iter": 7}, start={"joints": [0.5, 2.0]})
-    assert changed.solver.max_iter == 7 and changed.solver.tol == 1e-3
+    assert changed.solver.max_iter == 7 and changed.solver.tol == reach_task.solver.tol
     assert changed.start_joints_rad == (0.5, 2.0) and changed.start.hand is None
 
 
@@ -517,3 +517,12 @@ def test_load_task_needs_only_the_path():
 
     task = fittsctl.load_task(str(CONFIGS / "reach.yaml"))
     assert task == load_task(CONFIGS / "reach.yaml") and task.name == "reach"
+
+
+def test_with_changes_merges_a_mapping_into_its_section(reach_task):
+    tuned = reach_task.with_changes(**{"mpc.seed": 7, "mpc.replan_interval": 0.05})
+    merged = tuned.with_changes(mpc={"repeats": 2})
+    assert (merged.mpc.seed, merged.mpc.replan_interval, merged.mpc.repeats) == (7, 0.05, 2)
+    assert merged.with_changes(solver={"ipopt": {"tol": 1e-6}}).solver.ipopt == {"tol": 1e-6}
+    with pytest.raises(ConfigError, match="mpc.repeatz: no such key"):
+        tuned.with_changes(mpc={"repeatz": 2})

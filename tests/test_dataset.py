@@ -90,7 +90,8 @@ def _expected_row(sweep_dir: Path, relative: str) -> dict:
             entry = next(entry for entry in summary["per_repeat"] if entry["repeat"] == repeat)
             iterations = entry["first_plan_iterations"] + sum(entry["replan_iterations"])
             solve_time = entry["first_plan_solve_time_s"] + sum(entry["replan_solve_time_s"])
-            final = result["plans"][max(result["plans"])]
+            converged = [name for name in sorted(result["plans"]) if result["plans"][name]["solver"].attrs["success"]]
+            final = result["plans"][converged[-1]]  # the last plan executed (a failed replan is not)
         position_std = np.sqrt(np.diag(final["hand/position_covariance"][-1]))
         velocity_std = _velocity_std(lengths, final["state"][-1], final["covariance"][-1])
         velocity_accuracy = float(task["velocity_accuracy"])
@@ -163,12 +164,14 @@ def test_rows_follow_the_trial_order_and_grid_values_are_coordinates(quick_sweep
             for target in grid["target"]:
                 expected += [(mode, repeat, target, radius) for repeat in repeats]
     got = [
-        (mode, repeat, json.loads(target), radius)
-        for mode, repeat, target, radius in zip(
-            ds["mode"].values, ds["repeat"].values.tolist(), ds["target"].values, ds["radius"].values.tolist()
+        (mode, repeat, [x, y], radius)
+        for mode, repeat, x, y, radius in zip(
+            ds["mode"].values, ds["repeat"].values.tolist(), ds["target_x"].values.tolist(), ds["target_y"].values.tolist(),
+            ds["radius"].values.tolist(),
         )
     ]
     assert got == expected
+    assert "target" not in ds.coords  # the grid key target is target_x and target_y, not JSON text
     np.testing.assert_array_equal(ds["target_x"].values, [row[2][0] for row in expected])
     np.testing.assert_array_equal(ds["target_y"].values, [row[2][1] for row in expected])
     assert json.loads(ds.attrs["grid_keys"]) == ["radius", "target"]
@@ -196,7 +199,7 @@ def test_mode_filter_keeps_the_rows_of_one_mode(quick_dataset, quick_sweep):
 def test_scalars_round_trip_through_a_dataframe(quick_dataset):
     frame = per_trial(quick_dataset).to_dataframe()
     assert len(frame) == quick_dataset.sizes["trial"]
-    assert set(SCALARS) | {"trial_id", "mode", "repeat", "target", "radius", "distance"} <= set(frame.columns)
+    assert set(SCALARS) | {"trial_id", "mode", "repeat", "target_x", "radius", "distance"} <= set(frame.columns)
     assert "time" not in frame.columns and "hand_position" not in frame.columns
     for name in frame.columns:
         values = quick_dataset[name].values
@@ -207,7 +210,7 @@ def test_scalars_round_trip_through_a_dataframe(quick_dataset):
 
 
 def test_load_run_reads_a_plan_a_repeat_and_an_mpc_folder(quick_sweep, quick_dataset):
-    full = per_trial(quick_dataset).drop_vars(["path", "target"])
+    full = per_trial(quick_dataset).drop_vars(["path"])
     plan_folder = quick_sweep.plan_folders[0]
     for path in (plan_folder, plan_folder / "result.h5"):
         run = load_run(path)
@@ -307,9 +310,9 @@ def test_csv_export_reads_back_to_the_same_scalars(tmp_path: Path, quick_sweep, 
     renamed = {"target_x": "target_x_m", "target_y": "target_y_m", "radius": "radius_m", "distance": "distance_m",
                "id_fitts": "id_fitts_bits", "id_shannon": "id_shannon_bits", "id_seed": "id_seed_bits"}
     expected_columns = ["trial_id", "mode", "repeat", "formulation", "target_x_m", "target_y_m", "radius_m", "distance_m",
-                        "path", "target", *(renamed.get(name, name) for name in SCALARS)]
+                        "path", *(renamed.get(name, name) for name in SCALARS)]
     assert list(table.columns) == expected_columns
-    for name in [*SCALARS, "trial_id", "mode", "repeat", "target", "target_x", "radius", "distance"]:
+    for name in [*SCALARS, "trial_id", "mode", "repeat", "target_x", "radius", "distance"]:
         column, values = table[renamed.get(name, name)], ds[name].values
         if values.dtype.kind == "f":
             np.testing.assert_array_equal(column.to_numpy(dtype=float), values, err_msg=name)

@@ -218,8 +218,7 @@ def test_bad_inputs(tmp_path: Path, plan_runs: list[str]):
     result = runner.invoke(app, ["fit", plan_runs[0], "--json"])
     assert result.exit_code == 3 and "cannot fit plan" in result.stderr
     assert "error" in json.loads(result.stdout)["fits"]["plan"]
-    result = runner.invoke(app, ["fit", *plan_runs, "--id-formula", "fitts", "--id-formula", "shannon"])
-    assert result.exit_code == 2 and "one formula per fit" in result.stderr
+    assert runner.invoke(app, ["fit", *plan_runs, "--id-formula", "log"]).exit_code == 2
     assert runner.invoke(app, ["fit", *plan_runs, "--mode", "mpc"]).exit_code == 2
     assert runner.invoke(app, ["fit", str(tmp_path / "missing")]).exit_code == 2
     shannon = runner.invoke(app, ["fit", *plan_runs, "--id-formula", "shannon", "--json"])

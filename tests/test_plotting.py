@@ -153,9 +153,9 @@ def test_legends_speak_in_task_terms_not_trial_ids(runs: Path, tmp_path: Path, d
     # the quick sweep: start (0, 0.30) m, targets (0, 0.40) and (0, 0.55) m, radii 3 and 4 cm
     tasks = {task_label(distance, radius) for distance in (0.10, 0.25) for radius in (0.03, 0.04)}
     labels = _legend_texts(drawn["velocity.png"])
-    assert len(labels) == 4  # fastest and slowest of each mode
+    assert len(labels) == 4  # the highest and the lowest V_max of each mode
     for label in labels:
-        _, task = re.match(r"(fastest|slowest): (A = [\d.]+ cm, r = [\d.]+ cm)", label).groups()
+        _, task = re.match(r"(highest V_max|lowest V_max): (A = [\d.]+ cm, r = [\d.]+ cm)", label).groups()
         assert task in tasks and "MD " in label and "V_max" in label
     for figure in drawn.values():
         assert not any(re.search(r"(plan|mpc)-\d{4}|trials|repeat-\d{3}", text) for text in _texts(figure))
@@ -217,7 +217,7 @@ def test_the_same_role_has_the_same_colour_in_every_figure(runs: Path, tmp_path:
     by_radius: dict[str, set] = {}
     for axes in figures["sweep/velocity.png"].axes:
         for line in axes.get_lines():
-            if line.get_label().startswith(("fastest", "slowest")):
+            if line.get_label().startswith(("highest V_max", "lowest V_max")):
                 radius = re.search(r"r = ([\d.]+) cm", line.get_label()).group(1)
                 by_radius.setdefault(radius, set()).add(line.get_color())
     assert all(len(colours) == 1 for colours in by_radius.values())

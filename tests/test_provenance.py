@@ -11,16 +11,11 @@ import sys
 from pathlib import Path
 
 import h5py
+import numpy as np
 import pytest
 
 from fittsctl import provenance
-from fittsctl.plan import run_plan
 from tests.conftest import REPO
-
-
-@pytest.fixture(scope="module")
-def plan_run(tmp_path_factory, reach_task):
-    return run_plan(reach_task, tmp_path_factory.mktemp("plan") / "run")
 
 
 def _documented_root_attributes() -> set[str]:
@@ -59,20 +54,31 @@ def test_slurm_job_is_recorded_from_the_environment_only_when_present(monkeypatc
     assert "slurm_array_task_id" not in provenance.provenance() and provenance.provenance()["slurm_job_id"] == "4242"
 
 
-def test_plan_result_records_host_command_git_and_solver_versions(plan_run):
-    with h5py.File(plan_run.out_dir / "result.h5") as result:
+def test_a_result_records_the_command_that_made_it_its_host_git_commit_and_solver_versions(tmp_path: Path):
+    out = tmp_path / "my run"
+    arguments = ["plan", str(REPO / "configs" / "reach.yaml"), "--out", str(out), "--set", "nodes=10", "-q"]
+    subprocess.run([sys.executable, "-m", "fittsctl", *arguments], check=True, capture_output=True, timeout=300)
+    with h5py.File(out / "result.h5") as result:
         attrs = dict(result.attrs)
+    assert attrs["command"] == "python -m fittsctl " + " ".join(
+        f"'{word}'" if " " in word else word for word in arguments
+    )
     assert attrs["host"] == socket.gethostname()
-    assert attrs["command"] == provenance.command_line() and attrs["command"]
-    assert attrs["ipopt_version"] == provenance.solver_versions()["ipopt_version"] != "unknown"
-    assert attrs["mumps_version"] == provenance.solver_versions()["mumps_version"] != "unknown"
-    if "git_commit" in attrs:
-        assert attrs["git_commit"] == provenance.git_checkout()["git_commit"]
+    assert re.fullmatch(r"\d+\.\d+\.\d+", attrs["ipopt_version"]) and re.fullmatch(r"\d+\.\d+\.\d+", attrs["mumps_version"])
+    if _imported_from_checkout():
+        head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True, check=True)
+        assert attrs["git_commit"] == head.stdout.strip() and isinstance(attrs["git_dirty"], (bool, np.bool_))
+    else:
+        assert "git_commit" not in attrs
+
+
+def _imported_from_checkout() -> bool:
+    return shutil.which("git") is not None and (REPO / ".git").exists() and Path(provenance.__file__).resolve().parent == REPO / "fittsctl"
 
 
 def test_git_commit_is_that_of_the_checkout_fittsctl_is_imported_from():
     git = shutil.which("git")
-    if git is None or not (REPO / ".git").exists() or Path(provenance.__file__).resolve().parent != REPO / "fittsctl":
+    if not _imported_from_checkout():
         pytest.skip("fittsctl is not imported from a git checkout with git installed")
     head = subprocess.run([git, "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
     changed = subprocess.run([git, "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],

@@ -102,16 +102,16 @@ def test_the_index_has_the_task_geometry_as_numbers(quick_sweep):
     rows = _index(quick_sweep.out)
     header = list(rows[0])
     assert header[:10] == ["index", "trial_id", "mode", "target_x_m", "target_y_m", "radius_m", "distance_m",
-                           "id_fitts", "id_shannon", "id_seed"]
+                           "id_fitts_bits", "id_shannon_bits", "id_seed_bits"]
     assert "target" not in header and "radius" not in header  # the grid keys shown as numbers above
     for row in rows:
         target_y, radius = float(row["target_y_m"]), float(row["radius_m"])
         distance = target_y - 0.30  # straight ahead from the start hand (0, 0.30) of fitts-quick.yaml
         assert float(row["target_x_m"]) == 0.0 and f"target_0_{target_y:g}" in row["trial_id"]
         assert float(row["distance_m"]) == pytest.approx(distance, abs=1e-12)
-        assert float(row["id_fitts"]) == pytest.approx(math.log2(2 * distance / (2 * radius)))
-        assert float(row["id_shannon"]) == pytest.approx(math.log2(distance / (2 * radius) + 1))
-        assert float(row["id_seed"]) == pytest.approx(math.log2(distance / (2 * radius)))
+        assert float(row["id_fitts_bits"]) == pytest.approx(math.log2(2 * distance / (2 * radius)))
+        assert float(row["id_shannon_bits"]) == pytest.approx(math.log2(distance / (2 * radius) + 1))
+        assert float(row["id_seed_bits"]) == pytest.approx(math.log2(distance / (2 * radius)))
 
 
 def test_two_workers_run_the_quick_sweep_then_resume_skips_everything(quick_sweep):
@@ -180,6 +180,10 @@ def test_mpc_trials_and_a_recorded_solver_failure(tmp_path: Path):
     assert mpc_row["state"] == "complete" and mpc_row["repeats_reached"] == "1"
     assert (out / "trials" / mpc_row["trial_id"] / "repeat-000" / "result.h5").is_file()
     assert all(row["state"] == "complete" for row in rows.values())
+    header = list(next(iter(rows.values())))
+    # the geometry and the IDs lead, then the other grid keys (target is a geometry column), then the outcome
+    assert header[7:12] == ["id_fitts_bits", "id_shannon_bits", "id_seed_bits", "solver.max_iter", "state"]
+    assert [rows[name]["solver.max_iter"] for name in sorted(rows)] == ["2", "3000", "2", "3000"]
 
 
 def test_an_exception_in_a_trial_is_recorded_and_retried(tmp_path: Path, monkeypatch):

@@ -172,7 +172,7 @@ MaxDurationOption = Annotated[
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="Print only errors on stderr.")]
 VerboseOption = Annotated[bool, typer.Option("--verbose", "-v", help="Print more detail on stderr.")]
 ModeChoice = Literal["plan", "mpc", "all"]
-IdFormulaChoice = Literal["fitts", "shannon", "seed"]
+IdFormulaChoice = Literal["fitts", "shannon", "seed", "effective"]
 AllowDuplicatesOption = Annotated[
     bool, typer.Option("--allow-duplicates", help="Merge runs found twice (copies of one sweep, the same config) instead of refusing.")
 ]
@@ -369,7 +369,11 @@ def _number(value: float | None, digits: int = 3) -> str:
 def fit(
     paths: RunPathsArgument,
     id_formula: Annotated[
-        IdFormulaChoice, typer.Option("--id-formula", help="fitts: log2(2A/W); shannon: log2(A/W+1); seed: log2(A/(2r)).")
+        IdFormulaChoice,
+        typer.Option(
+            "--id-formula",
+            help="fitts: log2(2A/W); shannon: log2(A/W+1); seed: log2(A/(2r)); effective: log2(A_e/W_e+1), W_e = 4.133 SD of the end points.",
+        ),
     ] = "fitts",
     mode: Annotated[ModeChoice, typer.Option("--mode", help="Which runs to fit.")] = "all",
     min_id: MinIdOption = 0.0,
@@ -383,7 +387,8 @@ def fit(
     quiet: QuietOption = False,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Also list every skipped trial and why.")] = False,
 ) -> None:
-    """Fit Fitts' law MD = a + b ID and the paper's kinematic metrics over run folders (no solving).
+    """Fit Fitts' law MD = a + b ID, apart for trials whose accuracy bound is active and inactive, Welford's
+    two-part model, the throughput and the paper's kinematic metrics over run folders (no solving).
 
     Example: fittsctl fit runs/fitts --id-formula shannon --csv runs/fitts/fit-trials.csv
     """
@@ -403,19 +408,43 @@ def fit(
     report = fit_records(records, FitOptions(id_formula, min_id, max_duration, modes))
     document = report.to_json()
 
-    table = Table(title=f"Fitts' law MD = a + b ID, ID = {document['id_expression']}")
-    for column in ("mode", "trials", "skipped", "a (s)", "b (s/bit)", "R^2", "paper a, b, R^2", "in human range a, b"):
+    table = Table(
+        title=f"Fitts' law MD = a + b ID, ID = {document['id_expression']}; then the trials whose accuracy bound is "
+        f"active (position usage >= {document['active_usage']}) and inactive"
+    )
+    for column in ("mode", "trials", "skipped", "bound active", "a (s)", "b (s/bit)", "R^2", "paper a, b, R^2", "in human range a, b"):
         table.add_column(column)
-    for name, entry in document["fits"].items():
-        if "error" in entry:
-            table.add_row(name, str(entry["n_trials"]), str(entry["n_skipped"]), entry["error"], "", "", "", "")
+    subsets = {"all": document["fits"]} | {
+        state: {name: entry[state] for name, entry in document["fits_by_bound"].items()} for state in ("active", "inactive")
+    }
+    for name in document["fits"]:
+        for subset, fits in subsets.items():
+            entry = fits[name]
+            label = name if subset == "all" else f"  {subset}"
+            active = str(entry["n_bound_active"]) if subset == "all" else ""
+            if "error" in entry:
+                table.add_row(label, str(entry["n_trials"]), str(entry["n_skipped"]), active, entry["error"], "", "", "", "")
+                continue
+            paper = entry["paper"]
+            table.add_row(
+                label, str(entry["n_trials"]), str(entry["n_skipped"]), active,
+                f"{entry['a']:.3f} ± {_number(entry['a_stderr'])}", f"{entry['b']:.3f} ± {_number(entry['b_stderr'])}",
+                f"{entry['r2']:.3f}", f"{paper['a']}, {paper['b']}, {paper['r2']}" if subset == "all" else "",
+                f"{entry['in_human_range']['a']}, {entry['in_human_range']['b']}",
+            )
+    two_part = Table(title="two-part model MD = a + b_A log2(A) - b_W log2(W); throughput TP = ID_e / MD")
+    for column in ("mode", "n", "a (s)", "b_A (s/bit)", "b_W (s/bit)", "R^2", "b_A != b_W (2 SE)", "TP (bits/s)"):
+        two_part.add_column(column)
+    for name, fit_entry in document["two_part"].items():
+        throughput = document["throughput"][name]
+        tp = f"{throughput['mean']:.2f} ± {throughput['std']:.2f} (n {throughput['n']})" if throughput else "-"
+        if "error" in fit_entry:
+            two_part.add_row(name, "", fit_entry["error"], "", "", "", "", tp)
             continue
-        paper = entry["paper"]
-        table.add_row(
-            name, str(entry["n_trials"]), str(entry["n_skipped"]),
-            f"{entry['a']:.3f} ± {_number(entry['a_stderr'])}", f"{entry['b']:.3f} ± {_number(entry['b_stderr'])}",
-            f"{entry['r2']:.3f}", f"{paper['a']}, {paper['b']}, {paper['r2']}",
-            f"{entry['in_human_range']['a']}, {entry['in_human_range']['b']}",
+        two_part.add_row(
+            name, str(fit_entry["n"]), f"{fit_entry['a']:.3f} ± {fit_entry['a_stderr']:.3f}",
+            f"{fit_entry['b_A']:.3f} ± {fit_entry['b_A_stderr']:.3f}", f"{fit_entry['b_W']:.3f} ± {fit_entry['b_W_stderr']:.3f}",
+            f"{fit_entry['r2']:.3f}", str(fit_entry["slopes_differ"]), tp,
         )
     kinematics = Table(title="kinematics (mean over used trials)")
     for column in ("mode", "MD (s)", "V_max (m/s)", "T_max (normalized)", "t_delay (paper; human ~0.08)"):
@@ -430,7 +459,10 @@ def fit(
         )
     if _verbosity >= NORMAL:
         stderr.print(table)
+        stderr.print(two_part)
         stderr.print(kinematics)
+    for warning in document["warnings"]:
+        say(f"warning: {warning}")
     for skipped in document["skipped"]:
         where = f"{skipped['sweep']}/{skipped['path']}" if skipped["sweep"] else skipped["path"]
         say(f"skipped {skipped['mode']} {where}: {skipped['reason']}", VERBOSE)

@@ -5,6 +5,11 @@
 distance from the start hand position to the target centre and ``W = 2 r``. MPC repeats of one task
 are averaged first. Trials are skipped, with the reason recorded, when the solver failed, the target
 was not reached, ``ID <= min_id`` or the duration exceeds ``max_duration``.
+
+Beyond the paper (MODEL.md, "Fitts analysis beyond the paper"), per trial: the end-point bound usage
+(whether the accuracy bound is active, and fits of the active and the inactive trials apart), the
+effective width and throughput (ISO 9241-411; ``id_formula = "effective"`` fits ``MD = a + b ID_e``),
+and per mode Welford's two-part model ``MD = a + b_A log2(A) - b_W log2(W)``.
 """
 
 from __future__ import annotations
@@ -18,8 +23,18 @@ from pathlib import Path
 import numpy as np
 
 from fittsctl.errors import RunFormatError
-from fittsctl.metrics import ID_FORMULAS, index_of_difficulty, summary_statistics, velocity_peak
-from fittsctl.storage import find_results, read_run, run_folder_of, sweep_folder_of
+from fittsctl.metrics import (
+    ID_FORMULAS,
+    bound_usage,
+    effective_index,
+    index_of_difficulty,
+    spread_of_covariance,
+    spread_of_samples,
+    summary_statistics,
+    velocity_peak,
+)
+from fittsctl.model import ArmModel
+from fittsctl.storage import RunData, find_results, read_run, run_folder_of, sweep_folder_of
 
 PAPER_FITS = {"plan": {"a": 0.25, "b": 0.19, "r2": 0.81}, "mpc": {"a": 0.30, "b": 0.13, "r2": 0.72}}
 PAPER_T_DELAY = {"plan": 0.18, "mpc": 0.17}
@@ -27,6 +42,15 @@ HUMAN_A_RANGE_S = (0.0047, 0.5239)
 HUMAN_B_RANGE_S_PER_BIT = (0.0393, 0.1987)
 HUMAN_T_DELAY = 0.08
 MODES = ("plan", "mpc")
+EFFECTIVE = "effective"
+FIT_ID_FORMULAS = {**ID_FORMULAS, EFFECTIVE: "log2(A_e/W_e + 1), W_e = 4.133 SD of the end points on the task axis"}
+"""The ID formulas ``fit`` can use: the nominal ones of :data:`ID_FORMULAS` and the effective ID (ISO 9241-411)."""
+ACTIVE_USAGE = 0.99
+"""A trial's accuracy bound is active when its largest end-point position bound usage is at least this:
+a converged plan on an active bound sits at 1 up to IPOPT's tolerance, an inactive one well below."""
+MIN_EFFECTIVE_REPEATS = 10
+"""Fewer MPC repeats than this give an uncertain SD of the end points: the report warns."""
+TWO_PART_MIN_TRIALS = 4
 
 
 class NotEnoughTrials(ValueError):
@@ -59,6 +83,16 @@ class TrialRecord:
     """The sweep's trial id (the task name of a single run)."""
     sweep: str = ""
     """The sweep folder holding the run, as found; empty for a run outside a sweep."""
+    position_usage: list[tuple[float, float]] = field(default_factory=list)
+    """End-point position bound usage (x, y) per duration: of the plan, or of the last converged plan of each repeat."""
+    velocity_usage: list[tuple[float, float]] = field(default_factory=list)
+    """End-point velocity bound usage (x, y), as ``position_usage``."""
+    end_points: list[tuple[float, float]] = field(default_factory=list)
+    """Final hand position (m) per duration: the plan's mean, or each repeat's executed end point."""
+    end_covariance: np.ndarray | None = None
+    """A plan's predicted end-point hand covariance ``H P_N H^T`` (2, 2), m^2; None for MPC or without covariance."""
+    check_end_points: np.ndarray | None = None
+    """A plan's Monte Carlo end points (samples, 2) from ``fittsctl check-noise``, if it ran."""
 
     @property
     def distance(self) -> float:
@@ -67,6 +101,25 @@ class TrialRecord:
     @property
     def duration(self) -> float:
         return float(np.mean(self.durations)) if self.durations else math.nan
+
+
+    def effective_spread(self) -> tuple[float, float, str]:
+        """``(A_e, SD, source)`` (m, m): of the Monte Carlo end points of a checked plan, of a plan's predicted
+        covariance, or of the executed end points of the MPC repeats (SD NaN under two repeats)."""
+        if self.check_end_points is not None:
+            return (*spread_of_samples(self.check_end_points, self.start, self.target), "check-noise samples")
+        if self.mode == "mpc":
+            if not self.end_points:
+                return math.nan, math.nan, "repeats"
+            return (*spread_of_samples(np.array(self.end_points), self.start, self.target), "repeats")
+        if self.end_covariance is None or not self.end_points:
+            return math.nan, math.nan, "covariance"
+        return (*spread_of_covariance(self.end_points[0], self.end_covariance, self.start, self.target), "covariance")
+
+
+def _mean_axes(values: list[tuple[float, float]]) -> np.ndarray:
+    """The per-axis mean of (x, y) pairs; NaN without any."""
+    return np.mean(np.array(values, float), axis=0) if values else np.full(2, math.nan)
 
 
 @dataclass
@@ -99,6 +152,54 @@ def fit_line(ids: np.ndarray, durations: np.ndarray) -> LineFit:
         covariance = float(residuals @ residuals) / (n - 2) * np.linalg.inv(design.T @ design)
         a_stderr, b_stderr = float(np.sqrt(covariance[0, 0])), float(np.sqrt(covariance[1, 1]))
     return LineFit(float(coefficients[0]), float(coefficients[1]), r2, a_stderr, b_stderr, n)
+
+
+@dataclass
+class TwoPartFit:
+    """Welford's ``MD = a + b_A log2(A) - b_W log2(W)`` (s; slopes in s/bit) with standard errors, R^2 and n.
+    ``slopes_differ``: ``|b_A - b_W|`` exceeds twice the standard error of the difference (Fitts' law,
+    ``b_A = b_W``, is then rejected)."""
+
+    a: float
+    b_A: float
+    b_W: float
+    a_stderr: float
+    b_A_stderr: float
+    b_W_stderr: float
+    r2: float
+    n: int
+    slopes_differ: bool
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def fit_two_part(distances_m: np.ndarray, widths_m: np.ndarray, durations: np.ndarray) -> TwoPartFit:
+    """Least squares ``MD = a + b_A log2(A) - b_W log2(W)``; the coefficient covariance is
+    ``s^2 (X^T X)^-1`` with ``s^2 = RSS / (n - 3)``. Fewer than four trials or a design without two
+    independent distance and width effects (one distance, one width, W proportional to A) raise
+    :class:`NotEnoughTrials`."""
+    distances, widths, durations = (np.asarray(values, float) for values in (distances_m, widths_m, durations))
+    n = len(durations)
+    if n < TWO_PART_MIN_TRIALS:
+        raise NotEnoughTrials(f"{n} usable trial(s): the two-part model needs at least {TWO_PART_MIN_TRIALS}")
+    design = np.column_stack([np.ones(n), np.log2(distances), -np.log2(widths)])
+    if np.linalg.matrix_rank(design) < 3:
+        raise NotEnoughTrials(
+            f"{len(set(distances.tolist()))} distance(s) and {len(set(widths.tolist()))} width(s) that do not vary "
+            "independently: log2(A) and log2(W) cannot be separated"
+        )
+    coefficients, *_ = np.linalg.lstsq(design, durations, rcond=None)
+    residuals = durations - design @ coefficients
+    total = float(np.sum((durations - durations.mean()) ** 2))
+    r2 = 1.0 - float(residuals @ residuals) / total if total > 0 else 1.0
+    covariance = float(residuals @ residuals) / (n - 3) * np.linalg.inv(design.T @ design)
+    stderr = np.sqrt(np.diag(covariance))
+    difference_stderr = math.sqrt(max(covariance[1, 1] + covariance[2, 2] - 2 * covariance[1, 2], 0.0))
+    a, b_a, b_w = (float(value) for value in coefficients)
+    return TwoPartFit(
+        a, b_a, b_w, float(stderr[0]), float(stderr[1]), float(stderr[2]), r2, n, bool(abs(b_a - b_w) > 2 * difference_stderr)
+    )
 
 
 def peak_delay(records: list[TrialRecord]) -> tuple[float | None, int]:
@@ -135,6 +236,11 @@ class FitReport:
     errors: dict[str, str] = field(default_factory=dict)
     metrics: dict[str, dict] = field(default_factory=dict)
     rows: list[dict] = field(default_factory=list)
+    fits_by_bound: dict[str, dict[str, LineFit | str]] = field(default_factory=dict)
+    """Per mode, ``active`` and ``inactive``: the fit of the used trials with that bound state, or why there is none."""
+    two_part: dict[str, TwoPartFit | str] = field(default_factory=dict)
+    """Per mode, Welford's two-part fit of the used trials, or why there is none."""
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def skipped(self) -> list[dict]:
@@ -144,26 +250,31 @@ class FitReport:
         ]
 
     def to_json(self) -> dict:
-        fits = {}
+        fits, by_bound = {}, {}
         for mode, line in self.fits.items():
-            used = [row for row in self.rows if row["mode"] == mode and row["used"]]
-            entry: dict = {"n_skipped": sum(1 for row in self.rows if row["mode"] == mode and not row["used"])}
-            if line is None:
-                entry.update(error=self.errors[mode], n_trials=len(used))
-            else:
-                entry.update(line.to_json())
-                entry["id_range"] = [min(row["id_bits"] for row in used), max(row["id_bits"] for row in used)]
-                entry["paper"] = PAPER_FITS[mode]
-                entry["in_human_range"] = {
-                    "a": HUMAN_A_RANGE_S[0] <= line.a <= HUMAN_A_RANGE_S[1],
-                    "b": HUMAN_B_RANGE_S_PER_BIT[0] <= line.b <= HUMAN_B_RANGE_S_PER_BIT[1],
-                }
-            fits[mode] = entry
+            mode_rows = [row for row in self.rows if row["mode"] == mode]
+            fits[mode] = _fit_entry(mode, line, self.errors.get(mode, ""), mode_rows)
+            fits[mode]["n_bound_active"] = sum(1 for row in mode_rows if row["used"] and row["bound_active"])
+            by_bound[mode] = {}
+            for state, subset in self.fits_by_bound[mode].items():
+                rows = [row for row in mode_rows if bound_state(row) == state]
+                by_bound[mode][state] = _fit_entry(mode, None, subset, rows) if isinstance(subset, str) else _fit_entry(mode, subset, "", rows)
+        throughput = {
+            mode: summary_statistics(
+                [row["throughput_bits_s"] for row in self.rows if row["mode"] == mode and row["used"] and math.isfinite(row["throughput_bits_s"])]
+            )
+            for mode in self.fits
+        }
         return {
             "id_formula": self.options.id_formula,
-            "id_expression": ID_FORMULAS[self.options.id_formula] + ", A = |target - start hand|, W = 2 radius",
+            "id_expression": FIT_ID_FORMULAS[self.options.id_formula] + ", A = |target - start hand|, W = 2 radius",
             "options": {"min_id": self.options.min_id, "max_duration": self.options.max_duration},
             "fits": fits,
+            "fits_by_bound": by_bound,
+            "active_usage": ACTIVE_USAGE,
+            "two_part": {mode: ({"error": fit} if isinstance(fit, str) else fit.to_json()) for mode, fit in self.two_part.items()},
+            "throughput": throughput,
+            "warnings": self.warnings,
             "metrics": self.metrics,
             "reference": {
                 "paper": PAPER_FITS,
@@ -176,6 +287,74 @@ class FitReport:
         }
 
 
+def bound_state(row: dict) -> str | None:
+    """``"active"`` or ``"inactive"``: the accuracy bound of a trial row; None when its usage is unknown
+    (a failed trial, a plan without covariance)."""
+    if not (math.isfinite(row["position_bound_usage_x"]) and math.isfinite(row["position_bound_usage_y"])):
+        return None
+    return "active" if row["bound_active"] else "inactive"
+
+
+def _fit_entry(mode: str, line: LineFit | None, error: str, rows: list[dict]) -> dict:
+    """The JSON of one fit of ``rows`` (the rows of one mode or bound state): the fit, or ``error`` and the count."""
+    used = [row for row in rows if row["used"]]
+    entry: dict = {"n_skipped": len(rows) - len(used)}
+    if line is None:
+        entry.update(error=error, n_trials=len(used))
+        return entry
+    entry.update(line.to_json())
+    entry["id_range"] = [min(row["id_bits"] for row in used), max(row["id_bits"] for row in used)]
+    entry["paper"] = PAPER_FITS[mode]
+    entry["in_human_range"] = {
+        "a": HUMAN_A_RANGE_S[0] <= line.a <= HUMAN_A_RANGE_S[1],
+        "b": HUMAN_B_RANGE_S_PER_BIT[0] <= line.b <= HUMAN_B_RANGE_S_PER_BIT[1],
+    }
+    return entry
+
+
+def _fit_or_reason(rows: list[dict]) -> LineFit | str:
+    try:
+        return fit_line(np.array([row["id_bits"] for row in rows]), np.array([row["duration_s"] for row in rows]))
+    except NotEnoughTrials as error:
+        return str(error)
+
+
+def _trial_row(record: TrialRecord, options: FitOptions) -> dict:
+    """The CSV row of one trial: geometry, ID, timing, kinematics, bound usage, effective width; ``used`` and the skip reason."""
+    position_usage, velocity_usage = _mean_axes(record.position_usage), _mean_axes(record.velocity_usage)
+    amplitude, spread, spread_source = record.effective_spread()
+    effective_width, effective_id = effective_index(amplitude, spread)
+    if options.id_formula == EFFECTIVE:
+        identifier = effective_id
+    else:
+        identifier = index_of_difficulty(options.id_formula, record.distance, record.radius)
+    reason = record.failure
+    if reason is None and options.id_formula == EFFECTIVE and not math.isfinite(identifier):
+        reason = f"no effective width (SD of the end points from {spread_source}: {spread:.3g} m)"
+    if reason is None and not identifier > options.min_id:
+        reason = f"ID {identifier:.3g} <= {options.min_id:g}"
+    if reason is None and options.max_duration is not None and record.duration > options.max_duration:
+        reason = f"duration {record.duration:.3g} s > {options.max_duration:g} s"
+    return {
+        "trial_id": record.trial_id, "mode": record.mode, "sweep": record.sweep, "path": record.path,
+        "start_x_m": record.start[0], "start_y_m": record.start[1],
+        "target_x_m": record.target[0], "target_y_m": record.target[1], "radius_m": record.radius,
+        "distance_m": record.distance, "width_m": 2 * record.radius, "id_bits": identifier,
+        "duration_s": record.duration,
+        "duration_std_s": float(np.std(record.durations, ddof=1)) if len(record.durations) > 1 else 0.0,
+        "repeats": record.repeats, "repeats_used": len(record.durations),
+        "peak_speed_m_s": float(np.mean(record.peak_speeds)) if record.peak_speeds else math.nan,
+        "peak_time_normalized": float(np.mean(record.peak_times)) if record.peak_times else math.nan,
+        "position_bound_usage_x": float(position_usage[0]), "position_bound_usage_y": float(position_usage[1]),
+        "velocity_bound_usage_x": float(velocity_usage[0]), "velocity_bound_usage_y": float(velocity_usage[1]),
+        "bound_active": bool(np.all(np.isfinite(position_usage)) and np.max(position_usage) >= ACTIVE_USAGE),
+        "effective_amplitude_m": amplitude, "effective_sd_m": spread, "effective_width_m": effective_width,
+        "effective_width_source": spread_source, "id_effective_bits": effective_id,
+        "throughput_bits_s": effective_id / record.duration if record.durations else math.nan,
+        "used": reason is None, "skip_reason": reason or "",
+    }
+
+
 def fit_runs(paths: list[Path], options: FitOptions | None = None, allow_duplicates: bool = False) -> FitReport:
     """``fittsctl fit`` over ``paths`` (sweep folders, run folders, result files): read, then fit."""
     options = options or FitOptions()
@@ -184,37 +363,35 @@ def fit_runs(paths: list[Path], options: FitOptions | None = None, allow_duplica
 
 def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
     """Fits and metrics of every mode in ``options.modes`` present in ``records``."""
+    if options.id_formula not in FIT_ID_FORMULAS:
+        raise ValueError(f"unknown ID formula {options.id_formula!r}; choose from {', '.join(FIT_ID_FORMULAS)}")
     report = FitReport(options)
-    for record in records:
-        identifier = index_of_difficulty(options.id_formula, record.distance, record.radius)
-        reason = record.failure
-        if reason is None and not identifier > options.min_id:
-            reason = f"ID {identifier:.3g} <= {options.min_id:g}"
-        if reason is None and options.max_duration is not None and record.duration > options.max_duration:
-            reason = f"duration {record.duration:.3g} s > {options.max_duration:g} s"
-        report.rows.append(
-            {
-                "trial_id": record.trial_id, "mode": record.mode, "sweep": record.sweep, "path": record.path,
-                "start_x_m": record.start[0], "start_y_m": record.start[1],
-                "target_x_m": record.target[0], "target_y_m": record.target[1], "radius_m": record.radius,
-                "distance_m": record.distance, "width_m": 2 * record.radius, "id_bits": identifier,
-                "duration_s": record.duration,
-                "duration_std_s": float(np.std(record.durations, ddof=1)) if len(record.durations) > 1 else 0.0,
-                "repeats": record.repeats, "repeats_used": len(record.durations),
-                "peak_speed_m_s": float(np.mean(record.peak_speeds)) if record.peak_speeds else math.nan,
-                "peak_time_normalized": float(np.mean(record.peak_times)) if record.peak_times else math.nan,
-                "used": reason is None, "skip_reason": reason or "",
-            }
-        )
+    report.rows = [_trial_row(record, options) for record in records]
     for mode in options.modes:
         mode_rows = [row for row in report.rows if row["mode"] == mode]
         if not mode_rows:
             continue
         used = [row for row in mode_rows if row["used"]]
+        line = _fit_or_reason(used)
+        report.fits[mode] = None if isinstance(line, str) else line
+        if isinstance(line, str):
+            report.errors[mode] = line
+        report.fits_by_bound[mode] = {
+            state: _fit_or_reason([row for row in used if bound_state(row) == state]) for state in ("active", "inactive")
+        }
         try:
-            report.fits[mode] = fit_line(np.array([row["id_bits"] for row in used]), np.array([row["duration_s"] for row in used]))
+            report.two_part[mode] = fit_two_part(
+                np.array([row["distance_m"] for row in used]), np.array([row["width_m"] for row in used]),
+                np.array([row["duration_s"] for row in used]),
+            )
         except NotEnoughTrials as error:
-            report.fits[mode], report.errors[mode] = None, str(error)
+            report.two_part[mode] = str(error)
+        few = [row["repeats_used"] for row in used if row["effective_width_source"] == "repeats" and row["repeats_used"] < MIN_EFFECTIVE_REPEATS]
+        if few:
+            report.warnings.append(
+                f"{mode}: the effective width of {len(few)} task(s) comes from fewer than {MIN_EFFECTIVE_REPEATS} repeats "
+                f"(as few as {min(few)}): its SD, ID_e and throughput are uncertain"
+            )
         used_records = [record for record, row in zip(records, report.rows) if row["mode"] == mode and row["used"]]
         delay, targets = peak_delay(used_records)
         spreads = [row["duration_std_s"] for row in used if row["repeats_used"] > 1]
@@ -246,11 +423,52 @@ class _Run:
     duration: float
     peak_speed: float
     peak_time: float
+    end_point: tuple[float, float]
+    position_usage: tuple[float, float]
+    velocity_usage: tuple[float, float]
+    end_covariance: np.ndarray | None
+    check_end_points: np.ndarray | None
 
 
-def _read_run(path: Path) -> _Run:
-    run = read_run(path)
+class _Models:
+    """One :class:`ArmModel` per distinct model config (a sweep usually has one): the bound usage needs its Jacobians."""
+
+    def __init__(self) -> None:
+        self._built: dict[str, ArmModel] = {}
+
+    def of(self, run: RunData) -> ArmModel:
+        key = run.config.model.model_dump_json()
+        if key not in self._built:
+            self._built[key] = ArmModel.build(run.config.model)
+        return self._built[key]
+
+
+def _end_point_bounds(run: RunData, models: _Models) -> tuple[tuple, tuple, np.ndarray | None]:
+    """The end-point position and velocity bound usage (x, y) of a plan, or of the last converged plan of an
+    MPC repeat (a failed replan is not executed), NaN without a covariance; and a plan's end-point hand
+    covariance ``H P_N H^T`` (None for MPC)."""
+    if run.mode == "plan":
+        final = run.trajectory
+    else:
+        final = next((plan for plan in reversed(run.plans) if bool(plan.attrs.get("success", False))), None)
+    if final is None or final.covariance is None:
+        return (math.nan, math.nan), (math.nan, math.nan), None
+    model = models.of(run)
+    position, velocity = bound_usage(model, final.state[-1], final.covariance[-1], run.config.radius, run.config.velocity_accuracy)
+    covariance = None
+    if run.mode == "plan":
+        jacobian = np.array(model.hand_position_jacobian(final.state[-1]))
+        covariance = jacobian @ final.covariance[-1] @ jacobian.T
+    return tuple(float(v) for v in position), tuple(float(v) for v in velocity), covariance
+
+
+def _read_run(path: Path, models: _Models) -> _Run:
+    run = read_run(path, with_plans=True)
     peak_speed, peak_time = velocity_peak(run.trajectory.time, run.trajectory.hand_velocity)
+    position_usage, velocity_usage, end_covariance = _end_point_bounds(run, models)
+    check_end_points = None
+    if run.mode == "plan" and run.check_noise is not None and "end_points" in run.check_noise:
+        check_end_points = np.asarray(run.check_noise["end_points"], float)
     try:
         success = bool(run.attrs["reached"]) if run.mode == "mpc" else bool(run.attrs["success"])
         status, duration = str(run.attrs["status"]), float(run.attrs["duration"])
@@ -264,6 +482,9 @@ def _read_run(path: Path) -> _Run:
         start=tuple(float(v) for v in run.trajectory.hand_position[0]),
         target=tuple(float(v) for v in run.config.target), radius=run.config.radius,
         duration=duration, peak_speed=peak_speed, peak_time=peak_time,
+        end_point=tuple(float(v) for v in run.trajectory.hand_position[-1]),
+        position_usage=position_usage, velocity_usage=velocity_usage, end_covariance=end_covariance,
+        check_end_points=check_end_points,
     )
 
 
@@ -281,8 +502,9 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES, allow_duplic
     """The trials under ``paths``: one record per plan run, one per MPC task (its repeats combined). The same run
     found twice is refused (:class:`fittsctl.storage.DuplicateRunsError`) unless ``allow_duplicates``."""
     groups: dict[str, list[_Run]] = defaultdict(list)
+    models = _Models()
     for result in find_results(paths, allow_duplicates):
-        run = _read_run(result)
+        run = _read_run(result, models)
         if run.mode in modes:
             groups[run.group].append(run)
     records = []
@@ -301,6 +523,10 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES, allow_duplic
                 durations=[run.duration for run in reached], peak_speeds=[run.peak_speed for run in reached],
                 peak_times=[run.peak_time for run in reached], repeats=len(runs), failure=failure,
                 results=[str(run.path) for run in reached],
+                position_usage=[run.position_usage for run in reached], velocity_usage=[run.velocity_usage for run in reached],
+                end_points=[run.end_point for run in reached],
+                end_covariance=first.end_covariance if first.mode == "plan" else None,
+                check_end_points=first.check_end_points if first.mode == "plan" else None,
             )
         )
     return sorted(records, key=lambda record: (record.mode, record.sweep, record.path))

@@ -108,6 +108,7 @@ class ReachingProblem:
             raise _rejected(self.settings)
 
         decision = np.array(result["x"]).ravel()
+        constraint_multipliers = np.array(result["lam_g"]).ravel()
         values = nlp.unpack(decision)
         duration = float(values["duration"][0, 0])
         return PlanSolution(
@@ -121,8 +122,9 @@ class ReachingProblem:
             return_status=str(stats["return_status"]),
             iterations=int(stats.get("iter_count", 0)),
             solve_time_s=solve_time_s,
-            warm_start=WarmStart(decision, np.array(result["lam_x"]).ravel(), np.array(result["lam_g"]).ravel()),
+            warm_start=WarmStart(decision, np.array(result["lam_x"]).ravel(), constraint_multipliers),
             formulation_values={name: values[name] for name in nlp.formulation_blocks},
+            terminal_multipliers=nlp.terminal_multipliers(constraint_multipliers),
         )
 
 

@@ -216,6 +216,14 @@ def write_task_group(result: h5py.File, task: TaskConfig) -> None:
     )
 
 
+BOUND_MULTIPLIER_ATTRIBUTES = {
+    "position_bound_multiplier": "position_variance",
+    "velocity_bound_multiplier": "velocity_variance",
+}
+"""``/solver`` attribute -> the formulation's terminal constraint whose IPOPT multipliers (2,), per hand axis, it
+holds: 0 when that end-point accuracy bound is inactive, positive when active (docs/FORMAT.md)."""
+
+
 def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: PlanSolution, time_offset_s: float = 0.0,
                      time_name: str = "time") -> None:
     """One plan in the FORMAT.md plan layout, with its ``/solver`` attributes, into ``group``; its time
@@ -239,6 +247,13 @@ def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: Plan
             "linear_solver": problem.settings.linear_solver,
             "hessian": problem.settings.hessian,
             "formulation": problem.formulation.name,
+        }
+    )
+    solver.attrs.update(
+        {
+            attribute: solution.terminal_multipliers[constraint]
+            for attribute, constraint in BOUND_MULTIPLIER_ATTRIBUTES.items()
+            if constraint in solution.terminal_multipliers
         }
     )
 

@@ -99,6 +99,10 @@ class PlanSolution:
     formulation_values: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     """The formulation's own variables by block name, physical values shaped as
     :meth:`TrapezoidalTranscription.unpack` gives them (e.g. ``covariance`` (N, 10))."""
+    terminal_multipliers: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    """IPOPT's multiplier of each of the formulation's terminal constraints, by block name, one entry per
+    constraint row (e.g. ``position_variance`` (2,), per hand axis): see
+    :meth:`TrapezoidalTranscription.terminal_multipliers` for the sign convention and units."""
 
 
 @dataclass(frozen=True)
@@ -281,6 +285,8 @@ class TrapezoidalTranscription:
             *self._terminal_constraints,
         ]
         self.constraint_slices = _slices("constraint", [(block.name, block.expression.numel()) for block in constraints])
+        self.terminal_constraint_names = tuple(block.name for block in self._terminal_constraints)
+        """Names of the formulation's terminal constraint blocks, in layout order."""
         self._lbg = np.concatenate([block.lower for block in constraints])
         self._ubg = np.concatenate([block.upper for block in constraints])
 
@@ -355,6 +361,19 @@ class TrapezoidalTranscription:
             rows = block.symbol.shape[0]
             values[block.name] = decision[self.variable_slices[block.name]].reshape(-1, rows) * block.scale
         return values
+
+    def terminal_multipliers(self, constraint_multipliers: np.ndarray) -> dict[str, np.ndarray]:
+        """The multipliers of the formulation's terminal constraints by block name, from IPOPT's ``lam_g``.
+
+        Each is the multiplier of the constraint exactly as declared to :meth:`terminal_constraint`: the
+        transcription does not scale constraint rows, and IPOPT returns the multipliers of the unscaled NLP
+        (its internal scaling undone). Sign convention (CasADi's): the Lagrangian is ``f + lam_g^T g``, so a
+        multiplier is >= 0 at an active upper bound, <= 0 at an active lower bound and 0 on an inactive row;
+        it is the sensitivity ``-d f* / d ubg`` of the optimal cost to that bound, in units of the cost per
+        unit of the constraint expression.
+        """
+        return {name: np.array(constraint_multipliers[self.constraint_slices[name]], dtype=float)
+                for name in self.terminal_constraint_names}
 
     def guess(self, trajectory: TrajectoryGuess, parameters: PlanParameters) -> np.ndarray:
         """The decision vector of a guessed mean movement, with the formulation's variables guessed along it."""

@@ -15,11 +15,15 @@ from typer.testing import CliRunner
 
 from fittsctl.cli import app
 from fittsctl.fitting import (
+    ACTIVE_USAGE,
+    FIT_ID_FORMULAS,
+    ID_FORMULAS,
     FitOptions,
     NotEnoughTrials,
     TrialRecord,
     fit_line,
     fit_records,
+    fit_two_part,
     index_of_difficulty,
     peak_delay,
     read_records,
@@ -250,3 +254,226 @@ def test_a_hand_edited_result_is_a_format_error_not_a_traceback(tmp_path: Path, 
         result["state"][3, 1] = np.nan
     outcome = CliRunner().invoke(app, ["check-noise", str(edited)])
     assert outcome.exit_code == 2 and "/state holds NaN or infinite values" in outcome.stderr
+
+
+# --- beyond the paper: bound usage, two-part model, effective width ---------------------------------
+
+
+def _task_axis_of(result: h5py.File) -> np.ndarray:
+    direction = result["task"].attrs["target"] - result["hand/position"][0]
+    return direction / np.linalg.norm(direction)
+
+
+def _finite_difference_velocity_jacobian(arm, state: np.ndarray, step: float = 1e-6) -> np.ndarray:
+    """dv/dx (2, 4) of the hand velocity by central differences: independent of the model's CasADi Jacobian."""
+    columns = []
+    for index in range(4):
+        offset = np.zeros(4)
+        offset[index] = step
+        columns.append((np.array(arm.hand_velocity(state + offset)).ravel() - np.array(arm.hand_velocity(state - offset)).ravel()) / (2 * step))
+    return np.column_stack(columns)
+
+
+def test_bound_usage_per_trial_matches_the_stored_covariances(quick_sweep, arm):
+    report = fit_records(read_records([quick_sweep.out]), FitOptions())
+    rows = {row["trial_id"]: row for row in report.rows}
+    assert ACTIVE_USAGE == 0.99
+    for result_path in sorted(quick_sweep.out.glob("trials/plan-*/result.h5")):
+        row = rows[result_path.parent.name]
+        with h5py.File(result_path) as result:
+            half_radius = result["task"].attrs["radius"] / 2
+            position_std = np.sqrt(np.diag(result["hand/position_covariance"][-1]))
+            velocity_jacobian = _finite_difference_velocity_jacobian(arm, result["state"][-1])
+            velocity_std = np.sqrt(np.diag(velocity_jacobian @ result["covariance"][-1] @ velocity_jacobian.T))
+            half_velocity = result["task"].attrs["velocity_accuracy"] / 2
+        assert [row["position_bound_usage_x"], row["position_bound_usage_y"]] == pytest.approx(position_std / half_radius, rel=1e-6)
+        assert [row["velocity_bound_usage_x"], row["velocity_bound_usage_y"]] == pytest.approx(velocity_std / half_velocity, rel=1e-5)
+        assert row["bound_active"] == (max(position_std / half_radius) >= 0.99)
+    # MPC: the last converged plan of each repeat, averaged over the repeats
+    for folder in sorted(quick_sweep.out.glob("trials/mpc-*")):
+        usages = []
+        for result_path in sorted(folder.glob("repeat-*/result.h5")):
+            with h5py.File(result_path) as result:
+                plans = [result["plans"][name] for name in sorted(result["plans"]) if result["plans"][name].attrs["success"]]
+                usages.append(np.sqrt(np.diag(plans[-1]["hand/position_covariance"][-1])) / (result["task"].attrs["radius"] / 2))
+        row = rows[folder.name]
+        assert [row["position_bound_usage_x"], row["position_bound_usage_y"]] == pytest.approx(np.mean(usages, axis=0), rel=1e-6)
+    document = report.to_json()
+    for mode in ("plan", "mpc"):
+        used = [row for row in report.rows if row["mode"] == mode and row["used"]]
+        assert document["fits"][mode]["n_bound_active"] == sum(row["bound_active"] for row in used)
+        assert set(document["fits_by_bound"][mode]) == {"active", "inactive"}
+        by_bound = document["fits_by_bound"][mode]
+        assert by_bound["active"]["n_trials"] + by_bound["inactive"]["n_trials"] == len(used)
+
+
+def _usage_record(target, radius, duration, usage, mode="plan"):
+    record = _record(mode=mode, target=target, radius=radius, durations=(duration,))
+    record.position_usage, record.velocity_usage = [usage], [(0.5, 0.5)]
+    return record
+
+
+def test_active_and_inactive_subsets_are_fitted_apart():
+    rng = np.random.default_rng(3)
+    records = []
+    for index, (target_y, radius) in enumerate((y, r) for y in (0.40, 0.45, 0.55, 0.62) for r in (0.015, 0.025, 0.04)):
+        usage = (0.3, 1.0) if target_y > 0.5 else (0.8, 0.7 - 0.01 * index)
+        records.append(_usage_record((0.0, target_y), radius, 0.15 + 0.1 * target_y + rng.normal(0, 0.01), usage))
+    report = fit_records(records, FitOptions())
+    document = report.to_json()
+    assert document["fits"]["plan"]["n_bound_active"] == 6
+    for state, active in (("active", True), ("inactive", False)):
+        rows = [row for row in report.rows if row["bound_active"] == active]
+        ids, durations = np.array([row["id_bits"] for row in rows]), np.array([row["duration_s"] for row in rows])
+        (a, b), *_ = np.linalg.lstsq(np.column_stack([np.ones(len(ids)), ids]), durations, rcond=None)
+        entry = document["fits_by_bound"]["plan"][state]
+        assert (entry["a"], entry["b"]) == pytest.approx((a, b), rel=1e-10) and entry["n_trials"] == 6
+        assert {"a_stderr", "b_stderr", "r2", "id_range", "paper", "in_human_range", "n_skipped"} <= set(entry)
+    # one active trial: no line, its count and the reason
+    records[-1].position_usage = [(0.2, 0.2)]
+    lonely = fit_records([records[0], records[6], records[-1]], FitOptions()).to_json()["fits_by_bound"]["plan"]
+    assert lonely["active"]["n_trials"] == 1 and "no line to fit" in lonely["active"]["error"]
+    assert lonely["inactive"]["n_trials"] == 2 and "a" in lonely["inactive"]
+
+
+def _two_part_data(b_distance: float, b_width: float, noise: float, seed: int):
+    rng = np.random.default_rng(seed)
+    distances, widths = np.meshgrid([0.08, 0.12, 0.18, 0.25], [0.016, 0.024, 0.04, 0.06, 0.08])
+    distances, widths = np.repeat(distances.ravel(), 3), np.repeat(widths.ravel(), 3)
+    durations = 0.3 + b_distance * np.log2(distances) - b_width * np.log2(widths) + rng.normal(0, noise, len(distances))
+    return distances, widths, durations
+
+
+def _textbook_two_part(distances, widths, durations):
+    design = np.column_stack([np.ones(len(durations)), np.log2(distances), -np.log2(widths)])
+    coefficients = np.linalg.lstsq(design, durations, rcond=None)[0]
+    residuals = durations - design @ coefficients
+    covariance = residuals @ residuals / (len(durations) - 3) * np.linalg.inv(design.T @ design)
+    r2 = 1 - residuals @ residuals / np.sum((durations - durations.mean()) ** 2)
+    return coefficients, covariance, r2
+
+
+@pytest.mark.parametrize(("b_distance", "b_width", "differ"), [(0.18, 0.06, True), (0.12, 0.12, False)])
+def test_two_part_model_against_numpy_and_the_textbook_covariance(b_distance, b_width, differ):
+    distances, widths, durations = _two_part_data(b_distance, b_width, 0.01, seed=5)
+    fit = fit_two_part(distances, widths, durations)
+    coefficients, covariance, r2 = _textbook_two_part(distances, widths, durations)
+    assert (fit.a, fit.b_A, fit.b_W) == pytest.approx(tuple(coefficients), rel=1e-10)
+    assert (fit.a_stderr, fit.b_A_stderr, fit.b_W_stderr) == pytest.approx(tuple(np.sqrt(np.diag(covariance))), rel=1e-9)
+    assert fit.r2 == pytest.approx(r2, rel=1e-12) and fit.n == 60
+    assert abs(fit.b_A - b_distance) < 4 * fit.b_A_stderr and abs(fit.b_W - b_width) < 4 * fit.b_W_stderr
+    difference_stderr = math.sqrt(covariance[1, 1] + covariance[2, 2] - 2 * covariance[1, 2])
+    assert fit.slopes_differ == (abs(fit.b_A - fit.b_W) > 2 * difference_stderr) == differ
+
+
+def test_slopes_differ_uses_the_covariance_of_the_two_slopes():
+    # widths growing with the distance: log2(A) and log2(W) correlate, so the slope estimates co-vary and the
+    # standard error of b_A - b_W is well below sqrt(se_A^2 + se_W^2)
+    distances = np.repeat([0.08, 0.12, 0.18, 0.25], 3)
+    widths = distances / 5 * np.tile([0.7, 1.0, 1.4], 4)
+    durations = 0.3 + 0.15 * np.log2(distances) - 0.10 * np.log2(widths) + np.random.default_rng(3).normal(0, 0.02, 12)
+    fit = fit_two_part(distances, widths, durations)
+    _, covariance, _ = _textbook_two_part(distances, widths, durations)
+    difference = abs(fit.b_A - fit.b_W)
+    assert difference > 2 * math.sqrt(covariance[1, 1] + covariance[2, 2] - 2 * covariance[1, 2])
+    assert difference < 2 * math.sqrt(fit.b_A_stderr**2 + fit.b_W_stderr**2)  # ignoring the covariance would say "same"
+    assert fit.slopes_differ
+
+
+def test_two_part_model_refuses_too_few_trials_and_an_inseparable_design():
+    distances, widths, durations = _two_part_data(0.15, 0.1, 0.01, seed=1)
+    with pytest.raises(NotEnoughTrials, match="at least 4"):
+        fit_two_part(distances[:3], widths[:3], durations[:3])
+    with pytest.raises(NotEnoughTrials, match="1 distance"):
+        fit_two_part(np.full(6, 0.1), widths[:6] * np.arange(1, 7), durations[:6])
+    with pytest.raises(NotEnoughTrials, match="cannot be separated"):
+        fit_two_part(distances[:5], distances[:5] / 5, durations[:5])  # W proportional to A
+    records = [_record(target=(0.0, 0.30 + distance), radius=0.02, durations=(0.3,)) for distance in (0.1, 0.2, 0.3, 0.4)]
+    document = fit_records(records, FitOptions()).to_json()
+    assert "1 width" in document["two_part"]["plan"]["error"]
+
+
+def test_two_part_of_the_report_is_that_of_the_used_trials():
+    distances, widths, durations = _two_part_data(0.16, 0.08, 0.01, seed=9)
+    records = [_record(target=(0.0, 0.30 + a), radius=w / 2, durations=(d,)) for a, w, d in zip(distances, widths, durations)]
+    two_part = fit_records(records, FitOptions()).to_json()["two_part"]["plan"]
+    coefficients, covariance, _ = _textbook_two_part(distances, widths, durations)
+    assert (two_part["a"], two_part["b_A"], two_part["b_W"]) == pytest.approx(tuple(coefficients), rel=1e-8)
+    assert set(two_part) == {"a", "b_A", "b_W", "a_stderr", "b_A_stderr", "b_W_stderr", "r2", "n", "slopes_differ"}
+
+
+def test_effective_width_of_plans_matches_the_stored_covariance(quick_sweep, plan_runs):
+    result = CliRunner().invoke(app, ["fit", *plan_runs, "--id-formula", "effective", "--json"])
+    assert result.exit_code == 0, result.output
+    document = json.loads(result.stdout)
+    assert document["id_formula"] == "effective" and "W_e = 4.133 SD" in document["id_expression"]
+    report = fit_records(read_records([Path(folder) for folder in plan_runs]), FitOptions(id_formula="effective"))
+    throughputs = []
+    for row in report.rows:
+        with h5py.File(Path(plan_runs[0]).parents[1] / row["path"] / "result.h5") as stored:
+            axis = _task_axis_of(stored)
+            sd = math.sqrt(axis @ stored["hand/position_covariance"][-1] @ axis)
+            amplitude = (stored["hand/position"][-1] - stored["hand/position"][0]) @ axis
+            duration = stored.attrs["duration"]
+        effective_id = math.log2(amplitude / (4.133 * sd) + 1)
+        assert row["effective_width_m"] == pytest.approx(4.133 * sd, rel=1e-6)
+        assert row["id_effective_bits"] == pytest.approx(effective_id, rel=1e-6) == row["id_bits"]
+        assert row["throughput_bits_s"] == pytest.approx(effective_id / duration, rel=1e-6)
+        assert row["effective_width_source"] == "covariance"
+        throughputs.append(effective_id / duration)
+    ids = [row["id_bits"] for row in report.rows]
+    slope, intercept = np.polyfit(ids, [row["duration_s"] for row in report.rows], 1)
+    assert (document["fits"]["plan"]["a"], document["fits"]["plan"]["b"]) == pytest.approx((intercept, slope), rel=1e-6)
+    assert document["throughput"]["plan"] == pytest.approx(
+        {"mean": np.mean(throughputs), "std": np.std(throughputs, ddof=1), "n": 4}, rel=1e-6
+    )
+    assert document["warnings"] == []
+
+
+def test_effective_width_of_mpc_comes_from_the_repeats_end_points_with_a_warning(quick_sweep):
+    runner_result = CliRunner().invoke(app, ["fit", str(quick_sweep.out), "--mode", "mpc", "--json"])
+    assert runner_result.exit_code == 0, runner_result.output
+    document = json.loads(runner_result.stdout)
+    assert len(document["warnings"]) == 1 and "fewer than 10 repeats" in document["warnings"][0]
+    assert "warning: mpc" in runner_result.stderr
+    rows = {row["trial_id"]: row for row in fit_records(read_records([quick_sweep.out], ("mpc",)), FitOptions()).rows}
+    for folder in sorted(quick_sweep.out.glob("trials/mpc-*")):
+        projected = []
+        for result_path in sorted(folder.glob("repeat-*/result.h5")):
+            with h5py.File(result_path) as stored:
+                projected.append((stored["hand/position"][-1] - stored["hand/position"][0]) @ _task_axis_of(stored))
+        row = rows[folder.name]
+        assert len(projected) == 2 and row["effective_width_source"] == "repeats"
+        assert row["effective_sd_m"] == pytest.approx(np.std(projected, ddof=1), rel=1e-9)
+        assert row["effective_amplitude_m"] == pytest.approx(np.mean(projected), rel=1e-12)
+
+
+def test_effective_width_of_a_checked_plan_comes_from_its_samples(tmp_path: Path, plan_runs: list[str]):
+    import shutil
+
+    checked = tmp_path / "checked"
+    shutil.copytree(plan_runs[2], checked)
+    with h5py.File(checked / "result.h5", "r+") as stored:
+        start, target = stored["hand/position"][0], stored["task"].attrs["target"]
+        axis = _task_axis_of(stored)
+        along = np.array([0.240, 0.252, 0.247, 0.255, 0.249, 0.244])
+        end_points = start + np.outer(along, axis) + np.outer([0.01, -0.02, 0.0, 0.03, -0.01, 0.02], [-axis[1], axis[0]])
+        stored.create_group("check_noise").create_dataset("end_points", data=end_points)
+    (row,) = fit_records(read_records([checked]), FitOptions(id_formula="effective")).rows
+    assert row["effective_width_source"] == "check-noise samples"
+    assert row["effective_sd_m"] == pytest.approx(np.std(along, ddof=1), rel=1e-9)
+    assert row["id_bits"] == pytest.approx(math.log2(along.mean() / (4.133 * np.std(along, ddof=1)) + 1), rel=1e-9)
+
+
+def test_a_trial_without_an_effective_width_is_skipped_with_the_reason():
+    single = _record(mode="mpc", target=(0.0, 0.45), durations=(0.3,))
+    single.end_points = [(0.0, 0.449)]
+    rows = fit_records([single], FitOptions(id_formula="effective")).rows
+    assert not rows[0]["used"] and rows[0]["skip_reason"].startswith("no effective width")
+    assert rows[0]["throughput_bits_s"] != rows[0]["throughput_bits_s"]  # NaN
+
+
+def test_the_fit_id_formulas_extend_the_nominal_ones():
+    assert list(FIT_ID_FORMULAS)[:-1] == list(ID_FORMULAS) and list(FIT_ID_FORMULAS)[-1] == "effective"
+    with pytest.raises(ValueError, match="unknown ID formula"):
+        fit_records([_record()], FitOptions(id_formula="welford"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import zipfile
@@ -14,7 +15,7 @@ from fittsctl.config import load_sweep_config, load_task
 from tests.conftest import CONFIGS, REPO
 
 runner = CliRunner()
-EXPECTED = ["fitts-quick.yaml", "fitts.yaml", "model.yaml", "reach.yaml"]
+EXPECTED = ["fitts-quick.yaml", "fitts-width.yaml", "fitts.yaml", "model.yaml", "reach.yaml"]
 
 
 def test_init_writes_every_example_and_they_load_from_the_new_folder(tmp_path: Path):
@@ -46,3 +47,20 @@ def test_the_wheel_carries_the_configs_and_py_typed(tmp_path: Path):
     (wheel,) = tmp_path.glob("fittsctl-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     assert {f"fittsctl/configs/{name}" for name in EXPECTED} | {"fittsctl/py.typed"} <= names
+
+
+def test_the_width_experiment_in_a_reduced_form_records_the_infeasible_small_target(tmp_path: Path):
+    """configs/fitts-width.yaml at one distance (A = 15 cm) and three of its radii, plans only: the open-loop
+    plan cannot bound the end-point std of r = 1.2 cm, which is a recorded failure that fit skips."""
+    out = tmp_path / "width"
+    reduced = ["modes=[plan]", "grid.target=[[0.0, 0.45]]", "grid.radius=[0.012, 0.03, 0.04]"]
+    result = runner.invoke(app, ["sweep", str(CONFIGS / "fitts-width.yaml"), "--out", str(out), "--workers", "1", "--json",
+                                 *[word for text in reduced for word in ("--set", text)]])
+    assert result.exit_code == 3, result.output  # one trial failed, and it is recorded
+    assert json.loads(result.stdout)["failed"] == 1
+    fit = runner.invoke(app, ["fit", str(out), "--json"])
+    assert fit.exit_code == 0, fit.output
+    document = json.loads(fit.stdout)
+    assert document["fits"]["plan"]["n_trials"] == 2 and document["fits"]["plan"]["n_skipped"] == 1
+    (skipped,) = document["skipped"]
+    assert "radius_0.012" in skipped["trial_id"] and skipped["reason"].startswith("solver failure: Infeasible")

@@ -35,11 +35,12 @@ benchmark: setup
 docs: setup
 	$(BIN)/python -m fittsctl.config_reference
 
-# The full reproduction report (about 4 minutes on 2 cores): starts from an empty runs/reproduce/ so
-# that the stage times in docs/REPRODUCTION.md are those of a whole run. Not part of CI.
+# The full reproduction report (the paper's sweep and the width experiment; a few minutes on 2 cores): starts
+# from an empty runs/reproduce/ so that the stage times in docs/REPRODUCTION.md are those of a whole run. Not part of CI.
 reproduce: setup
 	rm -rf runs/reproduce
-	$(BIN)/fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --out runs/reproduce --report docs/REPRODUCTION.md
+	$(BIN)/fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --width configs/fitts-width.yaml \
+		--out runs/reproduce --report docs/REPRODUCTION.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

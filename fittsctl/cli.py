@@ -486,11 +486,12 @@ def fit(
         raise typer.Exit(EXIT_FAILURE)
 
 
-PlotKindChoice = Literal["fitts", "velocity", "activations", "trajectory", "states", "check-noise", "all"]
+PlotKindChoice = Literal["fitts", "two-part", "velocity", "activations", "trajectory", "states", "check-noise", "all"]
 PlotKind = enum.Enum("PlotKind", {name: name for name in get_args(PlotKindChoice)}, type=str)
 """The figure kinds as an enum, for the repeatable ``--kind`` of plot (Typer takes no list of Literals)."""
 FigureFormatChoice = Literal["png", "pdf", "svg"]
 FigureStyleChoice = Literal["paper", "notebook"]
+ColorByChoice = Literal["distance", "radius", "mode"]
 
 
 @app.command()
@@ -519,10 +520,14 @@ def plot(
     min_id: MinIdOption = 0.0,
     max_duration: MaxDurationOption = None,
     allow_duplicates: AllowDuplicatesOption = False,
+    color_by: Annotated[
+        ColorByChoice,
+        typer.Option("--color-by", help="Colour of the fitts figure's points: distance (marker by radius) or radius, one panel per mode; mode: all modes in one panel."),
+    ] = "distance",
 ) -> None:
     """Draw the paper's figures from run folders (headless); prints the files written, one per line.
 
-    Example: fittsctl plot runs/fitts --kind fitts --style paper --format pdf
+    Example: fittsctl plot runs/fitts --kind fitts --kind two-part --color-by distance --style paper --format pdf
     """
     from fittsctl.fitting import FitOptions
     from fittsctl.plot_style import FigureStyle, parse_figsize
@@ -536,7 +541,7 @@ def plot(
     try:
         written = plot_runs(
             paths, kinds, out_dir, file_format, dpi, FitOptions(id_formula, min_id, max_duration), figure_style, title,
-            allow_duplicates,
+            allow_duplicates, color_by,
         )
     except OSError as error:
         raise fail(f"--out: cannot create or write {out_dir}: {error.strerror}") from None
@@ -680,18 +685,23 @@ def reproduce(
     report: Annotated[Path, typer.Option("--report", help="The Markdown report to write (figures beside it in figures/).")] = Path("docs/REPRODUCTION.md"),
     workers: Annotated[Optional[int], typer.Option("--workers", help="Sweep worker processes.", show_default="as for sweep")] = None,
     samples: Annotated[int, typer.Option("--samples", help="Monte Carlo executions of check-noise.")] = 2000,
+    width: Annotated[Path, typer.Option("--width", help="The width experiment's sweep (run into OUT/width).")] = Path("configs/fitts-width.yaml"),
+    skip_width: Annotated[bool, typer.Option("--skip-width", help="Do not run the width experiment; the report says so.")] = False,
     quiet: QuietOption = False,
 ) -> None:
-    """Run the whole experiment, the checks and the figures, and write the reproduction report.
+    """Run the whole experiment, the width experiment, the checks and the figures, and write the reproduction report.
 
-    Example: fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --out runs/reproduce
+    Example: fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --width configs/fitts-width.yaml --out runs/reproduce
     """
     from fittsctl.report import reproduce as run_reproduction
     from fittsctl.trials import default_workers
 
     set_verbosity(quiet, False)
     try:
-        result = run_reproduction(sweep_file, task, out, report, default_workers() if workers is None else workers, samples)
+        result = run_reproduction(
+            sweep_file, task, out, report, default_workers() if workers is None else workers, samples,
+            width_file=None if skip_width else width,
+        )
     except OSError as error:
         raise fail(f"cannot write {error.filename or report}: {error.strerror}") from None
     for name, seconds, note in result.stage_times:

@@ -48,6 +48,13 @@ MODE_MARKERS = {"plan": "o", "mpc": "s"}
 """Markers per mode, so the modes differ in greyscale print too."""
 RADIUS_PALETTE = tuple(OKABE_ITO[name] for name in ("black", "orange", "sky_blue", "bluish_green", "reddish_purple"))
 """Target sizes, smallest first; the mode colours are left out so no target size reads as a mode."""
+DISTANCE_PALETTE = tuple(OKABE_ITO[name] for name in ("black", "orange", "sky_blue", "reddish_purple"))
+"""A few distances, shortest first: no mode colour (a fit line has its mode's) and no green beside MPC's vermillion."""
+SEQUENTIAL_MAP, SEQUENTIAL_SPAN = "viridis", (0.0, 0.85)
+"""Ordered levels (target radii, or more distances than :data:`DISTANCE_PALETTE` holds): viridis, colour-blind safe and
+ordered in lightness, smallest darkest, without its pale yellow end (a hollow marker's edge must show on white)."""
+LEVEL_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">", "p")
+"""Marker shapes of ordered levels (target radii), smallest first (cycling past ten)."""
 LINE_STYLES = ("-", "--", ":", "-.")
 CHI2_95_2DOF = 5.991464547107979
 """Chi-square quantile, 2 degrees of freedom, 95 % (-2 ln 0.05): a 2-D 95 % ellipse is sqrt(5.991) = 2.45 std wide."""
@@ -87,17 +94,17 @@ _RC = {
 }
 _SIZES_IN = {
     "paper": {
-        "fitts": (PAPER_COLUMN_IN, 3.6), "velocity": (PAPER_COLUMN_IN, 3.1), "activations": (PAPER_PAGE_IN, 3.9),
+        "fitts": (PAPER_COLUMN_IN, 4.2), "two-part": (PAPER_COLUMN_IN, 4.4), "velocity": (PAPER_COLUMN_IN, 3.1), "activations": (PAPER_PAGE_IN, 3.9),
         "trajectory": (PAPER_COLUMN_IN, 4.7), "states": (PAPER_PAGE_IN, 3.9), "check-noise": (PAPER_COLUMN_IN, 4.7),
         "animation": (3.6, 4.6),
     },
     "notebook": {
-        "fitts": (7.5, 5.2), "velocity": (6.0, 5.4), "activations": (10.0, 6.2),
+        "fitts": (6.4, 5.6), "two-part": (6.4, 5.6), "velocity": (6.0, 5.4), "activations": (10.0, 6.2),
         "trajectory": (6.4, 7.6), "states": (9.0, 6.6), "check-noise": (6.4, 7.6),
         "animation": (6.0, 7.0),
     },
 }
-"""Figure sizes (in) per style and kind; ``velocity`` is per panel (one panel per mode, side by side)."""
+"""Figure sizes (in) per style and kind; ``fitts``, ``two-part`` and ``velocity`` are per panel (one panel per mode, side by side)."""
 
 
 @dataclass(frozen=True)
@@ -120,7 +127,7 @@ class FigureStyle:
         return matplotlib.rc_context(_RC[self.name])
 
     def size(self, kind: str, panels: int = 1) -> tuple[float, float]:
-        """The size (in) of a figure of ``kind`` with ``panels`` side-by-side panels (velocity only)."""
+        """The size (in) of a figure of ``kind`` with ``panels`` side-by-side panels."""
         if self.figsize is not None:
             return self.figsize
         width, height = _SIZES_IN[self.name][kind]
@@ -160,7 +167,31 @@ def radius_colours(radii) -> dict[float, str]:
 
 
 def radius_colour(colours: dict[float, str], radius: float) -> str:
-    return colours[round(float(radius), 9)]
+    return colours[level_key(radius)]
+
+
+def level_key(value: float) -> float:
+    """The key of a level (a distance or radius in m) in the level dictionaries: rounded to 1e-9 m, so that one
+    task size computed two ways is one level."""
+    return round(float(value), 9)
+
+
+def level_colours(values, palette: tuple[str, ...] = ()) -> dict[float, str]:
+    """A colour per distinct value, smallest first: from ``palette`` when it holds enough colours, else
+    sampled evenly along :data:`SEQUENTIAL_MAP` (so many levels stay ordered rather than cycling)."""
+    ordered = sorted({level_key(value) for value in values})
+    if len(ordered) <= len(palette):
+        return dict(zip(ordered, palette))
+    colour_map = matplotlib.colormaps[SEQUENTIAL_MAP]
+    low, high = SEQUENTIAL_SPAN
+    positions = np.linspace(low, high, len(ordered)) if len(ordered) > 1 else [low]
+    return {value: to_hex(colour_map(position)) for value, position in zip(ordered, positions)}
+
+
+def level_markers(values) -> dict[float, str]:
+    """A marker shape per distinct value, smallest first, from :data:`LEVEL_MARKERS`."""
+    ordered = sorted({level_key(value) for value in values})
+    return {value: LEVEL_MARKERS[index % len(LEVEL_MARKERS)] for index, value in enumerate(ordered)}
 
 
 # --- figure parts shared by every figure ---------------------------------------------------------

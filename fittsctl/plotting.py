@@ -15,19 +15,24 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle
-from matplotlib.ticker import MaxNLocator
+from matplotlib.patches import Circle, Patch
+from matplotlib.ticker import FixedLocator, FuncFormatter, MaxNLocator, NullLocator
 
-from fittsctl.errors import InputError
+from fittsctl.errors import ConfigError, InputError
 from fittsctl.fitting import (
+    EFFECTIVE,
+    FIT_ID_FORMULAS,
     HUMAN_B_RANGE_S_PER_BIT,
-    ID_FORMULAS,
     MODES,
     FitOptions,
     FitReport,
     TrialRecord,
+    TwoPartFit,
+    bound_state,
     fit_records,
     read_records,
 )
@@ -36,6 +41,7 @@ from fittsctl.metrics import velocity_peak
 from fittsctl.outputs import atomic_path
 from fittsctl.plot_style import (
     CHI2_95_2DOF,
+    DISTANCE_PALETTE,
     LEGEND_HANDLERS,
     LINE_STYLES,
     MODE_MARKERS,
@@ -46,6 +52,9 @@ from fittsctl.plot_style import (
     grid,
     key_below,
     legend_below_panels,
+    level_colours,
+    level_key,
+    level_markers,
     new_figure,
     settle,
     radius_colour,
@@ -58,7 +67,8 @@ FORMATS = ("png", "pdf", "svg")
 DPI_RANGE = (10, 1200)
 """Raster resolutions allowed: a 7 x 4.8 in figure at 1200 dpi is 8400 x 5760 pixels."""
 SINGLE_RUN_KINDS = ("activations", "trajectory", "states", "check-noise")
-KINDS = ("fitts", "velocity", *SINGLE_RUN_KINDS)
+SEVERAL_TASK_KINDS = ("fitts", "two-part")
+KINDS = (*SEVERAL_TASK_KINDS, "velocity", *SINGLE_RUN_KINDS)
 AXIS_REACH = math.sqrt(CHI2_95_2DOF) / 2
 """How far (in r) a final 95 % ellipse may reach along x or y when the plan bounds each axis's std by r/2."""
 DIAGONAL_REACH = math.sqrt(CHI2_95_2DOF / 2)
@@ -99,67 +109,275 @@ def run_task_label(run: RunData) -> str:
 # --- Fitts -----------------------------------------------------------------------------------
 
 
+COLOR_BY = ("distance", "radius", "mode")
+"""What colours the points of the fitts figure: the distance A (markers by radius), the target radius (markers by
+mode), or the mode (all modes in one panel, the fitted lines side by side)."""
+MAX_KEY_ENTRIES = 6
+"""More colour levels than this get a colour bar beside the panels instead of legend entries."""
+BOUND_FACES = {
+    "active": ("full", "filled: accuracy bound active\n(end-point std at r/2)"),
+    "inactive": ("none", "hollow: accuracy bound inactive\n(the radius does not limit the plan)"),
+    None: ("bottom", "half-filled: bound usage unknown\n(no covariance stored)"),
+}
+"""The marker face of a trial by the state of its accuracy bound (:func:`fittsctl.fitting.bound_state`), and its key."""
+
+
 def fit_label(mode: str, line) -> str:
     """The legend entry of a fitted line; the same numbers ``fittsctl fit`` reports."""
     return f"{mode}: MD = {line.a:.3f} + {line.b:.3f} ID  (R² = {line.r2:.3f}, n = {line.n_trials})"
 
 
-def fitts_figure(report: FitReport, style: FigureStyle = FigureStyle(), title: str | None = None) -> Figure:
-    """Movement duration against index of difficulty, one colour and marker per mode, with the fitted lines
-    and the human experimental band of slopes drawn through the data's centroid."""
+def two_part_label(mode: str, fit: TwoPartFit) -> str:
+    """The legend entry of a two-part fit: the slopes with their standard errors and whether they differ, as ``fit``
+    reports them."""
+    verdict = "b_A ≠ b_W (by > 2 SE of their difference)" if fit.slopes_differ else "b_A = b_W within 2 SE (as Fitts' law)"
+    return (
+        f"{mode}: MD = a + b_A log2 A − b_W log2 W\nb_A = {fit.b_A:.3f} ± {fit.b_A_stderr:.3f} s/bit, "
+        f"b_W = {fit.b_W:.3f} ± {fit.b_W_stderr:.3f} s/bit\n{verdict}\na = {fit.a:.3f} s, R² = {fit.r2:.3f}, n = {fit.n}"
+    )
+
+
+def _distance_cm(value_m: float) -> str:
+    return _centimetres(value_m, 1, 0)
+
+
+def _radius_cm(value_m: float) -> str:
+    return _centimetres(value_m, 2, 1)
+
+
+@dataclass(frozen=True)
+class _Encoding:
+    """How the points of one figure look: a colour per distance or radius level (by :func:`level_key`; the mode's
+    colour when ``colour_by`` is ``mode``) and a marker per radius level (the mode's marker without levels)."""
+
+    colour_by: str
+    colours: dict[float, str]
+    markers: dict[float, str]
+
+    def colour(self, row: dict) -> str:
+        if self.colour_by == "mode":
+            return ROLE_COLOURS[row["mode"]]
+        return self.colours[level_key(row["distance_m" if self.colour_by == "distance" else "radius_m"])]
+
+    def marker(self, row: dict) -> str:
+        return self.markers[level_key(row["radius_m"])] if self.markers else MODE_MARKERS[row["mode"]]
+
+
+def _encoding(rows: list[dict], colour_by: str) -> _Encoding:
+    if colour_by == "distance":
+        return _Encoding(colour_by, level_colours((row["distance_m"] for row in rows), DISTANCE_PALETTE),
+                         level_markers(row["radius_m"] for row in rows))
+    if colour_by == "radius":
+        return _Encoding(colour_by, level_colours(row["radius_m"] for row in rows), {})
+    return _Encoding(colour_by, {}, {})
+
+
+def _draw_points(axes, rows: list[dict], encoding: _Encoding, x_key: str, x_scale: float = 1.0) -> bool:
+    """The trials of ``rows`` at (``x_key`` x ``x_scale``, MD), one marker artist per look; MPC tasks with their
+    repeats' std as error bars in the points' colour. Returns whether any error bar was drawn."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault((encoding.colour(row), encoding.marker(row), bound_state(row)), []).append(row)
+    spread_shown = False
+    for (colour, marker, state), members in groups.items():
+        x = np.array([row[x_key] for row in members]) * x_scale
+        y = np.array([row["duration_s"] for row in members])
+        spread = np.array([row["duration_std_s"] for row in members])
+        if np.any(spread > 0):
+            axes.errorbar(x, y, yerr=spread, fmt="none", ecolor=colour, alpha=0.6, elinewidth=0.6)
+            spread_shown = True
+        axes.plot(x, y, marker, color=colour, alpha=0.85, markeredgewidth=0.8 * matplotlib.rcParams["lines.linewidth"],
+                  **_faces(BOUND_FACES[state][0]))
+    return spread_shown
+
+
+def _level_key(figure: Figure, panels, encoding: _Encoding) -> tuple[list, list[str]]:
+    """The legend entries of the levels every panel shares: colour swatches of the distances or radii (many
+    become a colour bar beside the panels instead) and the radius markers."""
+    entries, labels = [], []
+    if encoding.colour_by != "mode":
+        distance = encoding.colour_by == "distance"
+        if len(encoding.colours) <= MAX_KEY_ENTRIES:
+            entries += [Patch(facecolor=colour, edgecolor="none") for colour in encoding.colours.values()]
+            labels += [f"A = {_distance_cm(value)} cm" if distance else f"r = {_radius_cm(value)} cm" for value in encoding.colours]
+        else:
+            _colour_bar(figure, panels, encoding.colours, "distance A (cm)" if distance else "target radius r (cm)",
+                        _distance_cm if distance else _radius_cm)
+    for value, marker in encoding.markers.items():
+        entries.append(Line2D([], [], marker=marker, linestyle="none", color=ROLE_COLOURS["target"]))
+        labels.append(f"r = {_radius_cm(value)} cm")
+    return entries, labels
+
+
+def _face_key(rows: list[dict], spread_shown: bool) -> tuple[list, list[str]]:
+    """The legend entries of one panel's marker faces (the accuracy bound states of its trials) and error bars."""
+    entries, labels = [], []
+    for state, (fill, label) in BOUND_FACES.items():
+        if any(bound_state(row) == state for row in rows):
+            entries.append(Line2D([], [], marker="o", linestyle="none", color=ROLE_COLOURS["target"], **_faces(fill)))
+            labels.append(label)
+    if spread_shown:
+        entries.append(Line2D([], [], linestyle="none"))
+        labels.append("error bars: std over each task's\nMPC repeats")
+    return entries, labels
+
+
+def _faces(fill: str) -> dict:
+    """Line2D marker properties of a face: filled, hollow, or half-filled."""
+    return {"markerfacecolor": "none"} if fill == "none" else {"fillstyle": fill, "markerfacecoloralt": "none"}
+
+
+def _colour_bar(figure: Figure, panels, colours: dict[float, str], label: str, name) -> None:
+    """A colour bar of discrete levels (one box per level, labelled with its value in cm) beside ``panels``."""
+    levels = list(colours)
+    scale = ScalarMappable(BoundaryNorm(np.arange(len(levels) + 1) - 0.5, len(levels)), ListedColormap(list(colours.values())))
+    bar = figure.colorbar(scale, ax=list(panels), ticks=range(len(levels)), aspect=30, pad=0.02)
+    bar.ax.set_yticklabels([name(value) for value in levels])
+    bar.ax.tick_params(length=0)
+    bar.set_label(label)
+    bar.outline.set_visible(False)
+
+
+def _place_keys(figure: Figure, panels, style: FigureStyle, panel_keys: list[tuple[list, list[str]]],
+                shared: tuple[list, list[str]]) -> None:
+    """Each panel's own entries under it, in one column; the shared level entries in rows under all panels."""
+    for axes, (entries, labels) in zip(panels, panel_keys):
+        if entries:
+            key_below(figure, axes, style, None, entries=entries, labels=labels, columns=1)
+    if shared[0]:
+        widest = int(figure.get_figwidth() / (1.1 if style.paper else 1.5))
+        columns = math.ceil(len(shared[0]) / math.ceil(len(shared[0]) / max(widest, 1)))
+        figure.legend(*shared, loc="outside lower center", ncols=columns, handler_map=LEGEND_HANDLERS)
+
+
+def _panels(figure: Figure, count: int, share_x: bool = True):
+    """``count`` panels side by side, on one duration axis."""
+    return list(figure.subplots(1, count, squeeze=False, sharex=share_x, sharey=True)[0])
+
+
+def _duration_limits(axes, durations: np.ndarray) -> None:
+    axes.set_ylim(max(0.0, durations.min() - 0.2 * np.ptp(durations) - 0.02), durations.max() + 0.1 * np.ptp(durations) + 0.02)
+
+
+def _id_label(id_formula: str) -> str:
+    if id_formula == EFFECTIVE:
+        return "effective ID_e = log2(A_e/W_e + 1) (bits)"
+    return f"index of difficulty ID = {FIT_ID_FORMULAS[id_formula]} (bits)"
+
+
+def fitts_figure(report: FitReport, style: FigureStyle = FigureStyle(), title: str | None = None, color_by: str = "distance") -> Figure:
+    """Movement duration against index of difficulty with the fitted lines (in the mode's colour) and the human
+    band of slopes through each panel's centroid. ``color_by`` (:data:`COLOR_BY`): ``distance`` colours points
+    by A and marks them by r, ``radius`` colours them by r; both draw one panel per mode (the paper's Figs. 6-7).
+    ``mode`` draws every mode in one panel, one colour and marker each. Hollow markers: the accuracy bound is
+    inactive (:data:`BOUND_FACES`)."""
+    if color_by not in COLOR_BY:
+        raise ConfigError("--color-by", f"{color_by!r} is not one of {', '.join(COLOR_BY)}")
     used = [row for row in report.rows if row["used"]]
     if not any(line is not None for line in report.fits.values()):
         raise InputError("kind 'fitts' needs at least two usable trials with different IDs in one mode")
-    counts = " and ".join(f"{sum(row['mode'] == mode for row in report.rows)} {mode}" for mode in MODES
-                          if any(row["mode"] == mode for row in report.rows))
+    modes = [mode for mode in MODES if mode in report.fits]
+    counts = " and ".join(f"{sum(row['mode'] == mode for row in report.rows)} {mode}" for mode in modes)
+    encoding = _encoding(used, color_by)
     with style.context():
-        figure = new_figure(style, "fitts", title, f"Fitts' law over {counts} tasks")
-        axes = figure.add_subplot()
-        ids = np.array([row["id_bits"] for row in used])
-        durations = np.array([row["duration_s"] for row in used])
-        span = np.linspace(ids.min() - 0.1, ids.max() + 0.1, 50)
-        centre_id, centre_md = ids.mean(), durations.mean()
+        count = 1 if color_by == "mode" else len(modes)
+        figure = new_figure(style, "fitts", title, f"Fitts' law over {counts} tasks", panels=count)
+        panels = _panels(figure, count, share_x=False)  # the effective ID differs between modes
+        panel_of = {mode: panels[0 if color_by == "mode" else index] for index, mode in enumerate(modes)}
+        panel_keys = [([], []) for _ in panels]
+        spread_shown = {index: False for index in range(count)}
+        spans = {}
         low, high = HUMAN_B_RANGE_S_PER_BIT
-        axes.fill_between(
-            span, centre_md + low * (span - centre_id), centre_md + high * (span - centre_id), color=ROLE_COLOURS["human"],
-            linewidth=0, label=f"human slopes {low}–{high} s/bit (at the data's mean)",
-        )
-        entries = [axes.collections[0]]
-        labels = [entries[0].get_label()]
-        spread_shown = False
-        for mode in MODES:
-            rows = [row for row in used if row["mode"] == mode]
+        for index, axes in enumerate(panels):
+            rows = [row for row in used if panel_of[row["mode"]] is axes]
+            ids = np.array([row["id_bits"] for row in (rows or used)])
+            margin = max(0.1, 0.04 * np.ptp(ids))
+            spans[index] = span = np.linspace(ids.min() - margin, ids.max() + margin, 50)
+            axes.set_xlim(span[0], span[-1])
             if not rows:
                 continue
-            colour, marker = ROLE_COLOURS[mode], MODE_MARKERS[mode]
-            x = np.array([row["id_bits"] for row in rows])
-            y = np.array([row["duration_s"] for row in rows])
-            spread = np.array([row["duration_std_s"] for row in rows])
-            if mode == "mpc" and np.any(spread > 0):
-                points = axes.errorbar(x, y, yerr=spread, fmt=marker, color=colour, alpha=0.75, elinewidth=0.6)
-                spread_shown = True
-            else:
-                (points,) = axes.plot(x, y, marker, color=colour, alpha=0.75)
+            centre_id, centre_md = np.mean([row["id_bits"] for row in rows]), np.mean([row["duration_s"] for row in rows])
+            band = axes.fill_between(span, centre_md + low * (span - centre_id), centre_md + high * (span - centre_id),
+                                     color=ROLE_COLOURS["human"], linewidth=0)
+            panel_keys[index][0].append(band)
+            panel_keys[index][1].append(f"human slopes {low}–{high} s/bit\n(through the {'data' if count == 1 else 'panel'}'s mean)")
+        for mode in modes:
+            axes = panel_of[mode]
+            keys, span = panel_keys[panels.index(axes)], spans[panels.index(axes)]
+            rows = [row for row in used if row["mode"] == mode]
+            spread_shown[panels.index(axes)] |= _draw_points(axes, rows, encoding, "id_bits")
             line = report.fits.get(mode)
+            proxy = Line2D([], [], marker=MODE_MARKERS[mode], linestyle="none", color=ROLE_COLOURS[mode])
             if line is not None:
-                (fitted,) = axes.plot(span, line.a + line.b * span, "-", color=colour, lw=1.6 * matplotlib.rcParams["lines.linewidth"])
-                entries.append((points, fitted))
-                labels.append(fit_label(mode, line))
+                (fitted,) = axes.plot(span, line.a + line.b * span, "-", color=ROLE_COLOURS[mode],
+                                      lw=1.6 * matplotlib.rcParams["lines.linewidth"], gid=f"fit {mode}")
+                keys[0].append((proxy, fitted) if color_by == "mode" else fitted)
+                keys[1].append(fit_label(mode, line))
             else:
-                entries.append(points)
-                labels.append(f"{mode} tasks (no fit: {report.errors.get(mode, '')})")
-        if spread_shown:
-            entries.append(Line2D([], [], linestyle="none"))
-            labels.append("error bars: std over each task's MPC repeats")
-        axes.set_ylim(max(0.0, durations.min() - 0.25 * np.ptp(durations) - 0.02), durations.max() + (0.1 if style.paper else 0.6) * np.ptp(durations) + 0.02)
-        axes.set_xlim(span[0], span[-1])
-        axes.set_xlabel(f"index of difficulty ID = {ID_FORMULAS[report.options.id_formula]} (bits)")
-        axes.set_ylabel("movement duration MD (s)")
-        grid(axes, style)
-        if style.paper:
-            key_below(figure, axes, style, None, entries=entries, labels=labels, columns=1)
-        else:
-            axes.legend(entries, labels, loc="upper left", handler_map=LEGEND_HANDLERS)
+                keys[0].append(proxy)
+                keys[1].append(f"{mode} tasks (no fit: {report.errors.get(mode, '')})")
+            if color_by != "mode":
+                axes.set_title(MODE_TITLES[mode])
+        for index, axes in enumerate(panels):
+            faces = _face_key([row for row in used if panel_of[row["mode"]] is axes], spread_shown[index])
+            panel_keys[index][0].extend(faces[0])
+            panel_keys[index][1].extend(faces[1])
+        _place_keys(figure, panels, style, panel_keys, _level_key(figure, panels, encoding))
+        _duration_limits(panels[0], np.array([row["duration_s"] for row in used]))
+        panels[0].set_ylabel("movement duration MD (s)")
+        for axes in panels:
+            axes.set_xlabel(_id_label(report.options.id_formula))
+            grid(axes, style)
+        settle(figure)
+    return figure
+
+
+def two_part_figure(report: FitReport, style: FigureStyle = FigureStyle(), title: str | None = None) -> Figure:
+    """Movement duration against the target width W = 2r on a log2 axis, one colour per distance A, one panel per
+    mode: the trials and, per distance, the two-part model's line ``MD = a + b_A log2(A) - b_W log2(W)`` (A, W in m)
+    of ``fittsctl fit``. The lines are parallel by construction (one ``b_W``): their spacing is the distance effect,
+    their slope the width effect, and points off their line show where the additive model misses."""
+    modes = [mode for mode in MODES if mode in report.two_part]
+    if not any(isinstance(fit, TwoPartFit) for fit in report.two_part.values()):
+        reasons = "; ".join(f"{mode}: {report.two_part[mode]}" for mode in modes)
+        raise InputError(f"kind 'two-part' needs a two-part fit in one mode ({reasons or 'no trials'})")
+    used = [row for row in report.rows if row["used"] and row["mode"] in modes]
+    encoding = _Encoding("distance", level_colours((row["distance_m"] for row in used), DISTANCE_PALETTE), {})
+    widths_cm = np.array([row["width_m"] for row in used]) * 100
+    span_cm = np.geomspace(widths_cm.min(), widths_cm.max(), 20)
+    with style.context():
+        figure = new_figure(style, "two-part", title, "two-part model: movement duration against target width at each distance",
+                            panels=len(modes))
+        panels = _panels(figure, len(modes))
+        panel_keys = []
+        for mode, axes in zip(modes, panels):
+            rows = [row for row in used if row["mode"] == mode]
+            spread_shown = _draw_points(axes, rows, encoding, "width_m", 100.0)
+            fit = report.two_part[mode]
+            faces = _face_key(rows, spread_shown)
+            if isinstance(fit, TwoPartFit):
+                for distance, colour in encoding.colours.items():
+                    if any(level_key(row["distance_m"]) == distance for row in rows):
+                        model = fit.a + fit.b_A * math.log2(distance) - fit.b_W * np.log2(span_cm / 100)
+                        axes.plot(span_cm, model, "-", color=colour, gid=f"two-part {mode} A={distance!r}")
+                proxy = Line2D([], [], color=ROLE_COLOURS["target"])
+                panel_keys.append(([proxy, *faces[0]], [two_part_label(mode, fit), *faces[1]]))
+            else:
+                panel_keys.append(([Line2D([], [], linestyle="none"), *faces[0]], [f"{mode}: no two-part fit ({fit})", *faces[1]]))
+            axes.set_title(MODE_TITLES[mode])
+            axes.set_xscale("log", base=2)
+            axes.set_xlabel("target width W = 2r (cm, log2 axis)")
+            grid(axes, style)
+        distinct = sorted({round(float(width), 6) for width in widths_cm})
+        ticks = distinct if len(distinct) <= 5 else np.linspace(distinct[0], distinct[-1], 5)
+        panels[0].xaxis.set_major_locator(FixedLocator(ticks))
+        panels[0].xaxis.set_major_formatter(FuncFormatter(lambda value, _: _centimetres(value / 100, 2, 0)))
+        panels[0].xaxis.set_minor_locator(NullLocator())
+        margin = 1.03 ** (1 if np.ptp(widths_cm) > 0 else 4)
+        panels[0].set_xlim(widths_cm.min() / margin, widths_cm.max() * margin)
+        _place_keys(figure, panels, style, panel_keys, _level_key(figure, panels, encoding))
+        _duration_limits(panels[0], np.array([row["duration_s"] for row in used]))
+        panels[0].set_ylabel("movement duration MD (s)")
         settle(figure)
     return figure
 
@@ -410,36 +628,43 @@ def _run_title(run: RunData, repeats: int) -> str:
 def plot_runs(
     paths: list[Path], kinds: list[str], out_dir: Path, file_format: str = "png", dpi: int = 150,
     fit_options: FitOptions = FitOptions(), style: FigureStyle = FigureStyle(), title: str | None = None,
-    allow_duplicates: bool = False,
+    allow_duplicates: bool = False, color_by: str = "distance",
 ) -> list[Path]:
     """Render ``kinds`` (or ``["all"]``) from the runs under ``paths`` into ``out_dir/KIND.FORMAT``;
-    the fitts figure fits with ``fit_options``, as ``fittsctl fit`` with the same options would. ``title``
-    replaces every figure's title; the same run found twice is refused unless ``allow_duplicates``.
+    the fitts and two-part figures fit with ``fit_options``, as ``fittsctl fit`` with the same options would,
+    and the fitts figure colours its points by ``color_by`` (:data:`COLOR_BY`). ``title`` replaces every
+    figure's title; the same run found twice is refused unless ``allow_duplicates``.
 
     ``all`` is every kind that applies: for one task velocity, activations, trajectory and states (and
-    check-noise when it ran); for several tasks fitts and velocity. Raises :class:`InputError` for a kind
-    that does not apply.
+    check-noise when it ran); for several tasks fitts, two-part (when a mode has a two-part fit) and velocity.
+    Raises :class:`InputError` for a kind that does not apply.
     """
+    if color_by not in COLOR_BY:
+        raise ConfigError("--color-by", f"{color_by!r} is not one of {', '.join(COLOR_BY)}")
     paths, out_dir = [Path(path) for path in paths], Path(out_dir)
     records = read_records(paths, allow_duplicates=allow_duplicates)
     if not records:
         raise InputError(f"no runs found under {', '.join(map(str, paths))}")
     single = len(records) == 1
+    report = fit_records(records, fit_options)
     if "all" in kinds:
-        kinds = ["velocity", "activations", "trajectory", "states"] if single else ["fitts", "velocity"]
+        kinds = ["velocity", "activations", "trajectory", "states"] if single else ["fitts", "two-part", "velocity"]
         if single and _has_noise_check(records[0], paths, allow_duplicates):
             kinds.append("check-noise")
+        if not any(isinstance(fit, TwoPartFit) for fit in report.two_part.values()):
+            kinds = [kind for kind in kinds if kind != "two-part"]
     for kind in kinds:
-        if kind == "fitts" and single:
-            raise InputError("kind 'fitts' needs several tasks (found one); give a sweep folder or several run folders")
+        if kind in SEVERAL_TASK_KINDS and single:
+            raise InputError(f"kind '{kind}' needs several tasks (found one); give a sweep folder or several run folders")
         if kind in SINGLE_RUN_KINDS and not single:
             raise InputError(f"kind '{kind}' draws one run; give one run folder (found {len(records)} tasks)")
-    report = fit_records(records, fit_options)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for kind in dict.fromkeys(kinds):
         if kind == "fitts":
-            figure = fitts_figure(report, style, title)
+            figure = fitts_figure(report, style, title, color_by)
+        elif kind == "two-part":
+            figure = two_part_figure(report, style, title)
         elif kind == "velocity":
             curves, default_title, panel_note = _velocity_curves(records, report, paths, allow_duplicates)
             figure = velocity_figure(curves, style, title, default_title, panel_note)

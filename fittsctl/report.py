@@ -1,7 +1,8 @@
 """The ``reproduce`` stage: the paper's experiment, the checks, and a report generated from them.
 
-Runs the sweep (plan and MPC), fits Fitts' law with every ID formula, draws the figures, plans the
-paper's example task and checks its covariance by Monte Carlo, probes the local optima of the plan
+Runs the sweep (plan and MPC) and the width experiment, fits Fitts' law with every ID formula (and, for
+the question which mechanism makes the fit, the bound-state subsets, the two-part model and the
+effective width), draws the figures, plans the paper's example task and checks its covariance by Monte Carlo, probes the local optima of the plan
 NLP with the seed's guess, compares the two replan covariances of MPC, and writes a Markdown report
 in which every number comes from these results (nothing is typed by hand), with the wall time of
 every stage on the machine it ran on.
@@ -23,6 +24,8 @@ import numpy as np
 from fittsctl import __version__
 from fittsctl.config import load_sweep_config, load_task
 from fittsctl.fitting import (
+    ACTIVE_USAGE,
+    EFFECTIVE,
     HUMAN_A_RANGE_S,
     HUMAN_B_RANGE_S_PER_BIT,
     HUMAN_T_DELAY,
@@ -31,6 +34,7 @@ from fittsctl.fitting import (
     PAPER_T_DELAY,
     FitOptions,
     FitReport,
+    bound_state,
     fit_records,
     index_of_difficulty,
     read_records,
@@ -73,6 +77,11 @@ class Reproduction:
     linearization: dict[str, dict] = field(default_factory=dict)
     """Per noise linearization: the example task's planned T and its Monte Carlo check."""
     sweep_radii: tuple[float, float] = (0.0, 0.0)
+    width_dir: Path | None = None
+    """The width experiment's sweep folder; None when it was skipped."""
+    width_records: list = field(default_factory=list)
+    width_reports: dict[str, FitReport] = field(default_factory=dict)
+    """The width experiment's fits with the ``fitts`` ID and with the effective ID."""
 
 
 class _Stage:
@@ -91,16 +100,22 @@ class _Stage:
 
 
 def reproduce(
-    sweep_file: Path, task_file: Path, out_dir: Path, report_path: Path, workers: int, samples: int = 2000, dpi: int = 160
+    sweep_file: Path, task_file: Path, out_dir: Path, report_path: Path, workers: int, samples: int = 2000, dpi: int = 160,
+    width_file: Path | None = None,
 ) -> Reproduction:
     """Run every stage into ``out_dir`` and write the report to ``report_path`` (figures beside it).
-    Every input (the sweep, the task, ``workers``, ``samples``) is validated before the first solve."""
+    ``width_file`` is the width experiment's sweep (run into ``out_dir/width``), None to skip it. Every
+    input (the sweeps, the task, ``workers``, ``samples``) is validated before the first solve."""
     if workers < 1:
         raise ConfigError("--workers", f"{workers} must be at least 1")
     if not 2 <= samples <= MAX_SAMPLES:
         raise ConfigError("--samples", f"{samples} must be between 2 and {MAX_SAMPLES}")
     sweep = load_sweep_config(sweep_file)
     trials = enumerate_trials(sweep, sweep_file)
+    width = None
+    if width_file is not None:
+        width_sweep = load_sweep_config(width_file)
+        width = (width_sweep, enumerate_trials(width_sweep, width_file))
     task = load_task(task_file)
     if report_path.is_dir():
         raise ConfigError("--report", f"{report_path} is a folder; give the Markdown file to write")
@@ -113,10 +128,19 @@ def reproduce(
         stage.note = f"{len(trials)} trials on {workers} workers; {len(run.ran)} run, {run.skipped} already complete"
         radii = sweep.grid.get("radius", [])
         result.sweep_radii = (min(radii), max(radii)) if radii else (math.nan, math.nan)
+    if width is not None:
+        with _Stage(result, "width sweep (plan and mpc)") as stage:
+            result.width_dir = out_dir / "width"
+            run = run_sweep(*width, result.width_dir, workers)
+            stage.note = f"{len(width[1])} trials on {workers} workers; {len(run.ran)} run, {run.skipped} already complete"
     with _Stage(result, "fit (every ID formula)") as stage:
         result.records = read_records([result.sweep_dir])
         result.reports = {name: fit_records(result.records, FitOptions(id_formula=name)) for name in ID_FORMULAS}
         stage.note = f"{len(result.records)} tasks read"
+        if result.width_dir is not None:
+            result.width_records = read_records([result.width_dir])
+            result.width_reports = {name: fit_records(result.width_records, FitOptions(id_formula=name)) for name in ("fitts", EFFECTIVE)}
+            stage.note += f", {len(result.width_records)} of the width experiment (fitts and effective ID)"
     with _Stage(result, "plan of the example task") as stage:
         run_plan(task, result.task_dir, force=True)
         stage.note = f"{task.name}: target {list(task.target)} m, radius {task.radius} m"
@@ -126,8 +150,11 @@ def reproduce(
         result.noise = check.summary()
         stage.note = f"{samples} Monte Carlo executions"
     with _Stage(result, "plot") as stage:
-        for path in plot_runs([result.sweep_dir], ["fitts", "velocity"], figures_dir, "png", dpi):
+        for path in plot_runs([result.sweep_dir], ["fitts", "two-part", "velocity"], figures_dir, "png", dpi):
             result.figures[path.stem] = path
+        if result.width_dir is not None:
+            for path in plot_runs([result.width_dir], ["fitts", "two-part"], figures_dir / "width", "png", dpi):
+                result.figures[f"width-{path.stem}"] = path
         for path in plot_runs([result.task_dir], ["trajectory", "activations", "check-noise"], figures_dir / "task", "png", dpi):
             result.figures[f"task-{path.stem}"] = path
         stage.note = f"{len(result.figures)} figures"
@@ -200,6 +227,9 @@ def render(result: Reproduction, report_path: Path) -> str:
     lines += ["## Kinematics", ""]
     lines += _kinematics(result, fitts)
     lines += ["", f"![velocity profiles]({_relative(result.figures['velocity'], report_path)})", ""]
+    lines += ["## Which mechanism makes the fit", ""]
+    lines += _mechanism(result, report_path)
+    lines += [""]
     lines += ["## Monte Carlo check of the covariance approximation", ""]
     lines += _noise(result)
     lines += ["", f"![check-noise]({_relative(result.figures['task-check-noise'], report_path)}) "
@@ -280,6 +310,214 @@ def _kinematics(result: Reproduction, fitts: FitReport) -> list[str]:
     lines += ["", f"t_delay: the normalized peak time of the largest radius ({result.sweep_radii[1]} m) minus that of the "
               f"smallest ({result.sweep_radii[0]} m) at the same start and target, averaged over the targets."]
     return lines
+
+
+def _mechanism(result: Reproduction, report_path: Path) -> list[str]:
+    """The section "Which mechanism makes the fit": bound states, subset fits, two-part slopes, the width experiment."""
+    paper = result.reports["fitts"]
+    paper_json = paper.to_json()
+    lines = [
+        "The accuracy bound of a trial is active when its largest end-point position bound usage "
+        f"`sqrt([H P_N H^T]_kk) / (r/2)` is at least {ACTIVE_USAGE} (for MPC: of the last converged plan of each repeat, "
+        "averaged over the repeats). Where it is inactive the plan does not use the target size, and the duration "
+        "follows the distance alone; Welford's two-part model `MD = a + b_A log2(A) - b_W log2(W)` separates the two "
+        "effects, and Fitts' law holds when `b_A = b_W`.",
+        "",
+        "### On the paper's grid",
+        "",
+    ]
+    lines += _bound_counts(paper_json)
+    lines += [""]
+    lines += _subset_table(paper_json)
+    lines += [""]
+    lines += [f"- {mode}: {_never_active(paper.rows, mode)}" for mode in paper.fits]
+    lines += ["", "### Two-part model", ""]
+    experiments = [("paper's grid", paper_json)]
+    width_json = result.width_reports["fitts"].to_json() if result.width_reports else None
+    if width_json:
+        experiments.append(("width experiment", width_json))
+    lines += _two_part_table(experiments)
+    if "two-part" in result.figures:
+        lines += ["", f"![two-part model on the paper's grid]({_relative(result.figures['two-part'], report_path)})"]
+    lines += ["", "### The width experiment", ""]
+    if not width_json:
+        lines.append("The width experiment was not run (`fittsctl reproduce --skip-width`).")
+        return [*lines, "", *_interpretation(paper_json, None)]
+    lines += _width_convergence(result.width_records)
+    lines += [""]
+    lines += _bound_counts(width_json)
+    lines += [""]
+    effective_json = result.width_reports[EFFECTIVE].to_json()
+    lines += _subset_table(width_json, effective_json)
+    lines += [""]
+    throughput = [
+        f"{mode} {_f(stats['mean'], 2)} ± {_f(stats['std'], 2)} bits/s over {stats['n']} tasks"
+        for mode, stats in effective_json["throughput"].items() if stats
+    ]
+    lines.append(
+        "Effective width (ISO 9241-411): `W_e = 4.133 SD` of the end points on the task axis (plans: the predicted "
+        "covariance; MPC: the executed end points of the repeats), `ID_e = log2(A_e/W_e + 1)`, throughput `TP = ID_e / MD`; "
+        f"mean throughput: {'; '.join(throughput) if throughput else 'none (no usable trial)'}."
+        + "".join(f" Warning: {warning}." for warning in effective_json["warnings"])
+    )
+    lines += ["", *[f"![width experiment: {name}]({_relative(result.figures[f'width-{name}'], report_path)})"
+                     for name in ("fitts", "two-part") if f"width-{name}" in result.figures]]
+    lines += ["", *_interpretation(paper_json, width_json)]
+    if any(mode == "mpc" for mode in paper.fits):
+        lines += ["", "For MPC the bound usage is that of the last plan, which is solved near the end of the reach from "
+                  "`P_0` (`mpc.replan_covariance`) and so predicts a small remaining spread: by this measure MPC's bound is "
+                  "rarely active, and the effective width of its executed end points is the better measure of its accuracy."]
+    return lines
+
+
+def _bound_counts(document: dict) -> list[str]:
+    """One line per mode: how many used trials have an active bound."""
+    lines = []
+    for mode, entry in document["fits"].items():
+        by_bound = document["fits_by_bound"][mode]
+        known = by_bound["active"]["n_trials"] + by_bound["inactive"]["n_trials"]
+        unknown = entry["n_trials"] - known
+        lines.append(
+            f"- {mode}: the accuracy bound is active in {entry['n_bound_active']} of {entry['n_trials']} used trials"
+            + (f" ({unknown} without a covariance to tell)." if unknown else ".")
+        )
+    return lines
+
+
+def _line_cells(entry: dict) -> str:
+    """The table cells ``trials | a | b | R² | ID range`` of one fit entry of :meth:`FitReport.to_json`."""
+    if "error" in entry:
+        return f"{entry['n_trials']} | {entry['error']} | | | |"
+    return (
+        f"{entry['n_trials']} | {_f(entry['a'])} ± {_f(entry['a_stderr'])} | {_f(entry['b'])} ± {_f(entry['b_stderr'])} | "
+        f"{_f(entry['r2'])} | {_f(entry['id_range'][0], 2)} – {_f(entry['id_range'][1], 2)} |"
+    )
+
+
+def _subset_table(document: dict, effective: dict | None = None) -> list[str]:
+    """Per mode: the Fitts fit of all used trials, of the active and of the inactive subsets (and the effective-ID fit)."""
+    lines = ["| mode | trials fitted | used trials | a (s) | b (s/bit) | R² | ID range (bits) |",
+             "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
+    for mode, entry in document["fits"].items():
+        lines.append(f"| {mode} | all, `MD = a + b ID` | {_line_cells(entry)}")
+        for state in ("active", "inactive"):
+            lines.append(f"| {mode} | bound {state} | {_line_cells(document['fits_by_bound'][mode][state])}")
+        if effective and mode in effective["fits"]:
+            lines.append(f"| {mode} | all, effective `MD = a + b ID_e` | {_line_cells(effective['fits'][mode])}")
+    return lines
+
+
+def _never_active(rows: list[dict], mode: str) -> str:
+    """Which targets never activate the bound at any radius, as a threshold on y or on A when one separates them."""
+    by_target: dict[tuple, list[dict]] = {}
+    for row in rows:
+        if row["mode"] == mode and row["used"] and bound_state(row) is not None:
+            by_target.setdefault((row["target_x_m"], row["target_y_m"]), []).append(row)
+    never = {target: group for target, group in by_target.items() if not any(row["bound_active"] for row in group)}
+    sometimes = {target: group for target, group in by_target.items() if target not in never}
+    if not by_target:
+        return "no used trial with a known bound state."
+    if not never:
+        return f"each of the {len(by_target)} targets has an active bound at one radius at least."
+    spread = max(max(row["duration_s"] for row in group) / min(row["duration_s"] for row in group) - 1 for group in never.values())
+    durations = (f"; at each of these targets the durations of its radii differ by at most {spread:.1%}"
+                 if any(len(group) > 1 for group in never.values()) else "")
+    if not sometimes:
+        return f"no target activates the bound at any radius ({len(never)} targets){durations}."
+    for name, unit, key in (("y", "m", lambda target, group: target[1]), ("A", "m", lambda target, group: group[0]["distance_m"])):
+        low, high = max(key(*item) for item in never.items()), min(key(*item) for item in sometimes.items())
+        if low < high:
+            return (
+                f"every reach to a target at {name} <= {low:.2f} {unit} has an inactive bound at every radius ({len(never)} of "
+                f"{len(by_target)} targets){durations}; each target at {name} >= {high:.2f} {unit} has an active bound at one "
+                "radius at least."
+            )
+    listed = ", ".join(f"({x:g}, {y:g})" for x, y in sorted(never))
+    return f"{len(never)} of {len(by_target)} targets have an inactive bound at every radius: {listed}{durations}."
+
+
+def _two_part_table(experiments: list[tuple[str, dict]]) -> list[str]:
+    lines = ["| experiment | mode | a (s) | b_A (s/bit) | b_W (s/bit) | R² | trials | b_A and b_W differ (> 2 SE) |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- |"]
+    for label, document in experiments:
+        for mode, fit in document["two_part"].items():
+            if "error" in fit:
+                lines.append(f"| {label} | {mode} | {fit['error']} | | | | | |")
+                continue
+            lines.append(
+                f"| {label} | {mode} | {_f(fit['a'])} ± {_f(fit['a_stderr'])} | {_f(fit['b_A'])} ± {_f(fit['b_A_stderr'])} | "
+                f"{_f(fit['b_W'])} ± {_f(fit['b_W_stderr'])} | {_f(fit['r2'])} | {fit['n']} | "
+                f"{'**yes**: not Fitts' if fit['slopes_differ'] else 'no'} |"
+            )
+    return lines
+
+
+def _width_convergence(records: list) -> list[str]:
+    """Converged executions per mode, distance and radius, and which radii fail at which distance."""
+    radii = sorted({record.radius for record in records})
+    lines = ["Executions that converged (plan) or reached the target (MPC), per distance `A` and radius `r` (m):", "",
+             "| mode | A (cm) | " + " | ".join(f"r = {radius:g}" for radius in radii) + " |",
+             "| --- | ---: | " + " | ".join("---:" for _ in radii) + " |"]
+    sentences = []
+    for mode in ("plan", "mpc"):
+        mode_records = [record for record in records if record.mode == mode]
+        if not mode_records:
+            continue
+        by_distance: dict[float, dict[float, object]] = {}
+        for record in mode_records:
+            by_distance.setdefault(round(record.distance, 4), {})[record.radius] = record
+        failures = []
+        for distance, row in sorted(by_distance.items()):
+            cells = [f"{len(row[radius].durations)}/{row[radius].repeats}" if radius in row else "" for radius in radii]
+            lines.append(f"| {mode} | {distance * 100:.0f} | " + " | ".join(cells) + " |")
+            failed = sorted(radius for radius, record in row.items() if record.failure is not None)
+            if failed:
+                smallest = failed == sorted(row)[: len(failed)]
+                which = f"r <= {failed[-1]:g} m" if smallest else "r = " + ", ".join(f"{radius:g}" for radius in failed) + " m"
+                failures.append(f"A = {distance * 100:.0f} cm for {which}")
+        failed_records = [record for record in mode_records if record.failure is not None]
+        reasons = sorted({record.failure for record in failed_records})
+        sentences.append(
+            f"{mode}: {len(mode_records) - len(failed_records)} of {len(mode_records)} tasks usable"
+            + (f"; no usable execution at {', '.join(failures)} ({'; '.join(reasons)}), skipped by the fit" if failures else "")
+            + "."
+        )
+    return [*lines, "", " ".join(sentences)]
+
+
+def _describe_slopes(fit: dict) -> str:
+    """b_W against zero and against b_A, from one two-part entry of :meth:`FitReport.to_json`."""
+    near_zero = abs(fit["b_W"]) <= 2 * fit["b_W_stderr"]
+    zero = "within two standard errors of zero" if near_zero else "more than two standard errors from zero"
+    verdict = ("so Fitts' single slope does not hold (b_A and b_W differ)" if fit["slopes_differ"]
+               else "consistent with Fitts' single slope")
+    return (f"b_W = {_f(fit['b_W'])} ± {_f(fit['b_W_stderr'])} s/bit ({zero}) against "
+            f"b_A = {_f(fit['b_A'])} ± {_f(fit['b_A_stderr'])} s/bit, {verdict}")
+
+
+def _interpretation(paper: dict, width: dict | None) -> list[str]:
+    """Per mode: b_W (and b_A) on the paper's grid and in the width experiment, and how they compare."""
+    lines = []
+    for mode in paper["fits"]:
+        parts = []
+        fits = {}
+        for label, document in (("On the paper's grid", paper), ("In the width experiment", width or {"two_part": {}, "fits": {}})):
+            fit, entry = document["two_part"].get(mode), document["fits"].get(mode)
+            if not fit or "error" in fit or not entry:
+                continue
+            fits[label] = fit
+            share = entry["n_bound_active"] / entry["n_trials"]
+            parts.append(f"{label} {_describe_slopes(fit)}; the bound is active in {share:.0%} of its trials.")
+        if len(fits) == 2:
+            grid_fit, width_fit = fits.values()
+            comparison = "larger" if abs(width_fit["b_W"]) > abs(grid_fit["b_W"]) else "not larger"
+            parts.append(f"|b_W| is {comparison} in the width experiment than on the grid.")
+            if abs(grid_fit["b_W"]) <= 2 * grid_fit["b_W_stderr"] and abs(width_fit["b_W"]) > 2 * width_fit["b_W_stderr"]:
+                parts.append("The width effect is measurable in the width experiment but not on the paper's grid, whose "
+                             "Fitts slope is thus carried mainly by the distance.")
+        if parts:
+            lines += [f"**{mode}.** " + " ".join(parts), ""]
+    return lines[:-1]
 
 
 def _noise(result: Reproduction) -> list[str]:

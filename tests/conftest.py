@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -64,3 +65,14 @@ def quick_sweep(tmp_path_factory) -> QuickSweep:
     progress: list[tuple[int, int, int]] = []
     run = run_sweep(sweep, trials, root / "sweep", workers=2, on_progress=lambda state: progress.append((state.done, state.failed, state.total)))
     return QuickSweep(root / "sweep", sweep_file, sweep, trials, run, progress)
+
+
+def parabola_peak(time: np.ndarray, speed: np.ndarray) -> tuple[float, float]:
+    """(V_max, time of the peak) by hand: the vertex of the parabola (np.polyfit) through the largest speed
+    sample and its two neighbours; at an end, that sample. An independent check of metrics.velocity_peak."""
+    top = int(np.argmax(speed))
+    if top in (0, len(speed) - 1):
+        return float(speed[top]), float(time[top])
+    a, b, c = np.polyfit(time[top - 1: top + 2], speed[top - 1: top + 2], 2)
+    peak_time = -b / (2 * a)
+    return float(np.polyval([a, b, c], peak_time)), float(peak_time)

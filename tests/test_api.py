@@ -14,7 +14,7 @@ from fittsctl import ocp
 from fittsctl.config import TaskConfig
 from fittsctl.mpc import MpcResult, run_mpc
 from fittsctl.plan import PlanResult, run_plan
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, parabola_peak
 
 
 @pytest.fixture(scope="module")
@@ -162,8 +162,7 @@ def test_each_repeat_holds_its_execution_and_plans_as_stored(small_task, tmp_pat
         np.testing.assert_allclose(repeat.hand.position, position, rtol=0, atol=1e-12)
         np.testing.assert_allclose(repeat.hand.velocity, velocity, rtol=0, atol=1e-12)
         speed = np.linalg.norm(velocity, axis=1)
-        assert repeat.peak_speed == pytest.approx(speed.max())
-        assert repeat.peak_speed_time_s == pytest.approx(repeat.time[np.argmax(speed)])
+        assert (repeat.peak_speed, repeat.peak_speed_time_s) == pytest.approx(parabola_peak(repeat.time, speed))
         for plan in repeat.plans:
             plan_position, _, _ = _hand_by_hand(small_task, plan.state)
             np.testing.assert_allclose(plan.hand.position, plan_position, rtol=0, atol=1e-12)

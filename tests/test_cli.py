@@ -162,10 +162,10 @@ def test_help_shows_every_options_default_and_an_example(command: str):
 
 def test_choices_are_the_science_modules_own():
     from fittsctl.cli import IdFormulaChoice, ModeChoice
-    from fittsctl.fitting import ID_FORMULAS, MODES
+    from fittsctl.fitting import FIT_ID_FORMULAS, MODES
 
     assert get_args(ModeChoice) == (*MODES, "all")
-    assert get_args(IdFormulaChoice) == tuple(ID_FORMULAS)
+    assert get_args(IdFormulaChoice) == tuple(FIT_ID_FORMULAS)
 
 
 def test_a_choice_outside_the_list_is_one_line_and_exit_2(tmp_path: Path):

@@ -31,7 +31,7 @@ from fittsctl.dataset import (
 from fittsctl.errors import InputError, RunFormatError
 from fittsctl.sweep import run_sweep
 from fittsctl.trials import enumerate_trials
-from tests.conftest import QUICK
+from tests.conftest import QUICK, parabola_peak
 
 runner = CliRunner()
 
@@ -102,7 +102,7 @@ def _expected_row(sweep_dir: Path, relative: str) -> dict:
             "success": bool(result.attrs["success"]), "status": str(result.attrs["status"]),
             "duration_s": float(result.attrs["duration"]), "iterations": iterations, "solve_time_s": solve_time,
             "wall_time_s": float(result.attrs["wall_time_s"]),
-            "peak_speed_m_s": float(speed.max()), "peak_time_normalized": float(time[np.argmax(speed)] / time[-1]),
+            "peak_speed_m_s": parabola_peak(time, speed)[0], "peak_time_normalized": parabola_peak(time, speed)[1] / time[-1],
             "id_fitts": math.log2(2 * distance / width), "id_shannon": math.log2(distance / width + 1),
             "id_seed": math.log2(distance / (2 * radius)),
             "position_bound_usage_x": position_std[0] / (radius / 2), "position_bound_usage_y": position_std[1] / (radius / 2),

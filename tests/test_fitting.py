@@ -454,7 +454,7 @@ def test_effective_width_of_a_checked_plan_comes_from_its_samples(tmp_path: Path
     checked = tmp_path / "checked"
     shutil.copytree(plan_runs[2], checked)
     with h5py.File(checked / "result.h5", "r+") as stored:
-        start, target = stored["hand/position"][0], stored["task"].attrs["target"]
+        start = stored["hand/position"][0]
         axis = _task_axis_of(stored)
         along = np.array([0.240, 0.252, 0.247, 0.255, 0.249, 0.244])
         end_points = start + np.outer(along, axis) + np.outer([0.01, -0.02, 0.0, 0.03, -0.01, 0.02], [-axis[1], axis[0]])
@@ -477,3 +477,15 @@ def test_the_fit_id_formulas_extend_the_nominal_ones():
     assert list(FIT_ID_FORMULAS)[:-1] == list(ID_FORMULAS) and list(FIT_ID_FORMULAS)[-1] == "effective"
     with pytest.raises(ValueError, match="unknown ID formula"):
         fit_records([_record()], FitOptions(id_formula="welford"))
+
+
+def test_the_fit_tables_show_the_bound_subsets_and_the_two_part_model(quick_sweep):
+    result = CliRunner().invoke(app, ["fit", str(quick_sweep.out), "--json"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    document = json.loads(result.stdout)
+    active_rows = [line for line in result.stderr.splitlines() if line.startswith("│   active ")]
+    inactive_rows = [line for line in result.stderr.splitlines() if line.startswith("│   inactive ")]
+    assert len(active_rows) == len(inactive_rows) == 2  # one of each per mode
+    plan_row = next(line for line in result.stderr.splitlines() if line.startswith("│ plan "))
+    assert plan_row.split("│")[4].strip() == str(document["fits"]["plan"]["n_bound_active"])
+    assert "two-part model" in result.stderr and f"{document['two_part']['plan']['b_A']:.3f}" in result.stderr

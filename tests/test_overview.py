@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from fittsctl.cli import app
 from fittsctl.noise_check import check_noise, store_noise_check
+from tests.conftest import parabola_peak
 
 runner = CliRunner()
 
@@ -40,8 +41,9 @@ def test_a_plan_run_shows_its_task_outcome_and_bound_usage(tmp_path: Path, quick
         assert document["success"] == bool(result.attrs["success"]) and document["status"] == result.attrs["status"]
         assert document["duration_s"] == result.attrs["duration"]
         assert document["iterations"] == solver["iterations"] and document["solve_time_s"] == solver["solve_time_s"]
-        assert document["peak_speed_m_s"] == pytest.approx(speed.max(), rel=1e-12)
-        assert document["peak_time_normalized"] == pytest.approx(result["time"][np.argmax(speed)] / result["time"][-1])
+        peak_speed, peak_time = parabola_peak(result["time"][:], speed)
+        assert document["peak_speed_m_s"] == pytest.approx(peak_speed, rel=1e-12)
+        assert document["peak_time_normalized"] == pytest.approx(peak_time / result["time"][-1])
         assert [document["position_bound_usage_x"], document["position_bound_usage_y"]] == pytest.approx(
             (position_std / (task["radius"] / 2)).tolist(), rel=1e-12
         )

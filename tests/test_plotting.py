@@ -3,6 +3,7 @@ role in every figure, the two styles and the figure size; the Fitts legend carri
 
 from __future__ import annotations
 
+import copy
 import io
 import json
 import math
@@ -15,7 +16,7 @@ from typing import get_args
 
 import numpy as np
 import pytest
-from matplotlib.colors import same_color
+from matplotlib.colors import same_color, to_hex, to_rgba
 from matplotlib.text import Text
 from typer.testing import CliRunner
 
@@ -100,8 +101,10 @@ def test_every_single_run_kind_renders_at_its_styles_size(runs: Path, tmp_path: 
 
 def test_the_paper_style_is_a_journal_column_wide_and_small_type(runs: Path):
     report = fit_records(read_records([runs / "sweep"]), FitOptions())
-    figure = fitts_figure(report, FigureStyle("paper"))
-    assert tuple(figure.get_size_inches()) == (3.5, plot_style._SIZES_IN["paper"]["fitts"][1])
+    height = plot_style._SIZES_IN["paper"]["fitts"][1]
+    assert tuple(fitts_figure(report, FigureStyle("paper"), color_by="mode").get_size_inches()) == (3.5, height)
+    figure = fitts_figure(report, FigureStyle("paper"))  # one column per mode: a page wide
+    assert tuple(figure.get_size_inches()) == (7.0, height)
     sizes = {text.get_fontsize() for text in figure.findobj(Text) if text.get_text()}
     assert sizes and max(sizes) <= 9 and min(sizes) >= 6
     figure.savefig(io.BytesIO(), format="png")  # drawn again outside the style (a notebook would): its ticks keep it
@@ -111,11 +114,12 @@ def test_the_paper_style_is_a_journal_column_wide_and_small_type(runs: Path):
     assert notebook.get_size_inches()[0] > 6 and max(text.get_fontsize() for text in notebook.findobj(Text)) > 10
 
 
-def test_sweep_default_is_fitts_and_velocity(runs: Path, tmp_path: Path):
+def test_sweep_default_is_fitts_two_part_and_velocity(runs: Path, tmp_path: Path):
     result = runner.invoke(app, ["plot", str(runs / "sweep"), "--out", str(tmp_path), "--dpi", "100"])
     assert result.exit_code == 0, result.output
-    assert [Path(line).name for line in result.stdout.split()] == ["fitts.png", "velocity.png"]
-    assert _png_size(tmp_path / "fitts.png") == (350, round(plot_style._SIZES_IN["paper"]["fitts"][1] * 100))
+    assert [Path(line).name for line in result.stdout.split()] == ["fitts.png", "two-part.png", "velocity.png"]
+    for kind in ("fitts", "two-part"):  # a panel per mode, one column each
+        assert _png_size(tmp_path / f"{kind}.png") == (700, round(plot_style._SIZES_IN["paper"][kind][1] * 100))
     assert _png_size(tmp_path / "velocity.png")[0] == 700  # two panels, one column each
 
 
@@ -195,10 +199,9 @@ def test_the_same_role_has_the_same_colour_in_every_figure(runs: Path, tmp_path:
         figures.update({f"{folder}/{name}": figure for name, figure in drawn.items()})
     plan, mpc = ROLE_COLOURS["plan"], ROLE_COLOURS["mpc"]
     assert not same_color(plan, mpc)
-    fitts = figures["sweep/fitts.png"].axes[0]
-    # the plan's markers, and the MPC error bars' markers, in the mode colours
-    assert any(line.get_marker() == "o" and same_color(line.get_color(), plan) for line in fitts.get_lines())
-    assert any(line.get_marker() == "s" and same_color(line.get_color(), mpc) for line in fitts.get_lines())
+    # the fitted line of each mode in the mode's colour (the points are coloured by distance)
+    fit_lines = {line.get_gid(): line for axes in figures["sweep/fitts.png"].axes for line in axes.get_lines() if line.get_gid()}
+    assert same_color(fit_lines["fit plan"].get_color(), plan) and same_color(fit_lines["fit mpc"].get_color(), mpc)
     assert same_color(_line(figures["plan/trajectory.png"], "planned mean path").get_color(), plan)
     assert same_color(_line(figures["plan/activations.png"], "plan").get_color(), plan)
     assert same_color(_line(figures["plan/states.png"], "plan").get_color(), plan)
@@ -277,6 +280,7 @@ def test_parse_figsize():
         (["--kind", "spectrum"], "'--kind': 'spectrum' is not one of"),
         (["--format", "bmp"], "'--format': 'bmp' is not one of 'png', 'pdf', 'svg'"),
         (["--id-formula", "euler"], "'--id-formula': 'euler' is not one of"),
+        (["--color-by", "size"], "'--color-by': 'size' is not one of 'distance', 'radius', 'mode'"),
     ],
 )
 def test_bad_options_are_one_line_and_exit_2(runs: Path, tmp_path: Path, monkeypatch, capsys, arguments, expected):
@@ -292,6 +296,7 @@ def test_choices_are_the_modules(runs: Path):
     assert get_args(cli.PlotKindChoice) == (*plotting.KINDS, "all")
     assert get_args(cli.FigureFormatChoice) == plotting.FORMATS
     assert get_args(cli.FigureStyleChoice) == plot_style.STYLES
+    assert get_args(cli.ColorByChoice) == plotting.COLOR_BY
 
 
 def test_allow_duplicates_merges_a_copied_run(runs: Path, tmp_path: Path):
@@ -314,6 +319,7 @@ def test_default_out_is_the_run_folder(runs: Path):
     "arguments, expected",
     [
         (["plan", "--kind", "fitts"], "kind 'fitts' needs several tasks"),
+        (["plan", "--kind", "two-part"], "kind 'two-part' needs several tasks"),
         (["sweep", "--kind", "trajectory"], "kind 'trajectory' draws one run"),
         (["mpc", "--kind", "check-noise"], "no /check_noise results"),
         (["plan", "--dpi", "0"], "--dpi: 0 is out of range (10 to 1200)"),
@@ -344,3 +350,147 @@ def test_a_run_figure_reads_the_run_it_names(runs: Path):
     figure = plotting.trajectory_figure(run)
     path = _line(figure, "planned mean path")
     np.testing.assert_array_equal(np.column_stack(path.get_data()), run.trajectory.hand_position)
+
+
+# --- the Fitts analysis beyond the paper: distances, radii, active bounds, the two-part model ---------------
+
+
+def _points(axes) -> list[tuple[float, float, str, str, bool]]:
+    """Every data marker of ``axes``: (x, MD, colour, marker, hollow), read back from the drawn artists."""
+    points = []
+    for line in axes.get_lines():
+        if line.get_linestyle() != "None" or line.get_marker() in ("None", None, ""):
+            continue
+        hollow = to_rgba(line.get_markerfacecolor())[3] == 0
+        for x, y in zip(*line.get_data()):
+            points.append((float(x), float(y), to_hex(line.get_color()), line.get_marker(), hollow))
+    return points
+
+
+def _row_at(rows: list[dict], x_key: str, x: float, y: float, x_scale: float = 1.0) -> dict:
+    matches = [row for row in rows if math.isclose(row[x_key] * x_scale, x, rel_tol=1e-9) and math.isclose(row["duration_s"], y, rel_tol=1e-9)]
+    assert len(matches) == 1, (x, y)
+    return matches[0]
+
+
+def _panels_by_mode(figure) -> dict:
+    titles = {title: mode for mode, title in plotting.MODE_TITLES.items()}
+    return {titles[axes.get_title()]: axes for axes in figure.axes if axes.get_title() in titles}
+
+
+@pytest.fixture(scope="module")
+def sweep_report(runs: Path):
+    return fit_records(read_records([runs / "sweep"]), FitOptions())
+
+
+def test_fitts_colours_by_distance_marks_by_radius_and_hollows_inactive_bounds(sweep_report):
+    figure = fitts_figure(sweep_report)
+    panels = _panels_by_mode(figure)
+    assert list(panels) == ["plan", "mpc"]  # one panel per mode, the paper's Figs. 6-7
+    # the quick sweep's long reaches use the accuracy bound, its short ones do not: both faces are drawn
+    assert {row["bound_active"] for row in sweep_report.rows if row["mode"] == "plan"} == {True, False}
+    colour_of_distance, marker_of_radius = {}, {}
+    for mode, axes in panels.items():
+        rows = [row for row in sweep_report.rows if row["mode"] == mode and row["used"]]
+        points = _points(axes)
+        assert len(points) == len(rows) == 4  # every used trial of the mode once, in its own panel
+        for x, y, colour, marker, hollow in points:
+            row = _row_at(rows, "id_bits", x, y)
+            colour_of_distance.setdefault(round(row["distance_m"], 6), set()).add(colour)
+            marker_of_radius.setdefault(round(row["radius_m"], 6), set()).add(marker)
+            assert hollow == (not row["bound_active"]), row  # hollow exactly when the accuracy bound is inactive
+        assert fit_label(mode, sweep_report.fits[mode]) in [text.get_text() for text in axes.get_legend().get_texts()]
+    # the quick sweep: distances 10 and 25 cm, radii 3 and 4 cm; one colour per distance (the same in both panels)
+    assert sorted(colour_of_distance) == [0.1, 0.25] and sorted(marker_of_radius) == [0.03, 0.04]
+    assert all(len(colours) == 1 for colours in colour_of_distance.values())
+    assert len({next(iter(colours)) for colours in colour_of_distance.values()}) == 2
+    assert all(len(markers) == 1 for markers in marker_of_radius.values())
+    assert len({next(iter(markers)) for markers in marker_of_radius.values()}) == 2
+    # the shared key names each distance in its colour and each radius by its marker
+    (key,) = figure.legends
+    entries = dict(zip([text.get_text() for text in key.get_texts()], key.legend_handles))
+    for distance, colours in colour_of_distance.items():
+        assert same_color(entries[f"A = {distance * 100:.0f} cm"].get_facecolor(), next(iter(colours)))
+    for radius, markers in marker_of_radius.items():
+        assert entries[f"r = {radius * 100:.1f} cm"].get_marker() == next(iter(markers))
+    states = {row["bound_active"] for row in sweep_report.rows}
+    legend = _legend_texts(figure)
+    assert any(text.startswith("hollow: accuracy bound inactive") for text in legend) == (False in states)
+    assert any(text.startswith("filled: accuracy bound active") for text in legend) == (True in states)
+
+
+def test_fitts_colours_by_radius_or_by_mode(sweep_report):
+    by_radius = fitts_figure(sweep_report, color_by="radius")
+    colour_of_radius = {}
+    for mode, axes in _panels_by_mode(by_radius).items():
+        rows = [row for row in sweep_report.rows if row["mode"] == mode and row["used"]]
+        for x, y, colour, marker, hollow in _points(axes):
+            row = _row_at(rows, "id_bits", x, y)
+            colour_of_radius.setdefault(round(row["radius_m"], 6), set()).add(colour)
+            assert marker == plot_style.MODE_MARKERS[mode] and hollow == (not row["bound_active"])
+    assert all(len(colours) == 1 for colours in colour_of_radius.values()) and len(colour_of_radius) == 2
+    assert len({next(iter(colours)) for colours in colour_of_radius.values()}) == 2
+    by_mode = fitts_figure(sweep_report, color_by="mode")
+    assert len(by_mode.axes) == 1  # every mode in one panel
+    for x, y, colour, marker, hollow in _points(by_mode.axes[0]):
+        mode = "plan" if marker == "o" else "mpc"
+        rows = [row for row in sweep_report.rows if row["mode"] == mode and row["used"]]
+        _row_at(rows, "id_bits", x, y)
+        assert same_color(colour, ROLE_COLOURS[mode])
+    with pytest.raises(ConfigError, match="--color-by"):
+        fitts_figure(sweep_report, color_by="size")
+
+
+def test_two_part_lines_are_the_model_fit_reports(runs: Path, sweep_report):
+    document = json.loads(runner.invoke(app, ["fit", str(runs / "sweep"), "--json"]).stdout)
+    figure = plotting.two_part_figure(sweep_report)
+    panels = _panels_by_mode(figure)
+    assert list(panels) == ["plan", "mpc"]
+    for mode, axes in panels.items():
+        fit = document["two_part"][mode]
+        rows = [row for row in sweep_report.rows if row["mode"] == mode and row["used"]]
+        colour_of_distance = {}
+        for x, y, colour, marker, hollow in _points(axes):  # MD against W (cm) at each distance
+            row = _row_at(rows, "width_m", x, y, 100.0)
+            colour_of_distance.setdefault(round(row["distance_m"], 6), set()).add(colour)
+            assert hollow == (not row["bound_active"])
+        models = {line.get_gid(): line for line in axes.get_lines() if (line.get_gid() or "").startswith("two-part")}
+        assert len(models) == 2
+        for distance in (0.10, 0.25):  # start (0, 0.30) m, targets at y = 0.40 and 0.55 m
+            (model,) = [line for gid, line in models.items() if math.isclose(float(gid.split("A=")[1]), distance, rel_tol=1e-6)]
+            widths_cm, durations = model.get_data()
+            for index in (0, -1):
+                expected = fit["a"] + fit["b_A"] * math.log2(distance) - fit["b_W"] * math.log2(widths_cm[index] / 100)
+                assert durations[index] == pytest.approx(expected, rel=1e-9)
+            assert widths_cm[0] == pytest.approx(6.0) and widths_cm[-1] == pytest.approx(8.0)
+            assert {to_hex(model.get_color())} == colour_of_distance[distance]
+        legend = [text.get_text() for text in axes.get_legend().get_texts()]
+        numbers = f"b_A = {fit['b_A']:.3f} ± {fit['b_A_stderr']:.3f} s/bit, b_W = {fit['b_W']:.3f} ± {fit['b_W_stderr']:.3f} s/bit"
+        verdict = "b_A ≠ b_W" if fit["slopes_differ"] else "b_A = b_W within 2 SE"
+        assert any(numbers in text and verdict in text and f"n = {fit['n']}" in text for text in legend), legend
+    assert axes.get_xscale() == "log"  # log2(W) along x
+
+
+def test_two_part_needs_a_two_part_fit(runs: Path, tmp_path: Path):
+    """Two tasks (one distance, two radii) have no two-part fit: ``all`` leaves the kind out, asking for it says why."""
+    sweep = runs / "sweep" / "trials"
+    plans = sorted(path for path in sweep.iterdir() if path.name.startswith("plan"))[:2]
+    report = fit_records(read_records(plans), FitOptions())
+    assert isinstance(report.two_part["plan"], str)
+    result = runner.invoke(app, ["plot", *map(str, plans), "--out", str(tmp_path / "all")])
+    assert result.exit_code == 0, result.output
+    assert [Path(line).name for line in result.stdout.split()] == ["fitts.png", "velocity.png"]
+    result = runner.invoke(app, ["plot", *map(str, plans), "--kind", "two-part", "--out", str(tmp_path / "two")])
+    assert result.exit_code == 2 and "kind 'two-part' needs a two-part fit" in result.stderr and "plan:" in result.stderr
+
+
+def test_a_trial_of_unknown_bound_usage_is_half_filled(sweep_report):
+    """A trial without a stored covariance has no bound usage: neither hollow (inactive) nor filled (active)."""
+    report = copy.deepcopy(sweep_report)
+    unknown = next(row for row in report.rows if row["mode"] == "plan" and row["used"])
+    unknown["position_bound_usage_x"] = unknown["position_bound_usage_y"] = math.nan
+    unknown["bound_active"] = False
+    axes = _panels_by_mode(fitts_figure(report))["plan"]
+    halves = [line for line in axes.get_lines() if line.get_fillstyle() == "bottom" and line.get_linestyle() == "None"]
+    assert [tuple(map(float, np.ravel(line.get_data()))) for line in halves] == [(unknown["id_bits"], unknown["duration_s"])]
+    assert "half-filled: bound usage unknown\n(no covariance stored)" in [text.get_text() for text in axes.get_legend().get_texts()]

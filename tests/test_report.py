@@ -2,15 +2,57 @@
 
 from __future__ import annotations
 
+import math
 import re
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
+import yaml
 
 from fittsctl.errors import InputError
+from fittsctl.fitting import ACTIVE_USAGE, FitOptions, fit_records, read_records
 from fittsctl.report import reproduce
 from tests.conftest import CONFIGS
+
+
+def _reduced_width_sweep(folder: Path) -> Path:
+    """The shipped width experiment cut to plans at two distances and three radii, one of them infeasible open loop."""
+    data = yaml.safe_load((CONFIGS / "fitts-width.yaml").read_text())
+    data.update(model=str(CONFIGS / "model.yaml"), modes=["plan"])
+    data["grid"] = {"target": [[0.0, 0.40], [0.0, 0.45]], "radius": [0.012, 0.03, 0.04]}
+    path = folder / "fitts-width.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _two_part_slopes(rows: list[dict], mode: str) -> tuple[float, float]:
+    """(b_A, b_W) by numpy least squares of ``MD = a + b_A log2(A) - b_W log2(W)`` over the used rows of ``mode``."""
+    used = [row for row in rows if row["mode"] == mode and row["used"]]
+    design = np.array([[1.0, math.log2(row["distance_m"]), -math.log2(row["width_m"])] for row in used])
+    coefficients, *_ = np.linalg.lstsq(design, np.array([row["duration_s"] for row in used]), rcond=None)
+    return float(coefficients[1]), float(coefficients[2])
+
+
+def _line(ids: list[float], durations: list[float]) -> tuple[float, float]:
+    """(a, b) of ``durations = a + b ids`` by numpy's polyfit."""
+    slope, intercept = np.polyfit(ids, durations, 1)
+    return float(intercept), float(slope)
+
+
+def _check_bound_states(text: str, rows: list[dict], mode: str) -> None:
+    """The active count and the subset sizes of ``mode``, recomputed from the bound-usage columns."""
+    used = [row for row in rows if row["mode"] == mode and row["used"]]
+    active = [max(row["position_bound_usage_x"], row["position_bound_usage_y"]) >= ACTIVE_USAGE for row in used]
+    assert f"- {mode}: the accuracy bound is active in {sum(active)} of {len(used)} used trials." in text
+    assert f"| {mode} | bound active | {sum(active)} |" in text
+    assert f"| {mode} | bound inactive | {len(used) - sum(active)} |" in text
+    for state, members in (("active", [row for row, flag in zip(used, active) if flag]),
+                           ("inactive", [row for row, flag in zip(used, active) if not flag])):
+        if len({row["id_bits"] for row in members}) >= 2:
+            a, b = _line([row["id_bits"] for row in members], [row["duration_s"] for row in members])
+            assert f"| {mode} | bound {state} | {len(members)} | {a:.3f} ± " in text and f"| {b:.3f} ± " in text
 
 
 @pytest.mark.slow
@@ -18,7 +60,9 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep):
     # the session's quick sweep, already run: the report resumes it (and says so) instead of solving it again
     shutil.copytree(quick_sweep.out, tmp_path / "runs" / "sweep")
     report_path = tmp_path / "docs" / "REPRODUCTION.md"
-    result = reproduce(quick_sweep.sweep_file, CONFIGS / "reach.yaml", tmp_path / "runs", report_path, workers=1, samples=200)
+    width_file = _reduced_width_sweep(tmp_path)
+    result = reproduce(quick_sweep.sweep_file, CONFIGS / "reach.yaml", tmp_path / "runs", report_path, workers=1, samples=200,
+                       width_file=width_file)
     text = report_path.read_text()
 
     for name in ("fitts", "shannon", "seed"):
@@ -29,17 +73,53 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep):
     assert f"| x | {noise['predicted_endpoint_std'][0] * 1e3:.2f} | {noise['empirical_endpoint_std'][0] * 1e3:.2f} |" in text
     assert "- plan: 4 of 4 plans converged (100%)." in text and "8 of 8 executions reached the target" in text
     assert [name for name, _, _ in result.stage_times] == [
-        "sweep (plan and mpc)", "fit (every ID formula)", "plan of the example task", "check-noise of the example task",
-        "plot", "local-optimum probe", "noise linearization comparison", "MPC replan covariance comparison",
+        "sweep (plan and mpc)", "width sweep (plan and mpc)", "fit (every ID formula)", "plan of the example task",
+        "check-noise of the example task", "plot", "local-optimum probe", "noise linearization comparison",
+        "MPC replan covariance comparison",
     ]
     seed_error = result.linearization["seed"]["relative_error"]
     assert f"misses the end-point std by {seed_error[0]:+.1%} (x)" in text
-    assert "0 run, 8 already complete" in text
+    assert "0 run, 8 already complete" in text and "6 trials on 1 workers; 6 run, 0 already complete" in text
     for link in re.findall(r"\]\(([^)]+\.png)\)", text):
         assert (report_path.parent / link).stat().st_size > 5000, link
     assert "nan" not in text.lower().replace("nanoseconds", "")
-    for heading in ("## Convergence", "## Fitts' law", "## Kinematics", "## Monte Carlo check", "## Differences", "## Wall time"):
+    for heading in ("## Convergence", "## Fitts' law", "## Kinematics", "## Which mechanism makes the fit",
+                    "## Monte Carlo check", "## Differences", "## Wall time"):
         assert heading in text
+
+    # "Which mechanism makes the fit", recomputed from the run folders themselves
+    section = text[text.index("## Which mechanism makes the fit"):text.index("## Monte Carlo check")]
+    grid_rows = fit_records(read_records([tmp_path / "runs" / "sweep"]), FitOptions()).rows
+    for mode in ("plan", "mpc"):
+        _check_bound_states(section[:section.index("### Two-part")], grid_rows, mode)
+        b_a, b_w = _two_part_slopes(grid_rows, mode)
+        assert re.search(rf"\| paper's grid \| {mode} \| [-0-9.]+ ± [0-9.]+ \| {b_a:.3f} ± [0-9.]+ \| {b_w:.3f} ± ", section), mode
+        assert f"**{mode}.** On the paper's grid b_W = {b_w:.3f} ± " in section
+    plan_targets: dict[float, list[bool]] = {}
+    for row in grid_rows:
+        if row["mode"] == "plan":
+            plan_targets.setdefault(row["target_y_m"], []).append(row["bound_active"])
+    never = [y for y, flags in plan_targets.items() if not any(flags)]
+    sometimes = [y for y, flags in plan_targets.items() if any(flags)]
+    if never and sometimes and max(never) < min(sometimes):
+        assert f"- plan: every reach to a target at y <= {max(never):.2f} m has an inactive bound at every radius" in section
+
+    width_records = read_records([tmp_path / "runs" / "width"])
+    failed = {(round(record.distance, 3), record.radius) for record in width_records if record.failure}
+    assert failed == {(0.15, 0.012)}  # the smallest radius is infeasible open loop at A = 15 cm, feasible at 10 cm
+    width_part = section[section.index("### The width experiment"):]
+    assert "| plan | 10 | 1/1 | 1/1 | 1/1 |" in width_part and "| plan | 15 | 0/1 | 1/1 | 1/1 |" in width_part
+    assert "plan: 5 of 6 tasks usable; no usable execution at A = 15 cm for r <= 0.012 m (solver failure: " in width_part
+    width_rows = fit_records(width_records, FitOptions()).rows
+    _check_bound_states(width_part, width_rows, "plan")
+    b_a, b_w = _two_part_slopes(width_rows, "plan")
+    assert re.search(rf"\| width experiment \| plan \| [-0-9.]+ ± [0-9.]+ \| {b_a:.3f} ± [0-9.]+ \| {b_w:.3f} ± ", section)
+    effective = [row for row in fit_records(width_records, FitOptions(id_formula="effective")).rows if row["used"]]
+    a, b = _line([row["id_effective_bits"] for row in effective], [row["duration_s"] for row in effective])
+    assert f"| plan | all, effective `MD = a + b ID_e` | 5 | {a:.3f} ± " in width_part and f"| {b:.3f} ± " in width_part
+    throughput = [row["id_effective_bits"] / row["duration_s"] for row in effective]
+    assert f"mean throughput: plan {np.mean(throughput):.2f} ± {np.std(throughput, ddof=1):.2f} bits/s over 5 tasks." in width_part
+    assert "In the width experiment b_W = " in width_part
 
 
 def test_every_input_is_checked_before_the_first_stage(tmp_path: Path):
@@ -50,9 +130,11 @@ def test_every_input_is_checked_before_the_first_stage(tmp_path: Path):
         ({"samples": 0}, "--samples: 0 must be between 2 and"),
         ({"workers": 0}, "--workers: 0 must be at least 1"),
         ({"task_file": tmp_path / "missing.yaml"}, "missing.yaml: file not found"),
+        ({"width_file": tmp_path / "no-width.yaml"}, "no-width.yaml: file not found"),
     ):
         call = {"sweep_file": CONFIGS / "fitts-quick.yaml", "task_file": CONFIGS / "reach.yaml", "out_dir": tmp_path / "runs",
-                "report_path": tmp_path / "R.md", "workers": 1, "samples": 100, **arguments}
+                "report_path": tmp_path / "R.md", "workers": 1, "samples": 100, "width_file": CONFIGS / "fitts-width.yaml",
+                **arguments}
         with pytest.raises(InputError, match=expected):
             reproduce(**call)
         assert not (tmp_path / "runs").exists()

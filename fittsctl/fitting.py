@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from fittsctl.errors import RunFormatError
+from fittsctl.kinematics import HAND_AXES
 from fittsctl.metrics import (
     ID_FORMULAS,
     bound_usage,
@@ -54,7 +55,8 @@ TWO_PART_MIN_TRIALS = 4
 
 
 class NotEnoughTrials(ValueError):
-    """Fewer than two usable trials for a mode (exit code 3): there is no line to fit."""
+    """Too few usable trials (or IDs, distances, widths) for a fit: no line (fewer than two trials of two IDs;
+    exit code 3 when it is a mode's Fitts fit) or no two-part model."""
 
 
 @dataclass
@@ -101,7 +103,6 @@ class TrialRecord:
     @property
     def duration(self) -> float:
         return float(np.mean(self.durations)) if self.durations else math.nan
-
 
     def effective_spread(self) -> tuple[float, float, str]:
         """``(A_e, SD, source)`` (m, m): of the Monte Carlo end points of a checked plan, of a plan's predicted
@@ -168,6 +169,8 @@ class TwoPartFit:
     b_W_stderr: float
     r2: float
     n: int
+    difference_stderr: float
+    """Standard error of b_A - b_W, with their covariance (s/bit)."""
     slopes_differ: bool
 
     def to_json(self) -> dict:
@@ -198,7 +201,8 @@ def fit_two_part(distances_m: np.ndarray, widths_m: np.ndarray, durations: np.nd
     difference_stderr = math.sqrt(max(covariance[1, 1] + covariance[2, 2] - 2 * covariance[1, 2], 0.0))
     a, b_a, b_w = (float(value) for value in coefficients)
     return TwoPartFit(
-        a, b_a, b_w, float(stderr[0]), float(stderr[1]), float(stderr[2]), r2, n, bool(abs(b_a - b_w) > 2 * difference_stderr)
+        a, b_a, b_w, float(stderr[0]), float(stderr[1]), float(stderr[2]), r2, n, difference_stderr,
+        bool(abs(b_a - b_w) > 2 * difference_stderr),
     )
 
 
@@ -219,7 +223,7 @@ def peak_delay(records: list[TrialRecord]) -> tuple[float | None, int]:
 @dataclass
 class FitOptions:
     id_formula: str = "fitts"
-    """One of :data:`ID_FORMULAS`."""
+    """One of :data:`FIT_ID_FORMULAS` (``effective``: ID_e from the effective width)."""
     min_id: float = 0.0
     """Trials with ID <= min_id are skipped (a distance under the target width is no difficulty)."""
     max_duration: float | None = None
@@ -255,6 +259,9 @@ class FitReport:
             mode_rows = [row for row in self.rows if row["mode"] == mode]
             fits[mode] = _fit_entry(mode, line, self.errors.get(mode, ""), mode_rows)
             fits[mode]["n_bound_active"] = sum(1 for row in mode_rows if row["used"] and row["bound_active"])
+            fits[mode]["n_bound_active_by_axis"] = {
+                axis: sum(1 for row in mode_rows if row["used"] and row["bound_active_axis"] == axis) for axis in HAND_AXES
+            }
             by_bound[mode] = {}
             for state, subset in self.fits_by_bound[mode].items():
                 rows = [row for row in mode_rows if bound_state(row) == state]
@@ -285,6 +292,15 @@ class FitReport:
             },
             "skipped": self.skipped,
         }
+
+
+def binding_axis(position_usage: np.ndarray) -> str:
+    """The hand axis (``x`` or ``y``) whose end-point std is at its bound, the larger usage if both; empty
+    when the bound is inactive or the usage unknown. The task axis of a straight-ahead reach is y, so an
+    x here means the bound that limits the plan is across the reach, not along it."""
+    if not np.all(np.isfinite(position_usage)) or np.max(position_usage) < ACTIVE_USAGE:
+        return ""
+    return HAND_AXES[int(np.argmax(position_usage))]
 
 
 def bound_state(row: dict) -> str | None:
@@ -347,7 +363,8 @@ def _trial_row(record: TrialRecord, options: FitOptions) -> dict:
         "peak_time_normalized": float(np.mean(record.peak_times)) if record.peak_times else math.nan,
         "position_bound_usage_x": float(position_usage[0]), "position_bound_usage_y": float(position_usage[1]),
         "velocity_bound_usage_x": float(velocity_usage[0]), "velocity_bound_usage_y": float(velocity_usage[1]),
-        "bound_active": bool(np.all(np.isfinite(position_usage)) and np.max(position_usage) >= ACTIVE_USAGE),
+        "bound_active": binding_axis(position_usage) != "",
+        "bound_active_axis": binding_axis(position_usage),
         "effective_amplitude_m": amplitude, "effective_sd_m": spread, "effective_width_m": effective_width,
         "effective_width_source": spread_source, "id_effective_bits": effective_id,
         "throughput_bits_s": effective_id / record.duration if record.durations else math.nan,

@@ -359,15 +359,37 @@ def _mechanism(result: Reproduction, report_path: Path) -> list[str]:
         "covariance; MPC: the executed end points of the repeats), `ID_e = log2(A_e/W_e + 1)`, throughput `TP = ID_e / MD`; "
         f"mean throughput: {'; '.join(throughput) if throughput else 'none (no usable trial)'}."
         + "".join(f" Warning: {warning}." for warning in effective_json["warnings"])
+        + " The two are not alike: a plan's spread is its predicted end-point covariance, while MPC stops on the first "
+        "executed point inside the target, which cuts its end points off at the target's edge."
     )
+    lines += ["", _axis_note(width_json)]
     lines += ["", *[f"![width experiment: {name}]({_relative(result.figures[f'width-{name}'], report_path)})"
                      for name in ("fitts", "two-part") if f"width-{name}" in result.figures]]
     lines += ["", *_interpretation(paper_json, width_json)]
-    if any(mode == "mpc" for mode in paper.fits):
-        lines += ["", "For MPC the bound usage is that of the last plan, which is solved near the end of the reach from "
-                  "`P_0` (`mpc.replan_covariance`) and so predicts a small remaining spread: by this measure MPC's bound is "
-                  "rarely active, and the effective width of its executed end points is the better measure of its accuracy."]
+    mpc = paper_json["fits"].get("mpc")
+    if mpc is not None:
+        usage = [max(row["position_bound_usage_x"], row["position_bound_usage_y"]) for row in paper.rows
+                 if row["mode"] == "mpc" and row["used"]]
+        largest = f"{max(usage):.2f}" if usage else "n/a"
+        lines += ["", f"For MPC the bound usage is that of the last converged plan of each repeat, solved near the end of "
+                  f"the reach from `P_0` (`mpc.replan_covariance`): on the paper's grid it is active in {mpc['n_bound_active']} "
+                  f"of {mpc['n_trials']} tasks (largest usage {largest}), so the active/inactive split says little about MPC; "
+                  "the effective width of its executed end points measures its accuracy instead."]
     return lines
+
+
+def _axis_note(document: dict) -> str:
+    """Which hand axis is at its bound, against the task axis (y for a reach straight ahead)."""
+    parts = []
+    for mode, entry in document["fits"].items():
+        axes = entry["n_bound_active_by_axis"]
+        if entry["n_bound_active"]:
+            parts.append(f"{mode}: {axes['x']} of the {entry['n_bound_active']} active bounds are on x, {axes['y']} on y")
+    if not parts:
+        return "No trial of the width experiment has an active accuracy bound."
+    return ("Which axis binds: " + "; ".join(parts) + ". The width experiment's targets lie straight ahead, so the task "
+            "axis is y: a bound on x limits the spread across the reach, and the effective width (along the task axis) "
+            "then measures the unconstrained direction.")
 
 
 def _bound_counts(document: dict) -> list[str]:
@@ -377,9 +399,12 @@ def _bound_counts(document: dict) -> list[str]:
         by_bound = document["fits_by_bound"][mode]
         known = by_bound["active"]["n_trials"] + by_bound["inactive"]["n_trials"]
         unknown = entry["n_trials"] - known
+        axes = entry["n_bound_active_by_axis"]
+        along = ", ".join(f"{count} on {axis}" for axis, count in axes.items() if count)
         lines.append(
             f"- {mode}: the accuracy bound is active in {entry['n_bound_active']} of {entry['n_trials']} used trials"
-            + (f" ({unknown} without a covariance to tell)." if unknown else ".")
+            + (f" (the axis at its bound: {along})" if along else "")
+            + (f"; {unknown} without a covariance to tell." if unknown else ".")
         )
     return lines
 

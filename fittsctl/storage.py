@@ -604,6 +604,8 @@ def _check_shapes(run: RunData) -> None:
     problems = []
     for trajectory in (run.trajectory, *run.plans):
         points = trajectory.time.shape[0] if trajectory.time.ndim == 1 else -1
+        # a plan has N + 1 >= 2 points; an MPC repeat whose first plan failed executed nothing: its start alone
+        fewest = 1 if run.mode == "mpc" and trajectory is run.trajectory else 2
         expected = {"time": (points,), "state": (points, N_STATES), "activation": (points, N_MUSCLES),
                     "hand/position": (points, N_HAND_AXES), "hand/velocity": (points, N_HAND_AXES)}
         arrays = {"time": trajectory.time, "state": trajectory.state, "activation": trajectory.activation,
@@ -612,7 +614,9 @@ def _check_shapes(run: RunData) -> None:
             expected["covariance"], arrays["covariance"] = (points, N_STATES, N_STATES), trajectory.covariance
         for name, shape in expected.items():
             array = np.asarray(arrays[name])
-            if points < 2 or array.shape != shape or array.dtype.kind != "f":
+            if points < fewest:
+                problems.append(f"/time has {max(points, 0)} point(s), fewer than {fewest}")
+            elif array.shape != shape or array.dtype.kind != "f":
                 problems.append(f"/{name} has shape {array.shape} of {array.dtype}, expected {shape} numbers")
             elif not np.all(np.isfinite(array)):
                 problems.append(f"/{name} holds NaN or infinite values")

@@ -399,7 +399,7 @@ def test_two_part_of_the_report_is_that_of_the_used_trials():
     two_part = fit_records(records, FitOptions()).to_json()["two_part"]["plan"]
     coefficients, covariance, _ = _textbook_two_part(distances, widths, durations)
     assert (two_part["a"], two_part["b_A"], two_part["b_W"]) == pytest.approx(tuple(coefficients), rel=1e-8)
-    assert set(two_part) == {"a", "b_A", "b_W", "a_stderr", "b_A_stderr", "b_W_stderr", "r2", "n", "slopes_differ"}
+    assert set(two_part) == {"a", "b_A", "b_W", "a_stderr", "b_A_stderr", "b_W_stderr", "r2", "n", "difference_stderr", "slopes_differ"}
 
 
 def test_effective_width_of_plans_matches_the_stored_covariance(quick_sweep, plan_runs):
@@ -489,3 +489,34 @@ def test_the_fit_tables_show_the_bound_subsets_and_the_two_part_model(quick_swee
     plan_row = next(line for line in result.stderr.splitlines() if line.startswith("│ plan "))
     assert plan_row.split("│")[4].strip() == str(document["fits"]["plan"]["n_bound_active"])
     assert "two-part model" in result.stderr and f"{document['two_part']['plan']['b_A']:.3f}" in result.stderr
+
+
+@pytest.mark.parametrize(
+    "usage, axis",
+    [((0.9899, 0.5), ""), ((0.5, 0.99), "y"), ((1.0, 0.999), "x"), ((0.3, 0.98999), ""), ((math.nan, 1.0), "")],
+)
+def test_the_bound_is_active_from_a_usage_of_0_99_on_the_axis_at_its_bound(usage, axis):
+    from fittsctl.fitting import ACTIVE_USAGE, binding_axis
+
+    assert ACTIVE_USAGE == 0.99
+    assert binding_axis(np.array(usage)) == axis
+
+
+def test_the_two_part_fit_recovers_exact_coefficients_and_the_se_of_their_difference():
+    """Noise-free data: the coefficients exactly, R^2 = 1, zero standard errors; then one hand-made residual
+    pattern whose difference SE is computed from the textbook formula written out in full."""
+    from fittsctl.fitting import fit_two_part
+
+    distances = np.array([0.1, 0.1, 0.2, 0.2, 0.4, 0.4])
+    widths = np.array([0.02, 0.04, 0.02, 0.08, 0.04, 0.08])
+    exact = 0.3 + 0.08 * np.log2(distances) - 0.05 * np.log2(widths)
+    fit = fit_two_part(distances, widths, exact)
+    assert (fit.a, fit.b_A, fit.b_W) == pytest.approx((0.3, 0.08, 0.05), abs=1e-12)
+    assert fit.r2 == pytest.approx(1.0) and fit.difference_stderr == pytest.approx(0.0, abs=1e-9) and fit.slopes_differ
+    noise = np.array([0.004, -0.003, -0.002, 0.003, 0.001, -0.003])
+    noisy = fit_two_part(distances, widths, exact + noise)
+    design = np.column_stack([np.ones(6), np.log2(distances), -np.log2(widths)])
+    coefficients = np.linalg.solve(design.T @ design, design.T @ (exact + noise))
+    residual = exact + noise - design @ coefficients
+    covariance = residual @ residual / 3 * np.linalg.inv(design.T @ design)
+    assert noisy.difference_stderr == pytest.approx(math.sqrt(covariance[1, 1] + covariance[2, 2] - 2 * covariance[1, 2]))

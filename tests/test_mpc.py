@@ -253,3 +253,21 @@ def test_a_replan_interval_shorter_than_an_interval_still_executes_one_interval_
     task = _task("mpc.replan_interval=1e-300", "mpc.max_replans=3", "mpc.repeats=1")
     run = run_mpc(task, tmp_path / "run")
     assert [record.executed_intervals for record in run.executions[0].plans if record.solution.success][:3] == [1, 1, 1]
+
+
+def test_a_repeat_whose_first_plan_is_infeasible_is_a_readable_recorded_failure(tmp_path: Path):
+    """r = 1.2 cm at A = 15 cm is infeasible open loop: the repeat executes nothing (its start alone), is
+    written as not reached, and every reader takes it as a failure rather than a corrupt file."""
+    from fittsctl.dataset import load_run
+    from fittsctl.fitting import read_records
+    from fittsctl.storage import read_run
+
+    task = load_task(CONFIGS / "reach.yaml", None, ["radius=0.012", "mpc.repeats=1"])
+    run = run_mpc(task, tmp_path / "mpc")
+    assert not run.reached and run.summary.per_repeat[0].status.startswith("first plan failed")
+    stored = read_run(tmp_path / "mpc" / "repeat-000", with_plans=True)
+    assert stored.trajectory.time.shape == (1,) and not stored.attrs["reached"] and len(stored.plans) == 1
+    (record,) = read_records([tmp_path / "mpc"])
+    assert record.durations == [] and record.failure.startswith("not reached: first plan failed")
+    row = load_run(tmp_path / "mpc")
+    assert row.sizes["trial"] == 1 and not bool(row["success"].item()) and int(row["n_points"].item()) == 1

@@ -45,7 +45,11 @@ def _check_bound_states(text: str, rows: list[dict], mode: str) -> None:
     """The active count and the subset sizes of ``mode``, recomputed from the bound-usage columns."""
     used = [row for row in rows if row["mode"] == mode and row["used"]]
     active = [max(row["position_bound_usage_x"], row["position_bound_usage_y"]) >= ACTIVE_USAGE for row in used]
-    assert f"- {mode}: the accuracy bound is active in {sum(active)} of {len(used)} used trials." in text
+    on_x = sum(1 for row in used if row["position_bound_usage_x"] >= max(ACTIVE_USAGE, row["position_bound_usage_y"]))
+    on_y = sum(active) - on_x
+    along = ", ".join(f"{count} on {axis}" for axis, count in (("x", on_x), ("y", on_y)) if count)
+    sentence = f"- {mode}: the accuracy bound is active in {sum(active)} of {len(used)} used trials"
+    assert sentence + (f" (the axis at its bound: {along})." if along else ".") in text
     assert f"| {mode} | bound active | {sum(active)} |" in text
     assert f"| {mode} | bound inactive | {len(used) - sum(active)} |" in text
     for state, members in (("active", [row for row, flag in zip(used, active) if flag]),

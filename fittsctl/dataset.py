@@ -22,10 +22,9 @@ import xarray as xr
 from fittsctl import __version__
 from fittsctl.config import SweepConfig, load_sweep_config
 from fittsctl.errors import ConfigError, RunFormatError
-from fittsctl.fitting import ID_FORMULAS, index_of_difficulty
+from fittsctl.fitting import ID_FORMULAS, ModelCache, end_point_bounds, index_of_difficulty
 from fittsctl.kinematics import HAND_AXES, STATE_NAMES, STATE_UNITS
-from fittsctl.metrics import bound_usage, velocity_peak
-from fittsctl.model import ArmModel
+from fittsctl.metrics import velocity_peak
 from fittsctl.outputs import atomic_path, write_text_atomic
 from fittsctl.storage import (
     RESULT_FILE,
@@ -95,20 +94,7 @@ class _Row:
     muscles: list[str]
 
 
-class _Models:
-    """One :class:`ArmModel` per distinct model config (a sweep usually has one)."""
-
-    def __init__(self) -> None:
-        self._built: dict[str, ArmModel] = {}
-
-    def of(self, run: RunData) -> ArmModel:
-        key = run.config.model.model_dump_json()
-        if key not in self._built:
-            self._built[key] = ArmModel.build(run.config.model)
-        return self._built[key]
-
-
-def _row(run: RunData, models: _Models, trial_id: str, path: str, grid: dict) -> _Row:
+def _row(run: RunData, models: ModelCache, trial_id: str, path: str, grid: dict) -> _Row:
     """The row of one read run. For an MPC repeat, the bound usage is that of its last converged plan (a
     failed replan is not executed) and the iterations and solve time are summed over all its plans."""
     trajectory, config = run.trajectory, run.config
@@ -116,17 +102,11 @@ def _row(run: RunData, models: _Models, trial_id: str, path: str, grid: dict) ->
         solver = read_result_attributes(run.path)
         if solver.iterations is None or solver.solve_time_s is None:
             raise RunFormatError(f"{run.path}: a plan without its /solver attributes")
-        iterations, solve_time_s, final = solver.iterations, solver.solve_time_s, trajectory
+        iterations, solve_time_s = solver.iterations, solver.solve_time_s
     else:
         iterations = sum(int(plan.attrs["iterations"]) for plan in run.plans)
         solve_time_s = sum(float(plan.attrs["solve_time_s"]) for plan in run.plans)
-        final = next((plan for plan in reversed(run.plans) if bool(plan.attrs["success"])), None)
-    if final is not None and final.covariance is not None:
-        position_usage, velocity_usage = bound_usage(
-            models.of(run), final.state[-1], final.covariance[-1], config.radius, config.velocity_accuracy
-        )
-    else:
-        position_usage = velocity_usage = np.full(len(HAND_AXES), math.nan)
+    position_usage, velocity_usage, _ = end_point_bounds(run, models)
     peak_speed, peak_time = velocity_peak(trajectory.time, trajectory.hand_velocity)
     distance = math.dist(trajectory.hand_position[0], config.target)
     values = {
@@ -151,7 +131,7 @@ def _row(run: RunData, models: _Models, trial_id: str, path: str, grid: dict) ->
     return _Row(values, grid, arrays, list(run.muscle_names))
 
 
-def _read(result: Path, models: _Models, trial_id: str | None, path: str, grid: dict) -> _Row:
+def _read(result: Path, models: ModelCache, trial_id: str | None, path: str, grid: dict) -> _Row:
     run = read_run(result, with_plans=True)
     try:
         return _row(run, models, trial_id if trial_id is not None else run.config.name, path, grid)
@@ -166,7 +146,7 @@ def load_run(path: str | Path) -> xr.Dataset:
     path = Path(path)
     if not path.exists():
         raise RunFormatError(f"{path}: no such file or folder")
-    models = _Models()
+    models = ModelCache()
     if path.is_dir() and (path / SUMMARY_FILE).is_file():
         summary = MpcSummary.read(path)
         results = [path / repeat_folder_name(entry.repeat) / RESULT_FILE for entry in summary.per_repeat]
@@ -207,7 +187,7 @@ def load_sweep(path: str | Path, mode: str | None = None) -> xr.Dataset:
     if mode is not None and mode not in MODES:
         raise ConfigError("mode", f"{mode!r} is not one of {', '.join(MODES)}")
     sweep, trials = read_sweep_trials(out_dir)
-    models = _Models()
+    models = ModelCache()
     rows: list[_Row] = []
     absent: list[list[str]] = []
     for trial in trials:

@@ -447,7 +447,7 @@ class _Run:
     check_end_points: np.ndarray | None
 
 
-class _Models:
+class ModelCache:
     """One :class:`ArmModel` per distinct model config (a sweep usually has one): the bound usage needs its Jacobians."""
 
     def __init__(self) -> None:
@@ -460,10 +460,10 @@ class _Models:
         return self._built[key]
 
 
-def _end_point_bounds(run: RunData, models: _Models) -> tuple[tuple, tuple, np.ndarray | None]:
+def end_point_bounds(run: RunData, models: ModelCache) -> tuple[tuple, tuple, np.ndarray | None]:
     """The end-point position and velocity bound usage (x, y) of a plan, or of the last converged plan of an
     MPC repeat (a failed replan is not executed), NaN without a covariance; and a plan's end-point hand
-    covariance ``H P_N H^T`` (None for MPC)."""
+    covariance ``H P_N H^T`` (None for MPC). Shared by the fit and the datasets."""
     if run.mode == "plan":
         final = run.trajectory
     else:
@@ -479,10 +479,10 @@ def _end_point_bounds(run: RunData, models: _Models) -> tuple[tuple, tuple, np.n
     return tuple(float(v) for v in position), tuple(float(v) for v in velocity), covariance
 
 
-def _read_run(path: Path, models: _Models) -> _Run:
+def _read_run(path: Path, models: ModelCache) -> _Run:
     run = read_run(path, with_plans=True)
     peak_speed, peak_time = velocity_peak(run.trajectory.time, run.trajectory.hand_velocity)
-    position_usage, velocity_usage, end_covariance = _end_point_bounds(run, models)
+    position_usage, velocity_usage, end_covariance = end_point_bounds(run, models)
     check_end_points = None
     if run.mode == "plan" and run.check_noise is not None and "end_points" in run.check_noise:
         check_end_points = np.asarray(run.check_noise["end_points"], float)
@@ -519,7 +519,7 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES, allow_duplic
     """The trials under ``paths``: one record per plan run, one per MPC task (its repeats combined). The same run
     found twice is refused (:class:`fittsctl.storage.DuplicateRunsError`) unless ``allow_duplicates``."""
     groups: dict[str, list[_Run]] = defaultdict(list)
-    models = _Models()
+    models = ModelCache()
     for result in find_results(paths, allow_duplicates):
         run = _read_run(result, models)
         if run.mode in modes:

@@ -32,7 +32,6 @@ from fittsctl.storage import (
     MpcSummary,
     RunData,
     read_error,
-    read_result_attributes,
     read_run,
     repeat_folder_name,
 )
@@ -99,10 +98,9 @@ def _row(run: RunData, models: ModelCache, trial_id: str, path: str, grid: dict)
     failed replan is not executed) and the iterations and solve time are summed over all its plans."""
     trajectory, config = run.trajectory, run.config
     if run.mode == "plan":
-        solver = read_result_attributes(run.path)
-        if solver.iterations is None or solver.solve_time_s is None:
+        if "iterations" not in run.solver or "solve_time_s" not in run.solver:
             raise RunFormatError(f"{run.path}: a plan without its /solver attributes")
-        iterations, solve_time_s = solver.iterations, solver.solve_time_s
+        iterations, solve_time_s = int(run.solver["iterations"]), float(run.solver["solve_time_s"])
     else:
         iterations = sum(int(plan.attrs["iterations"]) for plan in run.plans)
         solve_time_s = sum(float(plan.attrs["solve_time_s"]) for plan in run.plans)

@@ -472,10 +472,8 @@ def end_point_bounds(run: RunData, models: ModelCache) -> tuple[tuple, tuple, np
         return (math.nan, math.nan), (math.nan, math.nan), None
     model = models.of(run)
     position, velocity = bound_usage(model, final.state[-1], final.covariance[-1], run.config.radius, run.config.velocity_accuracy)
-    covariance = None
-    if run.mode == "plan":
-        jacobian = np.array(model.hand_position_jacobian(final.state[-1]))
-        covariance = jacobian @ final.covariance[-1] @ jacobian.T
+    stored = final.hand_position_covariance  # H P H^T, written beside P by every plan
+    covariance = stored[-1] if run.mode == "plan" and stored is not None else None
     return tuple(float(v) for v in position), tuple(float(v) for v in velocity), covariance
 
 

@@ -531,6 +531,8 @@ class RunData:
     plans: list[Trajectory]
     check_noise: dict | None
     """The ``/check_noise`` group (its attributes and arrays) if ``fittsctl check-noise`` ran, else None."""
+    solver: dict = dataclasses.field(default_factory=dict)
+    """The root ``/solver`` attributes of a plan (IPOPT's status, iterations, times, multipliers); empty for mpc."""
 
 
 def _trajectory(group: h5py.Group) -> Trajectory:
@@ -588,6 +590,7 @@ def read_run(path: Path, with_plans: bool = False) -> RunData:
                 path=path, mode=str(attrs["mode"]), attrs=attrs, config=config, task=dict(result["task"].attrs),
                 muscle_names=[name.decode() if isinstance(name, bytes) else str(name) for name in result["muscle"][:]],
                 trajectory=_trajectory(result), plans=plans, check_noise=check,
+                solver=dict(result["solver"].attrs) if "solver" in result else {},
             )
             _check_shapes(run)
             return run

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -76,3 +77,15 @@ def parabola_peak(time: np.ndarray, speed: np.ndarray) -> tuple[float, float]:
     a, b, c = np.polyfit(time[top - 1: top + 2], speed[top - 1: top + 2], 2)
     peak_time = -b / (2 * a)
     return float(np.polyval([a, b, c], peak_time)), float(peak_time)
+
+
+def damage_sweep(sweep: Path) -> tuple[list[Path], list[Path]]:
+    """Make three trials of a copy of the quick sweep incomplete: the first plan missing, the second ended by
+    an exception (``error.json``), the third MPC task's ``summary.json`` corrupt. Returns (plans, mpc tasks)."""
+    plans = sorted((sweep / "trials").glob("plan-*"))
+    mpcs = sorted((sweep / "trials").glob("mpc-*"))
+    (plans[0] / "result.h5").unlink()
+    (plans[1] / "result.h5").unlink()
+    (plans[1] / "error.json").write_text(json.dumps({"trial_id": plans[1].name, "error": "RuntimeError: boom", "traceback": ""}))
+    (mpcs[2] / "summary.json").write_text("{")
+    return plans, mpcs

@@ -31,7 +31,7 @@ from fittsctl.dataset import (
 from fittsctl.errors import InputError, RunFormatError
 from fittsctl.sweep import run_sweep
 from fittsctl.trials import enumerate_trials
-from tests.conftest import QUICK, parabola_peak
+from tests.conftest import QUICK, damage_sweep, parabola_peak
 
 runner = CliRunner()
 
@@ -250,12 +250,7 @@ def test_bad_paths_are_run_format_errors(tmp_path: Path, quick_sweep):
 def test_missing_error_and_corrupt_trials_are_absent(tmp_path: Path, quick_sweep):
     copy = tmp_path / "sweep"
     shutil.copytree(quick_sweep.out, copy)
-    plans = sorted((copy / "trials").glob("plan-*"))
-    mpcs = sorted((copy / "trials").glob("mpc-*"))
-    (plans[0] / "result.h5").unlink()
-    (plans[1] / "result.h5").unlink()
-    (plans[1] / "error.json").write_text(json.dumps({"trial_id": plans[1].name, "error": "RuntimeError: boom", "traceback": ""}))
-    (mpcs[2] / "summary.json").write_text("{")
+    plans, mpcs = damage_sweep(copy)
     ds = load_sweep(copy)
     assert json.loads(ds.attrs["absent_trials"]) == [[plans[0].name, "missing"], [plans[1].name, "error"], [mpcs[2].name, "corrupt"]]
     present = set(ds["trial_id"].values.tolist())

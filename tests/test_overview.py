@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from fittsctl.cli import app
 from fittsctl.noise_check import check_noise, store_noise_check
-from tests.conftest import parabola_peak
+from tests.conftest import damage_sweep, parabola_peak
 
 runner = CliRunner()
 
@@ -88,12 +88,7 @@ def test_a_sweep_shows_its_trials_by_state_and_mode_the_failures_and_the_fit(tmp
     assert fitted.exit_code == 0, fitted.output
     stored_fit = json.loads((copy / "fit.json").read_text())
 
-    plans = sorted((copy / "trials").glob("plan-*"))
-    mpcs = sorted((copy / "trials").glob("mpc-*"))
-    (plans[0] / "result.h5").unlink()
-    (plans[1] / "result.h5").unlink()
-    (plans[1] / "error.json").write_text(json.dumps({"trial_id": plans[1].name, "error": "RuntimeError: boom", "traceback": ""}))
-    (mpcs[2] / "summary.json").write_text("{")
+    plans, mpcs = damage_sweep(copy)
 
     document = _show_json(copy)
     assert document["kind"] == "sweep" and document["name"] == "fitts-quick" and document["trials"] == 8

@@ -39,7 +39,7 @@ docs: setup
 # from an empty runs/reproduce/ so that the stage times in docs/REPRODUCTION.md are those of a whole run. Not part of CI.
 reproduce: setup
 	rm -rf runs/reproduce
-	$(BIN)/fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --width configs/fitts-width.yaml \
+	$(BIN)/fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --width configs/fitts-width.yaml --feedback configs/fitts-feedback.yaml \
 		--out runs/reproduce --report docs/REPRODUCTION.md
 
 clean:

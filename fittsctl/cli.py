@@ -171,7 +171,7 @@ MaxDurationOption = Annotated[
 ]
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="Print only errors on stderr.")]
 VerboseOption = Annotated[bool, typer.Option("--verbose", "-v", help="Print more detail on stderr.")]
-ModeChoice = Literal["plan", "mpc", "all"]
+ModeChoice = Literal["plan", "plan-feedback", "mpc", "all"]
 IdFormulaChoice = Literal["fitts", "shannon", "seed", "effective"]
 AllowDuplicatesOption = Annotated[
     bool, typer.Option("--allow-duplicates", help="Merge runs found twice (copies of one sweep, the same config) instead of refusing.")
@@ -215,6 +215,10 @@ def plan(
             f"{verdict} ({solution.return_status}): T = {solution.duration:.4f} s, {solution.iterations} iterations, "
             f"solve {solution.solve_time_s:.2f} s, build {run.build_time_s:.2f} s"
         )
+        guess = solution.first_guess
+        if guess is not None and guess.source != "initial_guess":
+            say(f"first guess: {guess.source} (radius {guess.radius_m:g} m; {guess.iterations} iterations, "
+                f"{guess.solve_time_s:.2f} s)")
         say(f"objective {solution.objective:.6g}", VERBOSE)
         say(f"wrote {summary['output']}")
         _say_kept(run.out_dir, run.kept)
@@ -240,13 +244,14 @@ def mpc(
 
     Example: fittsctl mpc configs/reach.yaml --repeats 3 --seed 7 --out runs/reach-mpc
     """
-    from fittsctl.mpc import run_mpc
+    from fittsctl.mpc import check_mpc_task, run_mpc
 
     set_verbosity(quiet, verbose)
     overrides = list(set_ or [])
     overrides += [f"mpc.seed={seed}"] if seed is not None else []
     overrides += [f"mpc.repeats={repeats}"] if repeats is not None else []
     config = load_task(task, model, overrides)
+    check_mpc_task(config, str(task))
     out_dir = out or default_out(task)
     if not json_output:
         say(
@@ -375,7 +380,9 @@ def fit(
             help="fitts: log2(2A/W); shannon: log2(A/W+1); seed: log2(A/(2r)); effective: log2(A_e/W_e+1), W_e = 4.133 SD of the end points.",
         ),
     ] = "fitts",
-    mode: Annotated[ModeChoice, typer.Option("--mode", help="Which runs to fit.")] = "all",
+    mode: Annotated[
+        ModeChoice, typer.Option("--mode", help="Which runs to fit: plan (open-loop plans), plan-feedback (plans of formulation feedback), mpc, or all.")
+    ] = "all",
     min_id: MinIdOption = 0.0,
     max_duration: MaxDurationOption = None,
     json_output: JsonOption = False,
@@ -429,7 +436,7 @@ def fit(
             table.add_row(
                 label, str(entry["n_trials"]), str(entry["n_skipped"]), active,
                 f"{entry['a']:.3f} ± {_number(entry['a_stderr'])}", f"{entry['b']:.3f} ± {_number(entry['b_stderr'])}",
-                f"{entry['r2']:.3f}", f"{paper['a']}, {paper['b']}, {paper['r2']}" if subset == "all" else "",
+                f"{entry['r2']:.3f}", f"{paper['a']}, {paper['b']}, {paper['r2']}" if subset == "all" and paper else "",
                 f"{entry['in_human_range']['a']}, {entry['in_human_range']['b']}",
             )
     two_part = Table(title="two-part model MD = a + b_A log2(A) - b_W log2(W); throughput TP = ID_e / MD")
@@ -450,12 +457,13 @@ def fit(
     for column in ("mode", "MD (s)", "V_max (m/s)", "T_max (normalized)", "t_delay (paper; human ~0.08)"):
         kinematics.add_column(column)
     for name, metrics in document["metrics"].items():
+        paper_delay = document["reference"]["paper_t_delay"].get(name)
         kinematics.add_row(
             name,
             _number((metrics["duration_s"] or {}).get("mean")),
             _number((metrics["peak_speed_m_s"] or {}).get("mean")),
             _number((metrics["peak_time_normalized"] or {}).get("mean")),
-            f"{_number(metrics['t_delay'])} ({document['reference']['paper_t_delay'][name]})",
+            _number(metrics["t_delay"]) + (f" ({paper_delay})" if paper_delay is not None else ""),
         )
     if _verbosity >= NORMAL:
         stderr.print(table)
@@ -486,7 +494,7 @@ def fit(
         raise typer.Exit(EXIT_FAILURE)
 
 
-PlotKindChoice = Literal["fitts", "two-part", "velocity", "activations", "trajectory", "states", "check-noise", "all"]
+PlotKindChoice = Literal["fitts", "two-part", "velocity", "activations", "feedback", "trajectory", "states", "check-noise", "all"]
 PlotKind = enum.Enum("PlotKind", {name: name for name in get_args(PlotKindChoice)}, type=str)
 """The figure kinds as an enum, for the repeatable ``--kind`` of plot (Typer takes no list of Literals)."""
 FigureFormatChoice = Literal["png", "pdf", "svg"]
@@ -651,11 +659,15 @@ def check_noise(
         typer.echo(json.dumps(summary))
     else:
         predicted, empirical, error = summary["predicted_endpoint_std"], summary["empirical_endpoint_std"], summary["relative_error"]
+        closed_loop = summary["formulation"] == "feedback"
+        clipped = f"; commands clipped to [0, 1] {summary['clipped_command_fraction']:.2%}" if closed_loop else ""
         say(
-            f"{samples} executions: end-point std x {empirical[0] * 1e3:.2f} mm (predicted {predicted[0] * 1e3:.2f}, "
+            f"{samples} {'closed-loop ' if closed_loop else ''}executions: end-point std x {empirical[0] * 1e3:.2f} mm "
+            f"(predicted {predicted[0] * 1e3:.2f}, "
             f"{_percent(error[0])}), y {empirical[1] * 1e3:.2f} mm (predicted {predicted[1] * 1e3:.2f}, {_percent(error[1])}); "
             f"inside the target circle {summary['inside_target_fraction']:.1%}; "
             f"largest state std error along the plan {_percent(summary['max_state_std_relative_error'], signed=False)}"
+            f"{clipped}"
         )
         say(f"stored /check_noise in {folder / 'result.h5'}")
 
@@ -687,9 +699,12 @@ def reproduce(
     samples: Annotated[int, typer.Option("--samples", help="Monte Carlo executions of check-noise.")] = 2000,
     width: Annotated[Path, typer.Option("--width", help="The width experiment's sweep (run into OUT/width).")] = Path("configs/fitts-width.yaml"),
     skip_width: Annotated[bool, typer.Option("--skip-width", help="Do not run the width experiment; the report says so.")] = False,
+    feedback: Annotated[Path, typer.Option("--feedback", help="The sweep of open-loop and feedback plans (run into OUT/feedback).")] = Path("configs/fitts-feedback.yaml"),
+    feedback_task: Annotated[Path, typer.Option("--feedback-task", help="The example reach planned both ways and checked in closed loop.")] = Path("configs/reach.yaml"),
+    skip_feedback: Annotated[bool, typer.Option("--skip-feedback", help="Do not run the feedback experiment; the report says so.")] = False,
     quiet: QuietOption = False,
 ) -> None:
-    """Run the whole experiment, the width experiment, the checks and the figures, and write the reproduction report.
+    """Run the whole experiment, the width and feedback experiments, the checks and the figures, and write the reproduction report.
 
     Example: fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --width configs/fitts-width.yaml --out runs/reproduce
     """
@@ -700,7 +715,8 @@ def reproduce(
     try:
         result = run_reproduction(
             sweep_file, task, out, report, default_workers() if workers is None else workers, samples,
-            width_file=None if skip_width else width,
+            width_file=None if skip_width else width, feedback_file=None if skip_feedback else feedback,
+            feedback_task_file=feedback_task,
         )
     except OSError as error:
         raise fail(f"cannot write {error.filename or report}: {error.strerror}") from None

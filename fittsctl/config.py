@@ -233,6 +233,25 @@ class SolverSettings(_Settings):
         return options
 
 
+class SensingSettings(_Settings):
+    position_std: NonNegativeFloat = 3.0e-4
+    """Continuous-time std sigma_p of the sensed hand position (m, a density like sigma_m: the noise of one
+    interval has variance sigma_p^2 / dt); Van Wouwe et al. (2022)."""
+    velocity_std: NonNegativeFloat = 2.4e-3
+    """Continuous-time std sigma_v of the sensed hand velocity (m/s, variance sigma_v^2 / dt per interval)."""
+    delay_s: NonNegativeFloat = 0.0
+    """Sensory delay (s): what is sensed at t is the hand at t - delay_s. The feedback plan needs 0."""
+
+
+class FeedbackSettings(_Settings):
+    excitation_margin: NonNegativeFloat = 2.0
+    """c: each muscle's command stays c feedback stds inside [0.001, 1] (2: about 95 %), so that feedback
+    has room to act both ways; this is what makes co-contraction emerge (MODEL.md, "Feedback stochastic plan")."""
+    gains: Literal["free", "zero"] = "free"
+    """``free``: the gains K are planned with the movement; ``zero``: K = 0, which is the open-loop plan
+    solved through the feedback formulation (for comparison and as a test)."""
+
+
 class MpcSettings(_Settings):
     replan_interval: PositiveFloat = 0.1
     """t_iter (s): each plan executes min(ceil(t_iter / dt), N) of its intervals before the next replan."""
@@ -292,9 +311,15 @@ class TaskConfig(_Settings):
         1e-7,
     )
     """Diagonal of the start state covariance P_0 (rad^2, rad^2, (rad/s)^2, (rad/s)^2)."""
-    formulation: Literal["open_loop"] = "open_loop"
-    """How the plan treats the noise: ``open_loop``, the paper's plan, activations without feedback and the
-    covariance propagated open loop (MODEL.md, "Offline plan")."""
+    formulation: Literal["open-loop", "feedback"] = "open-loop"
+    """How the plan treats the noise: ``open-loop``, the paper's plan, activations without feedback and the
+    covariance propagated open loop (MODEL.md, "Offline plan"); ``feedback``, the mean movement planned
+    with time-varying feedback gains on the sensed hand position and velocity, and the closed-loop
+    covariance (MODEL.md, "Feedback stochastic plan"); it is solved from the open-loop optimum."""
+    sensing: SensingSettings = SensingSettings()
+    """Sensory noise and delay of the sensed hand position and velocity (the feedback plan's)."""
+    feedback: FeedbackSettings = FeedbackSettings()
+    """Settings of the feedback plan."""
     noise_linearization: Literal["zero", "seed"] = "zero"
     """Where the covariance propagation takes df/dx and df/dw: ``zero``, at w = 0 (the paper's equations,
     MODEL.md); ``seed``, at w = sigma_m^2 / dt in every muscle (the seed code's), to measure that choice."""
@@ -315,6 +340,27 @@ class TaskConfig(_Settings):
     @classmethod
     def _plain_task_name(cls, name: str) -> str:
         return _plain_name(name, TASK_NAME, "'.', '_', '+', '-'", MAX_TASK_NAME_CHARS, "it is recorded in the run folder")
+
+    @field_validator("formulation", mode="before")
+    @classmethod
+    def _formulation_of_older_files(cls, formulation: Any) -> Any:
+        """Run folders of fittsctl 0.2.0.dev0 and earlier store ``open_loop``."""
+        return "open-loop" if formulation == "open_loop" else formulation
+
+    @model_validator(mode="after")
+    def _feedback_plan_supported(self) -> TaskConfig:
+        if self.formulation == "feedback":
+            if self.sensing.delay_s != 0:
+                raise _KeyedError(
+                    ("sensing", "delay_s"),
+                    f"{self.sensing.delay_s:g}: a sensory delay in the feedback plan is not supported yet (MODEL.md: it needs "
+                    "the state augmented with the delayed states); use 0",
+                )
+            if self.noise_linearization != "zero":
+                raise _KeyedError(
+                    ("noise_linearization",), f"{self.noise_linearization}: the feedback plan linearizes at w = 0; use zero"
+                )
+        return self
 
     @model_validator(mode="after")
     def _postures_in_range(self) -> TaskConfig:
@@ -400,6 +446,15 @@ class SweepConfig(_Settings):
         if not modes or len(set(modes)) != len(modes):
             raise ValueError("give each of plan, mpc at most once, and at least one")
         return modes
+
+    @model_validator(mode="after")
+    def _mpc_plans_open_loop(self) -> SweepConfig:
+        formulations = self.grid.get("formulation", [self.base.get("formulation", "open-loop")])
+        if "mpc" in self.modes and any(value not in ("open-loop", "open_loop") for value in formulations):
+            key = ("grid", "formulation") if "formulation" in self.grid else ("base", "formulation")
+            raise _KeyedError(key, "MPC replans open-loop plans: a sweep with mode mpc takes formulation open-loop only "
+                                   "(run the feedback plans in a sweep of mode plan)")
+        return self
 
     @field_validator("base")
     @classmethod

@@ -66,16 +66,20 @@ def linearization_noise(linearization: str, motor_noise_std, dt):
     raise ValueError(f"unknown noise linearization {linearization!r}; choose from {', '.join(NOISE_LINEARIZATIONS)}")
 
 
-def _interval_terms(a_start, c_start, a_end, c_end, covariance, dt, motor_noise_std):
-    """``(DG_DZ, DG_DX P DG_DX^T + DG_DW Sigma_w DG_DW^T)`` of one interval from the point Jacobians
-    ``A = df/dx`` and ``C = df/dw`` (taken at ``w = 0``) at its two ends: the trapezoid rule's Jacobians
-    with respect to the start state, the end state and the noise held over the interval."""
+def interval_terms(a_start, c_start, a_end, c_end, covariance, dt, noise_variance):
+    """``(DG_DZ, DG_DX P DG_DX^T + DG_DW Sigma DG_DW^T)`` of one interval from the point Jacobians
+    ``A = df/dx`` and ``C = df/dnoise`` at its two ends: the trapezoid rule's Jacobians with respect to the
+    start state, the end state and the noise held over the interval. ``noise_variance`` is the discrete
+    variance of each noise channel (a vector, ``Sigma = diag(noise_variance)``) or one variance for all."""
     identity = ca.DM.eye(N_STATES)
     dg_dx = trapezoid.defect(identity, 0, a_start, 0, dt)
     dg_dz = trapezoid.defect(0, identity, 0, a_end, dt)
     dg_dw = trapezoid.defect(0, 0, c_start, c_end, dt)
-    noise_variance = motor_noise_std**2 / dt
-    return dg_dz, dg_dx @ covariance @ dg_dx.T + noise_variance * (dg_dw @ dg_dw.T)
+    if isinstance(noise_variance, (ca.SX, ca.DM)) and noise_variance.numel() > 1:
+        noise_spread = dg_dw @ ca.diag(noise_variance) @ dg_dw.T
+    else:
+        noise_spread = noise_variance * (dg_dw @ dg_dw.T)
+    return dg_dz, dg_dx @ covariance @ dg_dx.T + noise_spread
 
 
 @dataclass(frozen=True)
@@ -98,7 +102,7 @@ class CovariancePropagation:
         covariance_next = ca.SX.sym("P_next", N_STATES, N_STATES)
         dt, sigma = ca.SX.sym("dt"), ca.SX.sym("sigma_m")
 
-        dg_dz, spread = _interval_terms(a_start, c_start, a_end, c_end, covariance, dt, sigma)
+        dg_dz, spread = interval_terms(a_start, c_start, a_end, c_end, covariance, dt, sigma**2 / dt)
         defect = ca.Function(
             "covariance_defect",
             [a_start, c_start, a_end, c_end, covariance, covariance_next, dt, sigma],
@@ -110,7 +114,7 @@ class CovariancePropagation:
         noise = linearization_noise(linearization, sigma, dt)
         jacobians_start = model.dynamics_jacobians(x, u, noise)
         jacobians_end = model.dynamics_jacobians(x_next, u_next, noise)
-        dg_dz, spread = _interval_terms(*jacobians_start, *jacobians_end, covariance, dt, sigma)
+        dg_dz, spread = interval_terms(*jacobians_start, *jacobians_end, covariance, dt, sigma**2 / dt)
         step_map = ca.solve(dg_dz, ca.DM.eye(N_STATES))
         step = ca.Function(
             "covariance_step",

@@ -22,7 +22,7 @@ import xarray as xr
 from fittsctl import __version__
 from fittsctl.config import SweepConfig, load_sweep_config
 from fittsctl.errors import ConfigError, RunFormatError
-from fittsctl.fitting import ID_FORMULAS, ModelCache, end_point_bounds, index_of_difficulty
+from fittsctl.fitting import ID_FORMULAS, MODES, ModelCache, end_point_bounds, fit_mode, index_of_difficulty
 from fittsctl.kinematics import HAND_AXES, STATE_NAMES, STATE_UNITS
 from fittsctl.metrics import velocity_peak
 from fittsctl.outputs import atomic_path, write_text_atomic
@@ -39,7 +39,6 @@ from fittsctl.sweep import SWEEP_FILE, trial_complete, trial_folder
 from fittsctl.trials import Trial, enumerate_trials
 
 TRIAL, POINT = "trial", "point"
-MODES = ("plan", "mpc")
 NO_REPEAT = -1
 """The ``repeat`` of a plan row (MPC repeats count from 0)."""
 EXPORT_FORMATS = ("netcdf", "csv")
@@ -48,9 +47,10 @@ GEOMETRY_GRID_KEYS = ("target",)
 
 COORDINATES = {
     "trial_id": ("", "the sweep's trial id (for a run outside a sweep its task name); shared by the repeats of an MPC task"),
-    "mode": ("", "plan (an offline plan) or mpc (one repeat of online MPC)"),
+    "mode": ("", "plan (an offline open-loop plan), plan-feedback (an offline plan of formulation feedback; its run folder "
+                 "says plan) or mpc (one repeat of online MPC), as in the fit"),
     "repeat": ("1", "MPC repeat index; -1 for a plan"),
-    "formulation": ("", "the plan formulation (task key formulation)"),
+    "formulation": ("", "the plan formulation (task key formulation): open-loop or feedback"),
     "target_x": ("m", "target centre, x"),
     "target_y": ("m", "target centre, y"),
     "radius": ("m", "target radius r (W = 2 r)"),
@@ -108,7 +108,7 @@ def _row(run: RunData, models: ModelCache, trial_id: str, path: str, grid: dict)
     peak_speed, peak_time = velocity_peak(trajectory.time, trajectory.hand_velocity)
     distance = math.dist(trajectory.hand_position[0], config.target)
     values = {
-        "trial_id": trial_id, "mode": run.mode,
+        "trial_id": trial_id, "mode": fit_mode(run.mode, config.formulation),
         "repeat": int(run.attrs["repeat"]) if run.mode == "mpc" else NO_REPEAT,
         "formulation": config.formulation, "target_x": float(config.target[0]), "target_y": float(config.target[1]),
         "radius": float(config.radius), "distance": distance, "path": path,
@@ -171,7 +171,8 @@ def read_sweep_trials(out_dir: Path) -> tuple[SweepConfig, list[Trial]]:
 
 def load_sweep(path: str | Path, mode: str | None = None) -> xr.Dataset:
     """A sweep folder as a tidy dataset: one row per complete run (a plan, or one MPC repeat), in the
-    sweep's trial order, with every grid key as a coordinate; ``mode`` ("plan" or "mpc") keeps one mode.
+    sweep's trial order, with every grid key as a coordinate; ``mode`` (one of :data:`fittsctl.fitting.MODES`:
+    "plan", "plan-feedback" or "mpc") keeps one mode.
 
     The trials are enumerated from the stored ``SWEEP/sweep.yaml``. Trials that are not complete
     (missing, interrupted, or ended by an exception recorded in ``error.json``) and complete ones that
@@ -189,7 +190,7 @@ def load_sweep(path: str | Path, mode: str | None = None) -> xr.Dataset:
     rows: list[_Row] = []
     absent: list[list[str]] = []
     for trial in trials:
-        if mode is not None and trial.mode != mode:
+        if mode is not None and fit_mode(trial.mode, trial.task.formulation) != mode:
             continue
         folder = trial_folder(out_dir, trial)
         if not trial_complete(folder, trial):

@@ -1,7 +1,8 @@
 """The ``fit`` stage: Fitts' law and the paper's kinematic metrics over run folders (no solving).
 
-``MD = a + b ID`` by least squares, per mode, with ``ID`` from a named formula (MODEL.md):
-``fitts`` = log2(2A / W), ``shannon`` = log2(A / W + 1), ``seed`` = log2(A / (2 r)), where ``A`` is the
+``MD = a + b ID`` by least squares, per mode (``plan``; ``plan-feedback``, a plan of formulation
+``feedback``; ``mpc``: the paper's reference numbers exist for ``plan`` and ``mpc`` only), with ``ID``
+from a named formula (MODEL.md): ``fitts`` = log2(2A / W), ``shannon`` = log2(A / W + 1), ``seed`` = log2(A / (2 r)), where ``A`` is the
 distance from the start hand position to the target centre and ``W = 2 r``. MPC repeats of one task
 are averaged first. Trials are skipped, with the reason recorded, when the solver failed, the target
 was not reached, ``ID <= min_id`` or the duration exceeds ``max_duration``.
@@ -39,10 +40,14 @@ from fittsctl.storage import RunData, find_results, read_run, run_folder_of, swe
 
 PAPER_FITS = {"plan": {"a": 0.25, "b": 0.19, "r2": 0.81}, "mpc": {"a": 0.30, "b": 0.13, "r2": 0.72}}
 PAPER_T_DELAY = {"plan": 0.18, "mpc": 0.17}
+"""The paper's numbers exist for its two modes only: a feedback plan (``plan-feedback``) has no reference."""
 HUMAN_A_RANGE_S = (0.0047, 0.5239)
 HUMAN_B_RANGE_S_PER_BIT = (0.0393, 0.1987)
 HUMAN_T_DELAY = 0.08
-MODES = ("plan", "mpc")
+PLAN_FEEDBACK = "plan-feedback"
+MODES = ("plan", PLAN_FEEDBACK, "mpc")
+"""The modes of the fit: ``plan`` (the paper's open-loop plan), ``plan-feedback`` (a plan of formulation
+``feedback``; its run folder says mode plan) and ``mpc``."""
 EFFECTIVE = "effective"
 FIT_ID_FORMULAS = {**ID_FORMULAS, EFFECTIVE: "log2(A_e/W_e + 1), W_e = 4.133 SD of the end points on the task axis"}
 """The ID formulas ``fit`` can use: the nominal ones of :data:`ID_FORMULAS` and the effective ID (ISO 9241-411)."""
@@ -52,6 +57,12 @@ a converged plan on an active bound sits at 1 up to IPOPT's tolerance, an inacti
 MIN_EFFECTIVE_REPEATS = 10
 """Fewer MPC repeats than this give an uncertain SD of the end points: the report warns."""
 TWO_PART_MIN_TRIALS = 4
+
+
+def fit_mode(run_mode: str, formulation: str) -> str:
+    """The mode of a run in the fit and the datasets: ``plan-feedback`` for a plan of formulation ``feedback``,
+    else the run's own mode (``plan`` or ``mpc``)."""
+    return PLAN_FEEDBACK if run_mode == "plan" and formulation == "feedback" else run_mode
 
 
 class NotEnoughTrials(ValueError):
@@ -66,6 +77,7 @@ class TrialRecord:
     path: str
     """The run folder: relative to ``sweep`` inside a sweep (as in its ``index.csv``), else as found."""
     mode: str
+    """One of :data:`MODES` (:func:`fit_mode`: a feedback plan is ``plan-feedback``)."""
     start: tuple[float, float]
     """Start hand position (m)."""
     target: tuple[float, float]
@@ -320,7 +332,7 @@ def _fit_entry(mode: str, line: LineFit | None, error: str, rows: list[dict]) ->
         return entry
     entry.update(line.to_json())
     entry["id_range"] = [min(row["id_bits"] for row in used), max(row["id_bits"] for row in used)]
-    entry["paper"] = PAPER_FITS[mode]
+    entry["paper"] = PAPER_FITS.get(mode)
     entry["in_human_range"] = {
         "a": HUMAN_A_RANGE_S[0] <= line.a <= HUMAN_A_RANGE_S[1],
         "b": HUMAN_B_RANGE_S_PER_BIT[0] <= line.b <= HUMAN_B_RANGE_S_PER_BIT[1],
@@ -430,6 +442,7 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
 class _Run:
     path: Path
     mode: str
+    """The fit's mode (:func:`fit_mode`)."""
     name: str
     success: bool
     status: str
@@ -492,7 +505,7 @@ def _read_run(path: Path, models: ModelCache) -> _Run:
     except (ValueError, TypeError) as error:
         raise RunFormatError(f"{path}: not a valid fittsctl result ({type(error).__name__}: {error})") from None
     return _Run(
-        path=path, mode=run.mode, name=run.config.name, success=success, status=status,
+        path=path, mode=fit_mode(run.mode, run.config.formulation), name=run.config.name, success=success, status=status,
         group=_task_identity(run.config.model_dump(mode="json"), run.mode, path),
         start=tuple(float(v) for v in run.trajectory.hand_position[0]),
         target=tuple(float(v) for v in run.config.target), radius=run.config.radius,
@@ -528,7 +541,7 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES, allow_duplic
         reached = [run for run in runs if run.success]
         failure = None
         if not reached:
-            failure = "solver failure: " + first.status if first.mode == "plan" else f"not reached: {first.status}"
+            failure = f"not reached: {first.status}" if first.mode == "mpc" else "solver failure: " + first.status
         folder = run_folder_of(first.path, first.mode)
         sweep = sweep_folder_of(folder)
         records.append(
@@ -540,8 +553,8 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES, allow_duplic
                 results=[str(run.path) for run in reached],
                 position_usage=[run.position_usage for run in reached], velocity_usage=[run.velocity_usage for run in reached],
                 end_points=[run.end_point for run in reached],
-                end_covariance=first.end_covariance if first.mode == "plan" else None,
-                check_end_points=first.check_end_points if first.mode == "plan" else None,
+                end_covariance=first.end_covariance if first.mode != "mpc" else None,
+                check_end_points=first.check_end_points if first.mode != "mpc" else None,
             )
         )
     return sorted(records, key=lambda record: (record.mode, record.sweep, record.path))

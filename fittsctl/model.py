@@ -30,6 +30,8 @@ class ArmModel:
     """``(x, u, w) -> dx/dt`` (4,)."""
     dynamics_jacobians: ca.Function
     """``(x, u, w) -> (df/dx (4x4), df/dw (4x6))``."""
+    activation_jacobian: ca.Function
+    """``(x, u, w) -> df/du`` (4x6): how a change of the commands moves the state derivative (the feedback plan's B)."""
     hand_position: ca.Function
     """``x -> p`` (2,), m."""
     hand_velocity: ca.Function
@@ -56,6 +58,9 @@ class ArmModel:
                 [ca.jacobian(xdot, x), ca.jacobian(xdot, w)],
                 ["x", "u", "w"],
                 ["dfdx", "dfdw"],
+            ),
+            activation_jacobian=ca.Function(
+                "activation_jacobian", [x, u, w], [ca.jacobian(xdot, u)], ["x", "u", "w"], ["dfdu"]
             ),
             hand_position=ca.Function("hand_position", [x], [position], ["x"], ["p"]),
             hand_velocity=ca.Function("hand_velocity", [x], [velocity], ["x"], ["v"]),

@@ -21,11 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from fittsctl.config import TaskConfig
+from fittsctl.errors import ConfigError
 from fittsctl.execution import Execution, PlanRecord
 from fittsctl.kinematics import N_MUSCLES
 from fittsctl.metrics import summary_statistics, velocity_peak
 from fittsctl.model import ArmModel, HandTrajectory
-from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for
+from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for, solve_first_plan
 from fittsctl.outputs import undone_if_nothing_written
 from fittsctl.plan import SolvedPlan
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
@@ -56,7 +57,7 @@ class ModelPredictiveController:
         problem, task, settings = self.problem, self.task, self.settings
         intervals = problem.intervals
         first_parameters = plan_parameters(task)
-        current = problem.solve(first_parameters, problem.initial_guess(first_parameters, task.initial_guess))
+        current = solve_first_plan(task, problem, first_parameters)
         records = [[0.0, current, 0]]
         state = first_parameters.start_state.copy()
         times, states, activations, noises = [0.0], [state], [current.activation[0]], []
@@ -287,12 +288,22 @@ def _execute_repeats(task: TaskConfig, problem: ReachingProblem, write: RepeatWr
     return executions, repeats
 
 
+def check_mpc_task(task: TaskConfig, source: str) -> None:
+    """Raise :class:`ConfigError` (naming ``source``) for a task MPC cannot run: MPC replans open loop."""
+    if task.formulation != "open-loop":
+        raise ConfigError(
+            source, f"{task.formulation}: MPC replans open-loop plans; plan the feedback formulation with "
+            "'fittsctl plan' (MPC with sensing and estimation is a later issue)", key="formulation",
+        )
+
+
 def solve_mpc(task: TaskConfig) -> MpcResult:
     """Execute ``task`` by online MPC ``task.mpc.repeats`` times in memory; nothing is written.
 
     The same reaches, noise and numbers as :func:`run_mpc` with the same seed. The plan NLP is built on
     the first solve of its arm, N, formulation and solver settings in this process and reused after.
     """
+    check_mpc_task(task, f"task {task.name}")
     started = time.perf_counter()
     problem = problem_for(task)
     _, repeats = _execute_repeats(task, problem)
@@ -322,6 +333,7 @@ def run_mpc(task: TaskConfig, out_dir: Path, force: bool = False) -> MpcRun:
     Repeat k draws its noise from ``numpy.random.default_rng([seed, k])``: a run is reproducible and
     repeats are independent. Every repeat is written, reached or not, as soon as it is executed.
     """
+    check_mpc_task(task, f"task {task.name}")
     started = time.perf_counter()
     problem = problem_for(task)
 

@@ -1,8 +1,11 @@
 """The ``check-noise`` stage: Monte Carlo test of the first-order covariance propagation of a plan.
 
-N open-loop executions of the planned activations on the noisy arm, with the discrete noise model
-the propagation linearizes (start state drawn from P_0, one sample ``w ~ N(0, sigma_m^2 / dt)`` per
-interval held over it, the implicit trapezoid), vectorized over the samples by a CasADi ``map``.
+N executions of the plan on the noisy arm, with the discrete noise model the propagation linearizes
+(start state drawn from P_0, one sample ``w ~ N(0, sigma_m^2 / dt)`` per interval held over it, the
+implicit trapezoid), vectorized over the samples by a CasADi ``map``. An open-loop plan's executions
+apply its activations; a feedback plan's run its closed loop (MODEL.md, "Feedback stochastic plan"):
+the commands ``clip(u + K (s(x) + nu - s_bar), 0, 1)`` with a sensory noise sample
+``nu ~ N(0, Sigma_s)`` per interval held over it, and the share of clipped commands is reported.
 Their point-by-point mean and covariance are compared with the stored propagation, and stored as the
 ``/check_noise`` group of the run's ``result.h5`` (rewritten atomically).
 
@@ -22,12 +25,13 @@ from fittsctl.config import MAX_HDF5_INT
 from fittsctl.errors import ConfigError, RunFormatError
 from fittsctl.kinematics import N_HAND_AXES, N_STATES
 from fittsctl.model import ArmModel, HandTrajectory
-from fittsctl.simulation import ArmSimulator, sample_motor_noise
+from fittsctl.simulation import COMMANDS_PER_INTERVAL, ArmSimulator, FeedbackSimulator, sample_motor_noise, sample_sensory_noise
 from fittsctl.storage import RESULT_FILE, read_run, write_check_noise
 
 CHUNK_SAMPLES = 5000
 """Executions simulated at once: a chunk holds its states, noise and hand positions, about
-CHUNK_SAMPLES * K * (4 + 6 + 2) * 8 bytes (20 MB for the K = 41 points of a 40-interval plan)."""
+CHUNK_SAMPLES * K * (4 + 6 + 2) * 8 bytes (20 MB for the K = 41 points of a 40-interval plan; 4 more
+numbers per point, the sensory noise, for a feedback plan)."""
 MAX_SAMPLES = 1_000_000
 """Most executions of one check: the end points take 16 bytes each (16 MB at the maximum), on top of one
 chunk; at ~1 ms per execution of a 40-interval plan that is about 20 minutes."""
@@ -105,6 +109,13 @@ class NoiseCheck:
     predicted_state_covariance: np.ndarray
     target: np.ndarray
     radius: float
+    formulation: str = "open-loop"
+    """The plan's formulation: ``open-loop`` (its activations executed) or ``feedback`` (its closed loop)."""
+    clipped_commands: int = 0
+    """Closed loop: the evaluated commands outside [0, 1] before clipping, over every execution and interval
+    (each interval's 6 commands at its start and 6 at its end, the latter at the solved end state)."""
+    evaluated_commands: int = 0
+    """Closed loop: all evaluated commands, samples * N * 12; 0 for an open-loop plan (nothing is clipped)."""
 
     @property
     def predicted_endpoint_std(self) -> np.ndarray:
@@ -135,6 +146,11 @@ class NoiseCheck:
         defined = errors[np.isfinite(errors)]
         return float(np.max(np.abs(defined))) if defined.size else math.nan
 
+    @property
+    def clipped_command_fraction(self) -> float:
+        """Share of the closed loop's evaluated commands that were clipped to [0, 1]; NaN for an open-loop plan."""
+        return self.clipped_commands / self.evaluated_commands if self.evaluated_commands else math.nan
+
     def summary(self) -> dict:
         """The check as a JSON document: a ratio that is undefined (a predicted std of 0) is None."""
         return {
@@ -146,6 +162,8 @@ class NoiseCheck:
             "inside_target_fraction": self.inside_target_fraction,
             "max_state_std_relative_error": _json_numbers(self.max_state_std_relative_error),
             "radius": self.radius,
+            "formulation": self.formulation,
+            "clipped_command_fraction": _json_numbers(self.clipped_command_fraction),
         }
 
 
@@ -173,7 +191,9 @@ def check_noise(run_folder: Path, samples: int = 1000, seed: int = 0) -> NoiseCh
 
     ``samples`` must lie in 2..:data:`MAX_SAMPLES` and ``seed`` fit an HDF5 int64 attribute; both are checked
     before anything is read. The draws are those of one chunk after another: with ``samples`` <=
-    :data:`CHUNK_SAMPLES` they are the start states of every execution, then the noise of every execution.
+    :data:`CHUNK_SAMPLES` they are the start states of every execution, then the motor noise of every
+    execution, then (a feedback plan only) its sensory noise. So a feedback plan's start states and motor
+    noise in the first chunk are those of an open-loop plan of the same points and seed.
     """
     if not 2 <= samples <= MAX_SAMPLES:
         raise ConfigError("--samples", f"{samples} must be between 2 and {MAX_SAMPLES}")
@@ -184,8 +204,11 @@ def check_noise(run_folder: Path, samples: int = 1000, seed: int = 0) -> NoiseCh
         raise RunFormatError(f"{run.path}: check-noise takes a plan run (this one is mode '{run.mode}')")
     if run.trajectory.covariance is None:
         raise RunFormatError(f"{run.path}: no propagated covariance to check")
+    if run.config.formulation == "feedback" and run.feedback is None:
+        raise RunFormatError(f"{run.path}: a feedback plan without its /feedback group")
     model = ArmModel.build(run.config.model)
-    simulator = ArmSimulator(model)
+    feedback, sensing = run.feedback, run.config.sensing
+    simulator = ArmSimulator(model) if feedback is None else FeedbackSimulator(model)
     trajectory = run.trajectory
     points = len(trajectory.time)
     dt = float(trajectory.time[-1]) / (points - 1)
@@ -193,11 +216,17 @@ def check_noise(run_folder: Path, samples: int = 1000, seed: int = 0) -> NoiseCh
     rng = np.random.default_rng(seed)
     state_moments, hand_moments = Moments(), Moments()
     end_points = np.empty((samples, N_HAND_AXES))
+    clipped_commands = 0
     for first in range(0, samples, CHUNK_SAMPLES):
         count = min(CHUNK_SAMPLES, samples - first)
         starts = rng.multivariate_normal(start_mean, start_covariance, size=count)
         noise = sample_motor_noise(rng, run.config.motor_noise_std, dt, (count, points - 1))
-        states = simulator.rollout(starts, trajectory.activation, noise, dt)
+        if feedback is None:
+            states = simulator.rollout(starts, trajectory.activation, noise, dt)
+        else:
+            sensory_noise = sample_sensory_noise(rng, sensing.position_std, sensing.velocity_std, dt, (count, points - 1))
+            states, clipped = simulator.rollout(starts, trajectory.activation, feedback, noise, sensory_noise, dt)
+            clipped_commands += clipped
         hand_of_all = model.hand_position.map(count * points)
         hands = np.array(hand_of_all(states.reshape(-1, N_STATES).T)).T.reshape(count, points, N_HAND_AXES)
         state_moments.add(states)
@@ -217,6 +246,9 @@ def check_noise(run_folder: Path, samples: int = 1000, seed: int = 0) -> NoiseCh
         predicted_state_covariance=trajectory.covariance,
         target=np.asarray(run.config.target, dtype=float),
         radius=run.config.radius,
+        formulation=run.config.formulation,
+        clipped_commands=clipped_commands,
+        evaluated_commands=0 if feedback is None else samples * (points - 1) * COMMANDS_PER_INTERVAL,
     )
 
 

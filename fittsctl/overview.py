@@ -5,8 +5,8 @@ and as compact tables.
   usage (the row of :func:`fittsctl.dataset.load_run`) and the stored check-noise result, if any.
 - An MPC run folder: the figures of its ``summary.json``.
 - A sweep folder: its trials counted by the states of ``index.csv`` (``complete``, ``error``, ``missing``,
-  ``corrupt``; computed from the run folders by the same function that writes the index), by mode and
-  success, the failures with their reasons, and the fit of ``SWEEP/fit.json`` if it exists.
+  ``corrupt``; computed from the run folders by the same function that writes the index), by mode (as the
+  fit names them: a plan of formulation feedback is ``plan-feedback``) and success, the failures with their reasons, and the fit of ``SWEEP/fit.json`` if it exists.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from rich.text import Text
 
 from fittsctl.dataset import SCALARS, load_run, read_sweep_trials
 from fittsctl.errors import RunFormatError
+from fittsctl.fitting import MODES, fit_mode
 from fittsctl.storage import (
     REPEAT_PREFIX,
     RESULT_FILE,
@@ -87,7 +88,7 @@ def run_overview(path: Path) -> dict:
     return {
         "kind": "run",
         "path": str(run.path),
-        "mode": run.mode,
+        "mode": fit_mode(run.mode, config.formulation),
         "task": {
             "name": config.name,
             "start_hand_m": _plain(run.trajectory.hand_position[0]),
@@ -114,10 +115,10 @@ def mpc_overview(folder: Path) -> dict:
 def sweep_overview(out_dir: Path) -> dict:
     """A sweep folder: its trials by state, mode and success, the failures, and the fit if stored."""
     sweep, trials = read_sweep_trials(out_dir)
-    rows = [index_row(out_dir, trial) for trial in trials]
+    rows = [{**index_row(out_dir, trial), "mode": fit_mode(trial.mode, trial.task.formulation)} for trial in trials]
     states = Counter(row["state"] for row in rows)
     by_mode = {}
-    for mode in sweep.modes:
+    for mode in (mode for mode in MODES if any(row["mode"] == mode for row in rows)):
         mode_rows = [row for row in rows if row["mode"] == mode]
         complete = [row for row in mode_rows if row["state"] == "complete"]
         by_mode[mode] = {

@@ -11,10 +11,10 @@ import numpy as np
 
 from fittsctl.config import TaskConfig
 from fittsctl.model import ArmModel, HandTrajectory
-from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for
+from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for, solve_first_plan
 from fittsctl.outputs import undone_if_nothing_written
 from fittsctl.storage import RESULT_FILE, prepare_plan_folder, write_plan_run
-from fittsctl.transcription import PlanSolution
+from fittsctl.transcription import FeedbackLaw, FirstGuess, PlanSolution
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,6 +72,10 @@ class PlanResult(SolvedPlan):
     """One-off wall time to build the NLP this process used (s); a later solve of the same NLP reuses it."""
     wall_time_s: float
     """Wall time of this call, s (the NLP's build included only if this call built it)."""
+    first_guess: FirstGuess | None = None
+    """Where the solve started (the feedback plan: from the open-loop optimum, solved first)."""
+    feedback: FeedbackLaw | None = field(default=None, repr=False)
+    """The planned feedback gains, sensed mean and command stds of a feedback plan; None open loop."""
 
     def summary(self) -> dict:
         """The numbers of ``fittsctl plan --json``: success, status, duration (s), iterations, solve and
@@ -84,12 +88,13 @@ class PlanResult(SolvedPlan):
             "solve_time_s": self.solve_time_s,
             "build_time_s": self.build_time_s,
             "objective": self.objective,
+            "formulation": self.task.formulation,
+            "first_guess": self.first_guess.source if self.first_guess else None,
         }
 
 
 def _solve(task: TaskConfig, problem: ReachingProblem) -> PlanSolution:
-    parameters = plan_parameters(task)
-    return problem.solve(parameters, problem.initial_guess(parameters, task.initial_guess))
+    return solve_first_plan(task, problem, plan_parameters(task))
 
 
 def _result(task: TaskConfig, problem: ReachingProblem, solution: PlanSolution, started: float) -> PlanResult:
@@ -98,6 +103,8 @@ def _result(task: TaskConfig, problem: ReachingProblem, solution: PlanSolution, 
         task=task,
         build_time_s=problem.build_time_s,
         wall_time_s=time.perf_counter() - started,
+        first_guess=solution.first_guess,
+        feedback=solution.feedback,
     )
 
 

@@ -37,6 +37,7 @@ OKABE_ITO = {
 }
 ROLE_COLOURS = {
     "plan": OKABE_ITO["blue"],  # an offline plan, every plan of MPC, and the covariance they propagate
+    "plan-feedback": OKABE_ITO["sky_blue"],  # the feedback plans of a fit (mode plan-feedback), lighter than the open-loop plans
     "mpc": OKABE_ITO["vermillion"],  # what MPC executed
     "empirical": OKABE_ITO["reddish_purple"],  # Monte Carlo estimates (check-noise)
     "target": "#5F5F5F",
@@ -44,8 +45,13 @@ ROLE_COLOURS = {
     "samples": "#8C8C8C",
     "human": "#D9D9D9",
 }
-MODE_MARKERS = {"plan": "o", "mpc": "s"}
+MODE_MARKERS = {"plan": "o", "plan-feedback": "^", "mpc": "s"}
 """Markers per mode, so the modes differ in greyscale print too."""
+MUSCLE_COLOURS = tuple(OKABE_ITO[name] for name in ("blue", "blue", "orange", "orange", "reddish_purple", "reddish_purple"))
+MUSCLE_LINE_STYLES = ("-", "--") * 3
+"""A line look per muscle, in the order of the model's muscles (brachialis, lateral triceps, anterior deltoid,
+posterior deltoid, biceps short, triceps long): one colour per antagonist pair (elbow, shoulder, biarticular),
+solid for its flexor, dashed for its extensor; no green beside another colour's red."""
 RADIUS_PALETTE = tuple(OKABE_ITO[name] for name in ("black", "orange", "sky_blue", "bluish_green", "reddish_purple"))
 """Target sizes, smallest first; the mode colours are left out so no target size reads as a mode."""
 DISTANCE_PALETTE = tuple(OKABE_ITO[name] for name in ("black", "orange", "sky_blue", "reddish_purple"))
@@ -95,12 +101,12 @@ _RC = {
 _SIZES_IN = {
     "paper": {
         "fitts": (PAPER_COLUMN_IN, 4.2), "two-part": (PAPER_COLUMN_IN, 4.4), "velocity": (PAPER_COLUMN_IN, 3.1), "activations": (PAPER_PAGE_IN, 3.9),
-        "trajectory": (PAPER_COLUMN_IN, 4.7), "states": (PAPER_PAGE_IN, 3.9), "check-noise": (PAPER_COLUMN_IN, 4.7),
+        "feedback": (PAPER_PAGE_IN, 4.2), "trajectory": (PAPER_COLUMN_IN, 4.7), "states": (PAPER_PAGE_IN, 3.9), "check-noise": (PAPER_COLUMN_IN, 4.7),
         "animation": (3.6, 4.6),
     },
     "notebook": {
         "fitts": (6.4, 5.6), "two-part": (6.4, 5.6), "velocity": (6.0, 5.4), "activations": (10.0, 6.2),
-        "trajectory": (6.4, 7.6), "states": (9.0, 6.6), "check-noise": (6.4, 7.6),
+        "feedback": (11.0, 6.6), "trajectory": (6.4, 7.6), "states": (9.0, 6.6), "check-noise": (6.4, 7.6),
         "animation": (6.0, 7.0),
     },
 }

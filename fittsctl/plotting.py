@@ -25,6 +25,7 @@ from matplotlib.ticker import FixedLocator, FuncFormatter, MaxNLocator, NullLoca
 from fittsctl.errors import ConfigError, InputError
 from fittsctl.fitting import (
     EFFECTIVE,
+    PLAN_FEEDBACK,
     FIT_ID_FORMULAS,
     HUMAN_B_RANGE_S_PER_BIT,
     MODES,
@@ -36,6 +37,7 @@ from fittsctl.fitting import (
     fit_records,
     read_records,
 )
+from fittsctl.formulations.feedback import SENSED_SIGNALS
 from fittsctl.kinematics import STATE_NAMES, STATE_UNITS
 from fittsctl.metrics import velocity_peak
 from fittsctl.outputs import atomic_path
@@ -45,6 +47,8 @@ from fittsctl.plot_style import (
     LEGEND_HANDLERS,
     LINE_STYLES,
     MODE_MARKERS,
+    MUSCLE_COLOURS,
+    MUSCLE_LINE_STYLES,
     ROLE_COLOURS,
     FigureStyle,
     displayable,
@@ -66,7 +70,7 @@ from fittsctl.storage import RunData, Trajectory, find_results, read_run
 FORMATS = ("png", "pdf", "svg")
 DPI_RANGE = (10, 1200)
 """Raster resolutions allowed: a 7 x 4.8 in figure at 1200 dpi is 8400 x 5760 pixels."""
-SINGLE_RUN_KINDS = ("activations", "trajectory", "states", "check-noise")
+SINGLE_RUN_KINDS = ("activations", "feedback", "trajectory", "states", "check-noise")
 SEVERAL_TASK_KINDS = ("fitts", "two-part")
 KINDS = (*SEVERAL_TASK_KINDS, "velocity", *SINGLE_RUN_KINDS)
 AXIS_REACH = math.sqrt(CHI2_95_2DOF) / 2
@@ -75,7 +79,12 @@ DIAGONAL_REACH = math.sqrt(CHI2_95_2DOF / 2)
 """... and along a diagonal, when x and y are fully correlated (largest variance 2 (r/2)^2)."""
 MAX_CHOSEN_TASKS = 6
 STATE_LABELS = tuple(f"{name.replace('_', ' ')} ({unit})" for name, unit in zip(STATE_NAMES, STATE_UNITS))
-MODE_TITLES = {"plan": "offline plan", "mpc": "online MPC (executed)"}
+MODE_TITLES = {"plan": "offline plan", PLAN_FEEDBACK: "offline feedback plan", "mpc": "online MPC (executed)"}
+SENSED_LABELS = {"p_x": ("hand position x", "1/m"), "p_y": ("hand position y", "1/m"),
+                 "v_x": ("hand velocity x", "s/m"), "v_y": ("hand velocity y", "s/m")}
+"""Per sensed signal of a feedback plan (:data:`SENSED_SIGNALS`): what it is and the unit of a gain on it (activation per m or per m/s)."""
+COMMAND_BAND_STD = 2.0
+"""The feedback figure's band around the mean command: +- this many standard deviations."""
 
 
 def save_figure(figure: Figure, path: Path, file_format: str, dpi: int, style: FigureStyle = FigureStyle()) -> Path:
@@ -524,6 +533,43 @@ def states_figure(run: RunData, style: FigureStyle = FigureStyle(), title: str |
     return figure
 
 
+def feedback_figure(run: RunData, style: FigureStyle = FigureStyle(), title: str | None = None, default_title: str = "") -> Figure:
+    """A feedback plan's law ``u_k = m_k + K_k (y_k - E[y_k])``: the gains K (one panel per sensed signal, one line
+    per muscle) and the mean command m with its +-2 std band over the noise (``command_std``), against time."""
+    if run.feedback is None:
+        raise InputError("kind 'feedback' needs a feedback plan run (formulation: feedback)")
+    law, time = run.feedback, run.trajectory.time
+    muscles = [name.replace("_", " ") for name in run.muscle_names]
+    with style.context():
+        figure = new_figure(style, "feedback", title, default_title or f"feedback law, {run_task_label(run)}")
+        layout = figure.add_gridspec(2, 3, width_ratios=(1, 1, 1.3))
+        gain_panels = [figure.add_subplot(layout[row, column]) for row in range(2) for column in range(2)]
+        for panel in gain_panels[1:]:
+            panel.sharex(gain_panels[0])
+        command = figure.add_subplot(layout[:, 2], sharex=gain_panels[0])
+        for signal, (name, axes) in enumerate(zip(SENSED_SIGNALS, gain_panels)):
+            what, unit = SENSED_LABELS[name]
+            for muscle, label in enumerate(muscles):
+                axes.plot(time, law.gain[:, muscle, signal], MUSCLE_LINE_STYLES[muscle], color=MUSCLE_COLOURS[muscle], label=label)
+            axes.axhline(0.0, color=ROLE_COLOURS["target"], lw=0.5 * matplotlib.rcParams["lines.linewidth"], zorder=0)
+            axes.set_title(f"gain on {what}")
+            axes.set_ylabel(f"gain K ({unit})")
+            grid(axes, style)
+        for muscle, label in enumerate(muscles):
+            mean, spread = run.trajectory.activation[:, muscle], COMMAND_BAND_STD * law.command_std[:, muscle]
+            command.fill_between(time, mean - spread, mean + spread, color=MUSCLE_COLOURS[muscle], alpha=0.15, linewidth=0)
+            command.plot(time, mean, MUSCLE_LINE_STYLES[muscle], color=MUSCLE_COLOURS[muscle])
+        command.set_title(f"mean command ± {COMMAND_BAND_STD:g} std")
+        command.set_ylabel("activation command u")
+        grid(command, style)
+        for axes in (*gain_panels[2:], command):
+            axes.set_xlabel("time (s)")
+        command.set_xlim(time[0], time[-1])
+        legend_below_panels(figure, gain_panels[0].get_lines()[: len(muscles)], math.ceil(len(muscles) / 2) if style.paper else len(muscles))
+        settle(figure)
+    return figure
+
+
 def ellipse_note(subject: str) -> str:
     """The caption-like note of a figure with 95 % ellipses and the target circle: why an ellipse may pass it."""
     return (
@@ -610,6 +656,7 @@ def check_noise_figure(run: RunData, style: FigureStyle = FigureStyle(), title: 
 
 SINGLE_RUN_FIGURES = {
     "activations": activations_figure,
+    "feedback": feedback_figure,
     "trajectory": trajectory_figure,
     "states": states_figure,
     "check-noise": check_noise_figure,
@@ -622,7 +669,8 @@ def _run_title(run: RunData, repeats: int) -> str:
         which = f", repeat {int(run.attrs.get('repeat', 0))} of {repeats}" if repeats > 1 else ""
         return f"online MPC{which}, {run_task_label(run)} ({run.attrs.get('status', '')})"
     verdict = "converged" if bool(run.attrs.get("success")) else f"failed: {run.attrs.get('status', '')}"
-    return f"offline plan, {run_task_label(run)} ({verdict})"
+    what = "offline feedback plan" if run.feedback is not None else "offline plan"
+    return f"{what}, {run_task_label(run)} ({verdict})"
 
 
 def plot_runs(
@@ -636,7 +684,7 @@ def plot_runs(
     figure's title; the same run found twice is refused unless ``allow_duplicates``.
 
     ``all`` is every kind that applies: for one task velocity, activations, trajectory and states (and
-    check-noise when it ran); for several tasks fitts, two-part (when a mode has a two-part fit) and velocity.
+    feedback for a feedback plan, check-noise when it ran); for several tasks fitts, two-part (when a mode has a two-part fit) and velocity.
     Raises :class:`InputError` for a kind that does not apply.
     """
     if color_by not in COLOR_BY:
@@ -649,6 +697,8 @@ def plot_runs(
     report = fit_records(records, fit_options)
     if "all" in kinds:
         kinds = ["velocity", "activations", "trajectory", "states"] if single else ["fitts", "two-part", "velocity"]
+        if single and records[0].mode == PLAN_FEEDBACK:
+            kinds.append("feedback")
         if single and _has_noise_check(records[0], paths, allow_duplicates):
             kinds.append("check-noise")
         if not any(isinstance(fit, TwoPartFit) for fit in report.two_part.values()):
@@ -658,6 +708,8 @@ def plot_runs(
             raise InputError(f"kind '{kind}' needs several tasks (found one); give a sweep folder or several run folders")
         if kind in SINGLE_RUN_KINDS and not single:
             raise InputError(f"kind '{kind}' draws one run; give one run folder (found {len(records)} tasks)")
+        if kind == "feedback" and records[0].mode != PLAN_FEEDBACK:
+            raise InputError(f"kind 'feedback' needs a feedback plan run (formulation: feedback; found a {records[0].mode} run)")
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for kind in dict.fromkeys(kinds):

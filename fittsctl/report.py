@@ -39,6 +39,7 @@ from fittsctl.fitting import (
     index_of_difficulty,
     read_records,
 )
+from fittsctl.feedback_report import FeedbackExperiment, render_feedback, run_feedback_experiment
 from fittsctl.mpc import run_mpc
 from fittsctl.errors import ConfigError
 from fittsctl.noise_check import MAX_SAMPLES, check_noise, store_noise_check
@@ -82,6 +83,8 @@ class Reproduction:
     width_records: list = field(default_factory=list)
     width_reports: dict[str, FitReport] = field(default_factory=dict)
     """The width experiment's fits with the ``fitts`` ID and with the effective ID."""
+    feedback: FeedbackExperiment | None = None
+    """Open-loop and feedback plans side by side; None when skipped."""
 
 
 class _Stage:
@@ -101,11 +104,13 @@ class _Stage:
 
 def reproduce(
     sweep_file: Path, task_file: Path, out_dir: Path, report_path: Path, workers: int, samples: int = 2000, dpi: int = 160,
-    width_file: Path | None = None,
+    width_file: Path | None = None, feedback_file: Path | None = None, feedback_task_file: Path | None = None,
 ) -> Reproduction:
     """Run every stage into ``out_dir`` and write the report to ``report_path`` (figures beside it).
-    ``width_file`` is the width experiment's sweep (run into ``out_dir/width``), None to skip it. Every
-    input (the sweeps, the task, ``workers``, ``samples``) is validated before the first solve."""
+    ``width_file`` is the width experiment's sweep (run into ``out_dir/width``), ``feedback_file`` the sweep of
+    open-loop and feedback plans (into ``out_dir/feedback``, with the example ``feedback_task_file``, by default
+    ``task_file``, planned both ways); None skips either. Every input (the sweeps, the tasks, ``workers``,
+    ``samples``) is validated before the first solve."""
     if workers < 1:
         raise ConfigError("--workers", f"{workers} must be at least 1")
     if not 2 <= samples <= MAX_SAMPLES:
@@ -116,6 +121,10 @@ def reproduce(
     if width_file is not None:
         width_sweep = load_sweep_config(width_file)
         width = (width_sweep, enumerate_trials(width_sweep, width_file))
+    feedback = None
+    if feedback_file is not None:
+        feedback_sweep = load_sweep_config(feedback_file)
+        feedback = (feedback_sweep, enumerate_trials(feedback_sweep, feedback_file), load_task(feedback_task_file or task_file))
     task = load_task(task_file)
     if report_path.is_dir():
         raise ConfigError("--report", f"{report_path} is a folder; give the Markdown file to write")
@@ -133,6 +142,11 @@ def reproduce(
             result.width_dir = out_dir / "width"
             run = run_sweep(*width, result.width_dir, workers)
             stage.note = f"{len(width[1])} trials on {workers} workers; {len(run.ran)} run, {run.skipped} already complete"
+    if feedback is not None:
+        with _Stage(result, "feedback sweep (plans, open loop and feedback)") as stage:
+            result.feedback = run_feedback_experiment(*feedback, out_dir / "feedback", workers, samples)
+            stage.note = (f"{len(feedback[1])} trials on {workers} workers, the example reach both ways, "
+                          f"{samples} closed-loop executions")
     with _Stage(result, "fit (every ID formula)") as stage:
         result.records = read_records([result.sweep_dir])
         result.reports = {name: fit_records(result.records, FitOptions(id_formula=name)) for name in ID_FORMULAS}
@@ -157,6 +171,14 @@ def reproduce(
                 result.figures[f"width-{path.stem}"] = path
         for path in plot_runs([result.task_dir], ["trajectory", "activations", "check-noise"], figures_dir / "task", "png", dpi):
             result.figures[f"task-{path.stem}"] = path
+        if result.feedback is not None:
+            two_part = any(not isinstance(fit, str) for fit in result.feedback.report.two_part.values())
+            kinds = ["fitts", "two-part"] if two_part else ["fitts"]
+            for path in plot_runs([result.feedback.sweep_dir], kinds, figures_dir / "feedback", "png", dpi):
+                result.figures[f"feedback-{path.stem}"] = path
+            example = result.feedback.example_dirs["feedback"]
+            for path in plot_runs([example], ["feedback", "check-noise", "activations"], figures_dir / "feedback-task", "png", dpi):
+                result.figures[f"feedback-task-{path.stem}"] = path
         stage.note = f"{len(result.figures)} figures"
     with _Stage(result, "local-optimum probe") as stage:
         result.probe = _probe_local_optima(task_file)
@@ -230,6 +252,13 @@ def render(result: Reproduction, report_path: Path) -> str:
     lines += ["## Which mechanism makes the fit", ""]
     lines += _mechanism(result, report_path)
     lines += [""]
+    lines += ["## Feedback plan", ""]
+    if result.feedback is None:
+        lines += ["The feedback experiment was not run (`fittsctl reproduce --skip-feedback`).", ""]
+    else:
+        links = [f"![feedback: {name}]({_relative(path, report_path)})" for name, path in result.figures.items()
+                 if name.startswith("feedback-")]
+        lines += [*render_feedback(result.feedback, links), ""]
     lines += ["## Monte Carlo check of the covariance approximation", ""]
     lines += _noise(result)
     lines += ["", f"![check-noise]({_relative(result.figures['task-check-noise'], report_path)}) "

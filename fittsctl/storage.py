@@ -38,7 +38,8 @@ from fittsctl.outputs import (
     write_bytes_atomic,
     write_text_atomic,
 )
-from fittsctl.transcription import PlanSolution
+from fittsctl.formulations.feedback import SENSED_SIGNALS
+from fittsctl.transcription import FeedbackLaw, PlanSolution
 
 RESULT_FILE = "result.h5"
 CONFIG_FILE = "config.yaml"
@@ -214,6 +215,9 @@ def write_task_group(result: h5py.File, task: TaskConfig) -> None:
             "k_t": task.k_t,
         }
     )
+    result.attrs["formulation"] = task.formulation
+    if task.formulation == "feedback":
+        result.create_group("sensing").attrs.update(task.sensing.model_dump())
 
 
 BOUND_MULTIPLIER_ATTRIBUTES = {
@@ -249,6 +253,12 @@ def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: Plan
             "formulation": problem.formulation.name,
         }
     )
+    if solution.first_guess is not None:
+        guess = solution.first_guess
+        solver.attrs.update({"first_guess": guess.source, "first_guess_radius": guess.radius_m,
+                             "first_guess_iterations": guess.iterations, "first_guess_solve_time_s": guess.solve_time_s})
+    if solution.feedback is not None:
+        write_feedback_group(group, solution.feedback, time_name)
     solver.attrs.update(
         {
             attribute: solution.terminal_multipliers[constraint]
@@ -256,6 +266,21 @@ def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: Plan
             if constraint in solution.terminal_multipliers
         }
     )
+
+
+def write_feedback_group(group: h5py.Group, feedback: FeedbackLaw, time_name: str = "time") -> None:
+    """The ``/feedback`` group of a feedback plan: gains, sensed mean and command std per point."""
+    feedback_group = group.create_group("feedback")
+    times = dimension_scale(feedback_group, time_name, group[time_name][:], "s", group[time_name].attrs["description"])
+    muscles = dimension_scale(feedback_group, "muscle", group["muscle"][:], "1", "muscles in control order")
+    sensed = dimension_scale(feedback_group, "sensed", list(SENSED_SIGNALS), "m, m, m/s, m/s",
+                             "sensed signals s = [p_x, p_y, v_x, v_y], hand position and velocity")
+    write_dataset(feedback_group, "gain", feedback.gain, "1/m for p_x, p_y; s/m for v_x, v_y", [times, muscles, sensed],
+                  "feedback gains K: command change per unit of sensed deviation, e = u + K (s - s_bar)")
+    write_dataset(feedback_group, "sensed_mean", feedback.sensed_mean, "m, m, m/s, m/s", [times, sensed],
+                  "planned sensed signal s_bar = s(x_bar)")
+    write_dataset(feedback_group, "command_std", feedback.command_std, "1", [times, muscles],
+                  "std of each muscle's command from feedback, sqrt(diag(K (S P S^T + Sigma_s) K^T))")
 
 
 def write_plan_run(folder: Path, task: TaskConfig, problem: ReachingProblem, solution: PlanSolution, wall_time_s: float) -> None:
@@ -533,6 +558,8 @@ class RunData:
     """The ``/check_noise`` group (its attributes and arrays) if ``fittsctl check-noise`` ran, else None."""
     solver: dict = dataclasses.field(default_factory=dict)
     """The root ``/solver`` attributes of a plan (IPOPT's status, iterations, times, multipliers); empty for mpc."""
+    feedback: FeedbackLaw | None = None
+    """The ``/feedback`` group of a feedback plan (gains (K, 6, 4), sensed mean (K, 4), command std (K, 6))."""
 
 
 def _trajectory(group: h5py.Group) -> Trajectory:
@@ -548,6 +575,10 @@ def _trajectory(group: h5py.Group) -> Trajectory:
         covariance=optional("covariance"), hand_position_covariance=optional("hand/position_covariance"),
         attrs=dict(group.attrs),
     )
+
+
+def _feedback(group: h5py.Group) -> FeedbackLaw:
+    return FeedbackLaw(gain=group["gain"][:], sensed_mean=group["sensed_mean"][:], command_std=group["command_std"][:])
 
 
 def _check_noise(group: h5py.Group) -> dict:
@@ -591,6 +622,7 @@ def read_run(path: Path, with_plans: bool = False) -> RunData:
                 muscle_names=[name.decode() if isinstance(name, bytes) else str(name) for name in result["muscle"][:]],
                 trajectory=_trajectory(result), plans=plans, check_noise=check,
                 solver=dict(result["solver"].attrs) if "solver" in result else {},
+                feedback=_feedback(result["feedback"]) if "feedback" in result else None,
             )
             _check_shapes(run)
             return run
@@ -623,6 +655,13 @@ def _check_shapes(run: RunData) -> None:
                 problems.append(f"/{name} has shape {array.shape} of {array.dtype}, expected {shape} numbers")
             elif not np.all(np.isfinite(array)):
                 problems.append(f"/{name} holds NaN or infinite values")
+    if run.feedback is not None:
+        points = run.trajectory.time.shape[0]
+        for name, shape in (("gain", (points, N_MUSCLES, len(SENSED_SIGNALS))), ("sensed_mean", (points, len(SENSED_SIGNALS))),
+                            ("command_std", (points, N_MUSCLES))):
+            array = np.asarray(getattr(run.feedback, name))
+            if array.shape != shape or array.dtype.kind != "f" or not np.all(np.isfinite(array)):
+                problems.append(f"/feedback/{name} is not {shape} finite numbers")
     for name, shape in (("start_state", (N_STATES,)), ("initial_covariance", (N_STATES, N_STATES)), ("target", (N_HAND_AXES,))):
         value = np.asarray(run.task.get(name))
         if value.shape != shape or value.dtype.kind != "f" or not np.all(np.isfinite(value)):

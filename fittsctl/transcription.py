@@ -62,6 +62,11 @@ class PlanParameters:
     """Effort weight."""
     k_t: float
     """Duration weight (1/s)."""
+    sensory_noise_std: tuple[float, float] = (0.0, 0.0)
+    """Continuous-time stds ``(sigma_p, sigma_v)`` of the sensed hand position (m) and velocity (m/s):
+    the feedback plan's sensory noise (MODEL.md, "Sensing")."""
+    excitation_margin: float = 0.0
+    """c of the feedback plan's command bounds (the commands stay c feedback stds inside [0.001, 1])."""
     start_activation: np.ndarray | None = None
     """``None``: start at rest, ``f(x_0, u_0, 0) = 0`` with ``u_0`` free (first plan). Otherwise ``u_0`` is
     fixed to this (6,) activation and the start need not be at rest (a replan in MPC)."""
@@ -74,6 +79,35 @@ class WarmStart:
     primal: np.ndarray
     bound_multipliers: np.ndarray
     constraint_multipliers: np.ndarray
+
+
+@dataclass(frozen=True)
+class FeedbackLaw:
+    """The feedback of a plan, ``e_i = u_i + K_i (s_i - s_bar_i)`` on the sensed hand position and velocity."""
+
+    gain: np.ndarray
+    """K (K points, 6 muscles, 4 sensed): command per m (position) and per m/s (velocity)."""
+    sensed_mean: np.ndarray
+    """s_bar (K, 4): the planned hand position (m) and velocity (m/s)."""
+    command_std: np.ndarray
+    """(K, 6): std of each muscle's command from feedback, sqrt of diag(K (S P S^T + Sigma_s) K^T)."""
+
+
+@dataclass(frozen=True)
+class FirstGuess:
+    """Where a plan's solve started: recorded with the plan (``/solver`` attributes ``first_guess*``)."""
+
+    source: str
+    """``initial_guess``: the task's ``initial_guess`` keys; ``open-loop optimum``: the open-loop plan of the same
+    task (with K = 0 for the feedback plan); where the task's radius is infeasible open loop,
+    ``feedback plan at a larger radius``: the feedback plan at ``radius_m``, the smallest feasible radius tried,
+    itself solved from the open-loop optimum there (``open-loop optimum at a larger radius`` if that failed)."""
+    radius_m: float = float("nan")
+    """Radius (m) of the open-loop plan the guess came from; NaN for ``initial_guess``."""
+    iterations: int = 0
+    """IPOPT iterations of the solves made to find the guess (failed ones included)."""
+    solve_time_s: float = 0.0
+    """Their wall time, s."""
 
 
 @dataclass(frozen=True)
@@ -103,6 +137,10 @@ class PlanSolution:
     """IPOPT's multiplier of each of the formulation's terminal constraints, by block name, one entry per
     constraint row (e.g. ``position_variance`` (2,), per hand axis): see
     :meth:`TrapezoidalTranscription.terminal_multipliers` for the sign convention and units."""
+    feedback: FeedbackLaw | None = field(default=None, repr=False)
+    """The planned feedback law; ``None`` for an open-loop plan."""
+    first_guess: FirstGuess | None = None
+    """How this solve was started; ``None`` for a warm-started replan."""
 
 
 @dataclass(frozen=True)
@@ -127,6 +165,10 @@ class Formulation(ABC):
 
     name: str
     """Short name: the task key ``formulation`` that selects it, recorded with every plan."""
+    activation_bounds: tuple[float, float] = (ACTIVATION_MIN, ACTIVATION_MAX)
+    """Bounds of the mean commands u; a formulation whose constraints imply them relaxes them."""
+    ipopt_defaults: dict[str, float] = {}
+    """IPOPT options this formulation needs, applied before the task's own ``solver.ipopt``."""
 
     @classmethod
     @abstractmethod
@@ -149,6 +191,10 @@ class Formulation(ABC):
     @abstractmethod
     def covariance(self, nlp: TrapezoidalTranscription, values: dict[str, np.ndarray], parameters: PlanParameters) -> np.ndarray:
         """The state covariance (K, 4, 4) of a solution, from its unpacked values."""
+
+    def feedback_law(self, nlp: TrapezoidalTranscription, values: dict[str, np.ndarray], parameters: PlanParameters) -> FeedbackLaw | None:
+        """The planned feedback of a solution, from its unpacked values; ``None`` without feedback."""
+        return None
 
 
 @dataclass(frozen=True)
@@ -297,8 +343,8 @@ class TrapezoidalTranscription:
         """Names of the formulation's variable blocks, in layout order."""
         self._variables = [
             _VariableBlock("state", self.states, state_lower, state_upper, np.ones(N_STATES)),
-            _VariableBlock("activation", self.activations, np.full(activation_size, ACTIVATION_MIN),
-                           np.full(activation_size, ACTIVATION_MAX), np.ones(N_MUSCLES)),
+            _VariableBlock("activation", self.activations, np.full(activation_size, self.formulation.activation_bounds[0]),
+                           np.full(activation_size, self.formulation.activation_bounds[1]), np.ones(N_MUSCLES)),
             *self._formulation_variables,
             _VariableBlock("duration", self.duration, np.array([DURATION_BOUNDS_S[0]]),
                            np.array([DURATION_BOUNDS_S[1]]), np.ones(1)),

@@ -89,3 +89,29 @@ def damage_sweep(sweep: Path) -> tuple[list[Path], list[Path]]:
     (plans[1] / "error.json").write_text(json.dumps({"trial_id": plans[1].name, "error": "RuntimeError: boom", "traceback": ""}))
     (mpcs[2] / "summary.json").write_text("{")
     return plans, mpcs
+
+
+@dataclass(frozen=True)
+class FormulationSweep:
+    """One reach (A = 15 cm, r = 3 cm) planned open-loop and with feedback (grid ``formulation``): the session's
+    only feedback solve."""
+
+    out: Path
+    run: SweepRun
+
+    def folder(self, formulation: str) -> Path:
+        """The trial folder of one formulation."""
+        return next(folder for folder in (self.out / "trials").iterdir() if f"formulation_{formulation}" in folder.name)
+
+
+@pytest.fixture(scope="session")
+def formulation_sweep(tmp_path_factory) -> FormulationSweep:
+    root = tmp_path_factory.mktemp("formulation-sweep")
+    data = yaml.safe_load(QUICK.read_text())
+    data.update(name="formulations", model=str(CONFIGS / "model.yaml"), modes=["plan"],
+                grid={"target": [[0.0, 0.45]], "radius": [0.03], "formulation": ["open-loop", "feedback"]})
+    sweep_file = root / "formulations.yaml"
+    sweep_file.write_text(yaml.safe_dump(data))
+    sweep = load_sweep_config(sweep_file)
+    run = run_sweep(sweep, enumerate_trials(sweep, sweep_file), root / "sweep", workers=2)
+    return FormulationSweep(root / "sweep", run)

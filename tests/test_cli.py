@@ -174,7 +174,7 @@ def test_a_choice_outside_the_list_is_one_line_and_exit_2(tmp_path: Path):
     )
     assert result.returncode == 2 and result.stdout == ""
     assert result.stderr.splitlines() == [
-        "fittsctl: error: Invalid value for '--mode': 'both' is not one of 'plan', 'mpc', 'all'. (see fittsctl fit --help)"
+        "fittsctl: error: Invalid value for '--mode': 'both' is not one of 'plan', 'plan-feedback', 'mpc', 'all'. (see fittsctl fit --help)"
     ]
 
 

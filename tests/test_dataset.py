@@ -192,7 +192,7 @@ def test_mode_filter_keeps_the_rows_of_one_mode(quick_dataset, quick_sweep):
     assert plans.sizes["point"] == 41  # padded to the longest plan, not the longest MPC repeat
     mpc = load_sweep(quick_sweep.out, mode="mpc")
     assert mpc.sizes["trial"] == 8 and set(mpc["repeat"].values.tolist()) == {0, 1}
-    with pytest.raises(InputError, match="'both' is not one of plan, mpc"):
+    with pytest.raises(InputError, match="'both' is not one of plan, plan-feedback, mpc"):
         load_sweep(quick_sweep.out, mode="both")
 
 
@@ -328,3 +328,13 @@ def test_export_bad_input_exits_2(tmp_path: Path, quick_sweep):
 def test_export_choices_are_the_dataset_formats():
     assert get_args(ExportFormatChoice) == EXPORT_FORMATS
     assert "netcdf|csv" in runner.invoke(app, ["export", "--help"]).output
+
+
+def test_a_feedback_plan_is_mode_plan_feedback_with_formulation_feedback(formulation_sweep):
+    dataset = load_sweep(formulation_sweep.out)
+    modes = dict(zip(dataset["trial_id"].values, zip(dataset["mode"].values, dataset["formulation"].values)))
+    assert modes == {formulation_sweep.folder("open-loop").name: ("plan", "open-loop"),
+                     formulation_sweep.folder("feedback").name: ("plan-feedback", "feedback")}
+    feedback = load_sweep(formulation_sweep.out, mode="plan-feedback")
+    assert feedback["trial_id"].values.tolist() == [formulation_sweep.folder("feedback").name]
+    assert load_run(formulation_sweep.folder("feedback"))["mode"].values.tolist() == ["plan-feedback"]

@@ -520,3 +520,32 @@ def test_the_two_part_fit_recovers_exact_coefficients_and_the_se_of_their_differ
     residual = exact + noise - design @ coefficients
     covariance = residual @ residual / 3 * np.linalg.inv(design.T @ design)
     assert noisy.difference_stderr == pytest.approx(math.sqrt(covariance[1, 1] + covariance[2, 2] - 2 * covariance[1, 2]))
+
+
+def test_a_feedback_plan_is_its_own_mode_without_a_paper_reference():
+    # two tasks per mode: MD 0.3 s at ID log2(2 * 0.15 / 0.06) and 0.4 s at ID log2(2 * 0.15 / 0.02) -> b = 0.1 / log2(3)
+    records = [
+        _record(mode, radius=radius, durations=(duration,))
+        for mode in ("plan", "plan-feedback") for radius, duration in ((0.03, 0.3), (0.01, 0.4))
+    ]
+    document = fit_records(records, FitOptions()).to_json()
+    assert list(document["fits"]) == ["plan", "plan-feedback"]
+    assert document["fits"]["plan-feedback"]["b"] == pytest.approx(0.1 / math.log2(3))
+    assert document["fits"]["plan-feedback"]["paper"] is None
+    assert document["fits"]["plan"]["paper"] == {"a": 0.25, "b": 0.19, "r2": 0.81}
+    assert set(document["two_part"]) == set(document["throughput"]) == set(document["fits_by_bound"]) == {"plan", "plan-feedback"}
+
+
+def test_fit_names_the_formulations_of_a_sweep_plan_and_plan_feedback(tmp_path: Path, formulation_sweep):
+    out, table = tmp_path / "fit.json", tmp_path / "trials.csv"
+    result = CliRunner().invoke(app, ["fit", str(formulation_sweep.out), "--out", str(out), "--csv", str(table)])
+    assert result.exit_code == 3  # one task per mode: no line, but the report is written
+    document = json.loads(out.read_text())
+    assert list(document["fits"]) == ["plan", "plan-feedback"]
+    assert all(entry["n_trials"] == 1 for entry in document["fits"].values())
+    with table.open() as handle:
+        rows = {row["trial_id"]: row["mode"] for row in csv.DictReader(handle)}
+    assert rows == {formulation_sweep.folder("open-loop").name: "plan", formulation_sweep.folder("feedback").name: "plan-feedback"}
+    only = CliRunner().invoke(app, ["fit", str(formulation_sweep.out), "--mode", "plan-feedback", "--json"])
+    assert list(json.loads(only.stdout)["fits"]) == ["plan-feedback"]
+    assert "cannot fit plan-feedback" in only.stderr

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import h5py
@@ -19,7 +20,7 @@ from fittsctl.model import ArmModel
 from fittsctl.mpc import run_mpc
 from fittsctl.noise_check import MAX_SAMPLES, Moments, check_noise, store_noise_check
 from fittsctl.plan import run_plan
-from fittsctl.simulation import ArmSimulator, sample_motor_noise
+from fittsctl.simulation import ArmSimulator, FeedbackSimulator, sample_motor_noise, sample_sensory_noise
 from fittsctl.storage import read_run
 from tests.conftest import CONFIGS
 
@@ -57,6 +58,7 @@ def test_check_is_stored_atomically_and_replaced_on_a_second_run(plan_folder: Pa
     assert {"samples", "seed", "predicted_endpoint_std", "empirical_endpoint_std", "relative_error",
             "inside_target_fraction"} <= set(summary)
     assert summary["samples"] == 300 and summary["seed"] == 3
+    assert summary["formulation"] == "open-loop" and summary["clipped_command_fraction"] is None  # nothing clips open loop
     again = runner.invoke(app, ["check-noise", str(plan_folder), "--samples", "200", "--json"])
     assert again.exit_code == 0
     with h5py.File(plan_folder / "result.h5") as written:
@@ -194,3 +196,98 @@ def test_a_plan_without_noise_gives_a_json_summary_and_storable_attributes(tmp_p
         assert attributes["samples"] == 20
         stored, expected = np.asarray(attributes["relative_error"], dtype=float), np.asarray(check.relative_error)
         np.testing.assert_array_equal(np.isnan(stored), np.isnan(expected))
+
+
+# --- the closed loop of a feedback plan ---------------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def feedback_plan(tmp_path_factory) -> Path:
+    """The example reach planned with feedback (free gains), solved once; tests copy it before changing it."""
+    folder = tmp_path_factory.mktemp("feedback") / "plan"
+    run_plan(load_task(CONFIGS / "reach.yaml").with_changes(formulation="feedback"), folder)
+    return folder
+
+
+def _copy_with_gains(run_folder: Path, destination: Path, scale: float) -> Path:
+    """A copy of a feedback run whose stored gains K are multiplied by ``scale`` by hand."""
+    shutil.copytree(run_folder, destination)
+    with h5py.File(destination / "result.h5", "r+") as result:
+        result["feedback/gain"][...] = scale * result["feedback/gain"][:]
+    return destination
+
+
+def test_closed_loop_end_point_std_agrees_with_the_feedback_propagation(feedback_plan: Path):
+    check = check_noise(feedback_plan, samples=2000, seed=1)
+    # the issue's bar when under 1 % of the commands clip: 5 %; measured 2.3 % and 0.9 % (standard error 1.6 %)
+    assert check.formulation == "feedback"
+    assert check.clipped_command_fraction < 0.01
+    assert np.all(np.abs(check.relative_error) < 0.05)
+    # feedback shrinks the end-point spread below the open-loop plan's active bound (radius / 2 = 15 mm in x)
+    assert check.predicted_endpoint_std[0] < 0.0148
+    store_noise_check(feedback_plan, check)
+    with h5py.File(feedback_plan / "result.h5") as result:
+        attributes = result["check_noise"].attrs
+        assert attributes["formulation"] == "feedback"
+        assert attributes["clipped_command_fraction"] == check.clipped_command_fraction
+
+
+def test_closed_loop_with_zero_gains_is_the_open_loop_check(feedback_plan: Path, tmp_path: Path):
+    """K = 0 makes the sensory noise irrelevant; in one chunk the start states and motor noise come first,
+    so the closed loop repeats the open-loop executions of the same plan and seed exactly."""
+    zero = _copy_with_gains(feedback_plan, tmp_path / "zero-gains", 0.0)
+    check = check_noise(zero, samples=300, seed=8)
+    assert check.clipped_commands == 0 and check.evaluated_commands == 300 * 40 * 12
+    for name, expected in _statistics_of_the_draws(zero, 300, 8, chunk=300).items():
+        np.testing.assert_array_equal(getattr(check, name), expected, err_msg=name)
+    with_gains = check_noise(feedback_plan, samples=300, seed=8)
+    assert not np.allclose(with_gains.end_points, check.end_points)
+
+
+def _sensed(config, states: np.ndarray) -> np.ndarray:
+    """s(x) = [p; J(q) dq] (..., 4) of states (..., 4), by hand from the segment lengths."""
+    l1, l2 = config.skeleton.l1, config.skeleton.l2
+    q_s, q_e, dq_s, dq_e = np.moveaxis(states, -1, 0)
+    shoulder, total = l1 * np.array([np.cos(q_s), np.sin(q_s)]), l2 * np.array([np.cos(q_s + q_e), np.sin(q_s + q_e)])
+    position = shoulder + total
+    velocity = np.array([-shoulder[1], shoulder[0]]) * dq_s + np.array([-total[1], total[0]]) * (dq_s + dq_e)
+    return np.moveaxis(np.concatenate([position, velocity]), 0, -1)
+
+
+def test_clipped_commands_counted_by_hand_on_gains_scaled_up(feedback_plan: Path, tmp_path: Path):
+    samples, seed = 30, 9
+    strong = _copy_with_gains(feedback_plan, tmp_path / "strong-gains", 10.0)
+    check = check_noise(strong, samples=samples, seed=seed)
+    run = read_run(strong)
+    model = ArmModel.build(run.config.model)
+    activation, law = run.trajectory.activation, run.feedback
+    points = len(run.trajectory.time)
+    dt = float(run.trajectory.time[-1]) / (points - 1)
+    rng = np.random.default_rng(seed)  # the documented order: start states, motor noise, sensory noise
+    starts = rng.multivariate_normal(np.asarray(run.task["start_state"]), np.asarray(run.task["initial_covariance"]), size=samples)
+    motor = sample_motor_noise(rng, run.config.motor_noise_std, dt, (samples, points - 1))
+    sensory = sample_sensory_noise(rng, run.config.sensing.position_std, run.config.sensing.velocity_std, dt, (samples, points - 1))
+    states, _ = FeedbackSimulator(model).rollout(starts, activation, law, motor, sensory, dt)
+    hands = np.array(model.hand_position.map(samples)(states[:, -1].T)).T
+    np.testing.assert_array_equal(check.end_points, hands)
+
+    sensed = _sensed(run.config.model, states)  # (S, K, 4)
+    clipped, largest_defect = 0, 0.0
+    for i in range(points - 1):
+        commands = []
+        for j in (i, i + 1):  # the interval's start and end commands, both with the interval's sensory noise
+            command = activation[j] + np.einsum("ms,ns->nm", law.gain[j], sensed[:, j] + sensory[:, i] - law.sensed_mean[j])
+            clipped += int(np.sum((command < 0) | (command > 1)))
+            commands.append(np.clip(command, 0, 1))
+        for n in range(samples):  # the executed states solve the trapezoid with the clipped commands
+            rates = [np.array(model.dynamics(states[n, j], commands[k][n], motor[n, i])).ravel() for k, j in enumerate((i, i + 1))]
+            defect = states[n, i + 1] - states[n, i] - dt / 2 * (rates[0] + rates[1])
+            largest_defect = max(largest_defect, float(np.max(np.abs(defect))))
+    assert largest_defect < 1e-9
+    assert clipped > 0.01 * samples * (points - 1) * 12  # the scaled gains clip often (1.9 % measured)
+    assert check.clipped_commands == clipped
+    assert check.clipped_command_fraction == clipped / (samples * (points - 1) * 12)
+    result = runner.invoke(app, ["check-noise", str(strong), "--samples", str(samples), "--seed", str(seed)])
+    assert result.exit_code == 0, result.output
+    assert f"commands clipped to [0, 1] {check.clipped_command_fraction:.2%}" in result.output
+    assert "closed-loop executions" in result.output

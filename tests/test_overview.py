@@ -136,3 +136,13 @@ def test_a_path_that_is_not_fittsctl_exits_2_with_one_line(tmp_path: Path):
         result = runner.invoke(app, ["show", str(path)])
         assert result.exit_code == 2 and result.stdout == ""
         assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_show_names_a_feedback_plan_plan_feedback(formulation_sweep):
+    runner = CliRunner()
+    run = json.loads(runner.invoke(app, ["show", str(formulation_sweep.folder("feedback")), "--json"]).stdout)
+    assert run["mode"] == "plan-feedback" and run["task"]["formulation"] == "feedback"
+    sweep = json.loads(runner.invoke(app, ["show", str(formulation_sweep.out), "--json"]).stdout)
+    assert {mode: counts["succeeded"] for mode, counts in sweep["modes"].items()} == {"plan": 1, "plan-feedback": 1}
+    table = runner.invoke(app, ["show", str(formulation_sweep.out)]).stdout
+    assert "plan-feedback" in table

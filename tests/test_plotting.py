@@ -494,3 +494,31 @@ def test_a_trial_of_unknown_bound_usage_is_half_filled(sweep_report):
     halves = [line for line in axes.get_lines() if line.get_fillstyle() == "bottom" and line.get_linestyle() == "None"]
     assert [tuple(map(float, np.ravel(line.get_data()))) for line in halves] == [(unknown["id_bits"], unknown["duration_s"])]
     assert "half-filled: bound usage unknown\n(no covariance stored)" in [text.get_text() for text in axes.get_legend().get_texts()]
+
+
+def test_the_feedback_figure_of_a_feedback_plan(formulation_sweep, tmp_path: Path, drawn: dict):
+    folder = formulation_sweep.folder("feedback")
+    result = runner.invoke(app, ["plot", str(folder), "--out", str(tmp_path), "--dpi", "50"])
+    assert result.exit_code == 0, result.output
+    assert "feedback.png" in [Path(line).name for line in result.stdout.split()]  # part of all for a feedback plan
+    figure, run = drawn["feedback.png"], read_run(folder)
+    assert len(figure.axes) == 5  # four gain panels (p_x, p_y, v_x, v_y) and the command
+    *gains, command = figure.axes
+    assert [axes.get_ylabel() for axes in gains] == ["gain K (1/m)", "gain K (1/m)", "gain K (s/m)", "gain K (s/m)"]
+    for signal, axes in enumerate(gains):
+        lines = axes.get_lines()[:6]
+        assert [line.get_label() for line in lines] == [name.replace("_", " ") for name in run.muscle_names]
+        for muscle, line in enumerate(lines):
+            np.testing.assert_array_equal(line.get_ydata(), run.feedback.gain[:, muscle, signal])
+    assert len({to_hex(line.get_color()) + line.get_linestyle() for line in gains[0].get_lines()[:6]}) == 6
+    band = command.collections[0].get_paths()[0].vertices[:, 1]  # the first muscle's mean +- 2 std
+    mean, std = run.trajectory.activation[:, 0], run.feedback.command_std[:, 0]
+    assert band.max() == pytest.approx(np.max(mean + 2 * std)) and band.min() == pytest.approx(np.min(mean - 2 * std))
+    width, height = FigureStyle().size("feedback")
+    assert _png_size(tmp_path / "feedback.png") == (round(width * 50), round(height * 50))
+
+
+def test_the_feedback_kind_of_an_open_loop_plan_is_one_line_and_exit_2(formulation_sweep, tmp_path: Path):
+    result = runner.invoke(app, ["plot", str(formulation_sweep.folder("open-loop")), "--kind", "feedback", "--out", str(tmp_path)])
+    assert result.exit_code == 2 and not list(tmp_path.iterdir())
+    assert result.stderr.strip().count("\n") == 0 and "kind 'feedback' needs a feedback plan run" in result.stderr

@@ -14,6 +14,7 @@ import yaml
 from fittsctl.errors import InputError
 from fittsctl.fitting import ACTIVE_USAGE, FitOptions, fit_records, read_records
 from fittsctl.report import reproduce
+from fittsctl.storage import read_run
 from tests.conftest import CONFIGS
 
 
@@ -25,6 +26,37 @@ def _reduced_width_sweep(folder: Path) -> Path:
     path = folder / "fitts-width.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
+
+
+def _reduced_feedback_sweep(folder: Path) -> Path:
+    """The shipped feedback sweep cut to one target and two radii, the smaller infeasible open loop."""
+    data = yaml.safe_load((CONFIGS / "fitts-feedback.yaml").read_text())
+    data["model"] = str(CONFIGS / "model.yaml")
+    data["grid"] = {"formulation": ["open-loop", "feedback"], "target": [[0.0, 0.45]], "radius": [0.005, 0.03]}
+    path = folder / "fitts-feedback.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _check_feedback_section(section: str, runs: Path) -> None:
+    """The section "Feedback plan", recomputed from its run folders."""
+    records = {(record.mode, record.radius): record for record in read_records([runs / "feedback" / "sweep"])}
+    open_small, feedback_small = records[("plan", 0.005)], records[("plan-feedback", 0.005)]
+    assert open_small.failure and feedback_small.durations  # the small target: infeasible open loop, not with feedback
+    row = (f"| 5 | infeasible | {feedback_small.duration:.3f} |")
+    assert row in section, section
+    assert f"| 30 | {records[('plan', 0.03)].duration:.3f} | {records[('plan-feedback', 0.03)].duration:.3f} |" in section
+    assert "Smallest feasible radius open loop: 30 mm at each of the 1 target(s); 1 of 2 plans converged." in section
+    assert "Smallest feasible radius with feedback: 5 mm at each of the 1 target(s); 2 of 2 plans converged." in section
+    for formulation in ("open-loop", "feedback"):
+        run = read_run(runs / "feedback" / f"example-{formulation}")
+        activation, time = run.trajectory.activation, run.trajectory.time
+        pair = activation[:, [0, 1]]  # brachialis, lateral triceps
+        mean_sum = np.sum((pair.sum(axis=1)[1:] + pair.sum(axis=1)[:-1]) / 2 * np.diff(time)) / time[-1]
+        assert f"{mean_sum:.4f}" in section.split("| elbow (brachialis, lateral triceps) |")[1].splitlines()[0]
+    check = read_run(runs / "feedback" / "example-feedback").check_noise
+    assert check["formulation"] == "feedback" and 0 <= check["clipped_command_fraction"] < 0.01
+    assert f"| x | {check['predicted_endpoint_std'][0] * 1e3:.2f} | {check['empirical_endpoint_std'][0] * 1e3:.2f} |" in section
 
 
 def _two_part_slopes(rows: list[dict], mode: str) -> tuple[float, float]:
@@ -66,7 +98,7 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep):
     report_path = tmp_path / "docs" / "REPRODUCTION.md"
     width_file = _reduced_width_sweep(tmp_path)
     result = reproduce(quick_sweep.sweep_file, CONFIGS / "reach.yaml", tmp_path / "runs", report_path, workers=1, samples=200,
-                       width_file=width_file)
+                       width_file=width_file, feedback_file=_reduced_feedback_sweep(tmp_path))
     text = report_path.read_text()
 
     for name in ("fitts", "shannon", "seed"):
@@ -77,7 +109,8 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep):
     assert f"| x | {noise['predicted_endpoint_std'][0] * 1e3:.2f} | {noise['empirical_endpoint_std'][0] * 1e3:.2f} |" in text
     assert "- plan: 4 of 4 plans converged (100%)." in text and "8 of 8 executions reached the target" in text
     assert [name for name, _, _ in result.stage_times] == [
-        "sweep (plan and mpc)", "width sweep (plan and mpc)", "fit (every ID formula)", "plan of the example task",
+        "sweep (plan and mpc)", "width sweep (plan and mpc)", "feedback sweep (plans, open loop and feedback)",
+        "fit (every ID formula)", "plan of the example task",
         "check-noise of the example task", "plot", "local-optimum probe", "noise linearization comparison",
         "MPC replan covariance comparison",
     ]
@@ -88,8 +121,9 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep):
         assert (report_path.parent / link).stat().st_size > 5000, link
     assert "nan" not in text.lower().replace("nanoseconds", "")
     for heading in ("## Convergence", "## Fitts' law", "## Kinematics", "## Which mechanism makes the fit",
-                    "## Monte Carlo check", "## Differences", "## Wall time"):
+                    "## Feedback plan", "## Monte Carlo check", "## Differences", "## Wall time"):
         assert heading in text
+    _check_feedback_section(text[text.index("## Feedback plan"):text.index("## Monte Carlo check")], tmp_path / "runs")
 
     # "Which mechanism makes the fit", recomputed from the run folders themselves
     section = text[text.index("## Which mechanism makes the fit"):text.index("## Monte Carlo check")]
@@ -135,6 +169,7 @@ def test_every_input_is_checked_before_the_first_stage(tmp_path: Path):
         ({"workers": 0}, "--workers: 0 must be at least 1"),
         ({"task_file": tmp_path / "missing.yaml"}, "missing.yaml: file not found"),
         ({"width_file": tmp_path / "no-width.yaml"}, "no-width.yaml: file not found"),
+        ({"feedback_file": tmp_path / "no-feedback.yaml"}, "no-feedback.yaml: file not found"),
     ):
         call = {"sweep_file": CONFIGS / "fitts-quick.yaml", "task_file": CONFIGS / "reach.yaml", "out_dir": tmp_path / "runs",
                 "report_path": tmp_path / "R.md", "workers": 1, "samples": 100, "width_file": CONFIGS / "fitts-width.yaml",

@@ -216,7 +216,7 @@ def test_files_of_the_previous_layout_read_as_before(tmp_path: Path, plan_run, m
         _assert_same_run(read, expected)
     # the check's data, without the dimension scales the group now holds
     assert sorted(read_run(checked).check_noise) == [
-        "empirical_endpoint_std", "end_points", "hand_covariance", "hand_mean", "inside_target_fraction",
+        "clipped_command_fraction", "empirical_endpoint_std", "end_points", "formulation", "hand_covariance", "hand_mean", "inside_target_fraction",
         "max_state_std_relative_error", "predicted_endpoint_std", "radius", "relative_error", "samples", "seed",
         "state_covariance", "state_mean"]
 

@@ -1,13 +1,14 @@
 """Plan formulations: how a plan treats the motor noise, each a :class:`~fittsctl.transcription.Formulation`.
 
-A new one (the feedback plan of MODEL.md, say) is a module here with a subclass, registered in
+A new one is a module here with a subclass, registered in
 :data:`FORMULATIONS`; the transcription, the solver and the open-loop plan stay as they are.
 """
 
 from __future__ import annotations
 
+from fittsctl.formulations.feedback import FeedbackFormulation
 from fittsctl.formulations.open_loop import OpenLoopFormulation
 
-FORMULATIONS = {OpenLoopFormulation.name: OpenLoopFormulation}
+FORMULATIONS = {OpenLoopFormulation.name: OpenLoopFormulation, FeedbackFormulation.name: FeedbackFormulation}
 
-__all__ = ["FORMULATIONS", "OpenLoopFormulation"]
+__all__ = ["FORMULATIONS", "FeedbackFormulation", "OpenLoopFormulation"]

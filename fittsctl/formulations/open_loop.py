@@ -22,6 +22,7 @@ from fittsctl.covariance import (
     upper,
     upper_entries,
 )
+from fittsctl.formulations.end_point import NoiseParameters, bound_end_point
 from fittsctl.config import TaskConfig
 from fittsctl.model import ArmModel
 from fittsctl.transcription import Formulation, PlanParameters, TrajectoryGuess, TrapezoidalTranscription
@@ -29,7 +30,7 @@ from fittsctl.transcription import Formulation, PlanParameters, TrajectoryGuess,
 class OpenLoopFormulation(Formulation):
     """Open-loop activations; covariance propagation as constraints; bounded end-point variances."""
 
-    name = "open_loop"
+    name = "open-loop"
 
     def __init__(self, model: ArmModel, noise_linearization: str, covariance_scale: tuple[float, ...]):
         self.noise_linearization = noise_linearization
@@ -47,17 +48,12 @@ class OpenLoopFormulation(Formulation):
 
     def declare(self, nlp: TrapezoidalTranscription) -> None:
         model = nlp.model
-        radius = nlp.parameter("radius", 1, lambda p: p.radius)
-        velocity_accuracy = nlp.parameter("velocity_accuracy", 1, lambda p: p.velocity_accuracy)
-        noise_std = nlp.parameter("motor_noise_std", 1, lambda p: p.motor_noise_std)
-        initial_entries = nlp.parameter(
-            "initial_covariance", N_COVARIANCE_ENTRIES, lambda p: upper_entries(p.initial_covariance)
-        )
+        noise = NoiseParameters.declare(nlp)
         entry_scale = self.covariance_scale[UPPER_TRIANGLE[0]] * self.covariance_scale[UPPER_TRIANGLE[1]]
         entries = nlp.variable("covariance", N_COVARIANCE_ENTRIES, nlp.intervals, scale=entry_scale)
-        covariances = [symmetric(initial_entries)] + [symmetric(entries[:, i]) for i in range(nlp.intervals)]
+        covariances = [noise.initial_covariance] + [symmetric(entries[:, i]) for i in range(nlp.intervals)]
 
-        jacobian_noise = linearization_noise(self.noise_linearization, noise_std, nlp.dt)
+        jacobian_noise = linearization_noise(self.noise_linearization, noise.motor_noise_std, nlp.dt)
         jacobians = [
             model.dynamics_jacobians(nlp.states[:, i], nlp.activations[:, i], jacobian_noise) for i in range(nlp.points)
         ]
@@ -65,18 +61,11 @@ class OpenLoopFormulation(Formulation):
         defects = []
         for i in range(nlp.intervals):
             defect = self.propagation.defect(
-                *jacobians[i], *jacobians[i + 1], covariances[i], covariances[i + 1], nlp.dt, noise_std
+                *jacobians[i], *jacobians[i + 1], covariances[i], covariances[i + 1], nlp.dt, noise.motor_noise_std
             )
             defects.append(upper(inverse_scale @ defect @ inverse_scale))
         nlp.path_constraint("covariance", ca.vertcat(*defects))
-
-        final_state, final_covariance = nlp.states[:, nlp.intervals], covariances[nlp.intervals]
-        position_jacobian = model.hand_position_jacobian(final_state)
-        velocity_jacobian = model.hand_velocity_jacobian(final_state)
-        position_variance = ca.diag(position_jacobian @ final_covariance @ position_jacobian.T)
-        velocity_variance = ca.diag(velocity_jacobian @ final_covariance @ velocity_jacobian.T)
-        nlp.terminal_constraint("position_variance", position_variance / (radius / 2) ** 2 - 1, -np.inf, 0.0)
-        nlp.terminal_constraint("velocity_variance", velocity_variance / (velocity_accuracy / 2) ** 2 - 1, -np.inf, 0.0)
+        bound_end_point(nlp, noise, covariances[nlp.intervals])
 
     def guess(self, nlp: TrapezoidalTranscription, trajectory: TrajectoryGuess, parameters: PlanParameters) -> dict[str, np.ndarray]:
         covariance = self.propagation.propagate(

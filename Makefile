@@ -25,10 +25,10 @@ run: setup
 test: setup
 	$(BIN)/python -m pytest
 
-# Each benchmark checks its targets and writes benchmarks/results/NAME.json; all four run, then it fails if one failed.
+# Each benchmark checks its targets and writes benchmarks/results/NAME.json; all five run, then it fails if one failed.
 benchmark: setup
 	status=0; \
-	for name in plan mpc sweep check_noise; do $(BIN)/python benchmarks/$${name}_benchmark.py || status=1; done; \
+	for name in plan mpc sweep check_noise feedback; do $(BIN)/python benchmarks/$${name}_benchmark.py || status=1; done; \
 	exit $$status
 
 # The README's config-key tables, from the field docstrings in fittsctl/config.py.

@@ -1,7 +1,7 @@
 """The feedback plan (fittsctl/formulations/feedback.py) against independent references: the open-loop plan
 it reduces to at K = 0, a numpy re-propagation of the closed-loop covariance with finite-difference
 Jacobians, the expected-effort cost recomputed from the stored run, the prototype of
-``../shared/reference/feedback_plan_reference.json`` and a target too small for the open-loop plan."""
+the issue (an independent implementation on the example reach) and a target too small for the open-loop plan."""
 
 from __future__ import annotations
 

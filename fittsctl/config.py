@@ -252,6 +252,43 @@ class FeedbackSettings(_Settings):
     solved through the feedback formulation (for comparison and as a test)."""
 
 
+class PlanningSettings(_Settings):
+    starts: Annotated[int, Field(ge=1, le=10000)] = 1
+    """S, the number of first guesses the plan is solved from. 1: the task's ``initial_guess`` (no
+    randomness); S > 1: S random first guesses, each solved on the same NLP and recorded under ``/starts``
+    (MODEL.md, "Planning variability")."""
+    seed: Annotated[int, Field(ge=0, le=MAX_HDF5_INT)] = 0
+    """Seed of the first guesses: start k draws from ``numpy.random.default_rng([seed, k])``. In a sweep
+    each trial's seed is derived from this one and its index, as the MPC noise seed is."""
+    duration_range_s: tuple[PositiveFloat, PositiveFloat] = (0.1, 1.5)
+    """[T_lo, T_hi] (s): a random first guess's duration is uniform on this range."""
+    activation_max: Annotated[float, Field(ge=0.001, le=1.0)] = 0.3
+    """u_hi: a random first guess's activation, per point and muscle, is uniform on [0.001, u_hi]."""
+    path_perturbation_rad: NonNegativeFloat = 0.2
+    """a (rad): a random first guess's joint path is the smooth start-to-target path plus, per joint,
+    sum_{k=1..3} (c_k / k) sin(pi s) sin(k pi s) with c_k uniform on [-a, a] (s the normalized time; the
+    path still starts and ends at rest)."""
+    max_iter: Annotated[int, Field(gt=0, le=MAX_IPOPT_INT)] = 300
+    """IPOPT iteration limit of a solve from a random first guess (the planner's budget); a start that
+    reaches it is a failed start. ``solver.max_iter`` still limits the other solves."""
+    mu_strategy: Literal["adaptive", "monotone"] = "adaptive"
+    """IPOPT's barrier update for a solve from a random first guess. ``adaptive``: on 20 random starts of
+    the example reach 19 converged (median 29 iterations); ``monotone`` (the default guess's): 16 (median
+    75), the others wandering at T > 1.8 s."""
+    select: Literal["best", "first", "sample"] = "best"
+    """The start reported as the plan: ``best``, the converged start of least cost; ``first``, the first
+    converged start in draw order; ``sample``, a converged start drawn at random (the planner that stops at
+    whatever optimum it found, Al Borno et al. 2020), from ``default_rng(SeedSequence(seed, spawn_key=(r,)))``
+    for plan (r = 0) or MPC repeat r."""
+
+    @model_validator(mode="after")
+    def _duration_range_ordered(self) -> PlanningSettings:
+        low, high = self.duration_range_s
+        if low > high:
+            raise _KeyedError(("planning", "duration_range_s"), f"[{low:g}, {high:g}]: T_lo is more than T_hi")
+        return self
+
+
 class MpcSettings(_Settings):
     replan_interval: PositiveFloat = 0.1
     """t_iter (s): each plan executes min(ceil(t_iter / dt), N) of its intervals before the next replan."""
@@ -331,6 +368,8 @@ class TaskConfig(_Settings):
     """Weight of the duration term k_t * T (1/s)."""
     initial_guess: InitialGuess = InitialGuess()
     """First guess of the plan (later plans warm-start from earlier solutions)."""
+    planning: PlanningSettings = PlanningSettings()
+    """Multi-start planning: how many first guesses, how they are drawn and which optimum is reported."""
     solver: SolverSettings = SolverSettings()
     """IPOPT settings."""
     mpc: MpcSettings = MpcSettings()

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fittsctl.transcription import PlanSolution
+
+if TYPE_CHECKING:
+    from fittsctl.planning import MultiStartPlan
 
 
 @dataclass(frozen=True)
@@ -35,6 +39,8 @@ class Execution:
     plans: list[PlanRecord]
     reached: bool
     status: str
+    starts: MultiStartPlan | None = None
+    """The first plan's random starts (``planning.starts > 1``), the first plan being the selected one."""
 
     @property
     def duration(self) -> float:

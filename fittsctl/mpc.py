@@ -26,7 +26,8 @@ from fittsctl.execution import Execution, PlanRecord
 from fittsctl.kinematics import N_MUSCLES
 from fittsctl.metrics import summary_statistics, velocity_peak
 from fittsctl.model import ArmModel, HandTrajectory
-from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for, solve_first_plan
+from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for
+from fittsctl.planning import MultiStartPlan, solve_starts
 from fittsctl.outputs import undone_if_nothing_written
 from fittsctl.plan import SolvedPlan
 from fittsctl.simulation import ArmSimulator, sample_motor_noise
@@ -46,6 +47,15 @@ class ModelPredictiveController:
     def __init__(self, problem: ReachingProblem, task: TaskConfig):
         self.problem, self.task, self.settings = problem, task, task.mpc
         self.simulator = ArmSimulator(problem.model, task.mpc.integrator)
+        self._starts: MultiStartPlan | None = None
+        self._first: MultiStartPlan | None = None
+
+    def first_plans(self, repeat: int) -> MultiStartPlan:
+        """The first plan's starts (``task.planning``), solved on the first call and reused by every repeat,
+        with the plan of repeat ``repeat`` selected (``select: sample`` draws it per repeat)."""
+        if self._starts is None:
+            self._starts = solve_starts(self.task, self.problem, plan_parameters(self.task))
+        return self._starts.select(self.task.planning, repeat)
 
     def _in_stop_region(self, state: np.ndarray) -> bool:
         task, model = self.task, self.problem.model
@@ -53,11 +63,13 @@ class ModelPredictiveController:
         velocity = np.array(model.hand_velocity(state)).ravel()
         return bool(np.all(np.abs(position - task.target) < task.radius) and np.all(np.abs(velocity) < task.velocity_accuracy))
 
-    def execute(self, rng: np.random.Generator) -> Execution:
+    def execute(self, rng: np.random.Generator, repeat: int = 0) -> Execution:
+        """One noisy reach with the motor noise of ``rng``; ``repeat`` selects its first plan (:meth:`first_plans`)."""
         problem, task, settings = self.problem, self.task, self.settings
         intervals = problem.intervals
         first_parameters = plan_parameters(task)
-        current = solve_first_plan(task, problem, first_parameters)
+        self._first = self.first_plans(repeat)
+        current = self._first.plan
         records = [[0.0, current, 0]]
         state = first_parameters.start_state.copy()
         times, states, activations, noises = [0.0], [state], [current.activation[0]], []
@@ -124,6 +136,7 @@ class ModelPredictiveController:
             plans=[PlanRecord(start, solution, executed) for start, solution, executed in records],
             reached=reached,
             status=status,
+            starts=self._first if self._first.random else None,
         )
 
 
@@ -280,7 +293,7 @@ def _execute_repeats(task: TaskConfig, problem: ReachingProblem, write: RepeatWr
     executions, repeats = [], []
     for repeat in range(task.mpc.first_repeat, task.mpc.first_repeat + task.mpc.repeats):
         started = time.perf_counter()
-        execution = controller.execute(np.random.default_rng([task.mpc.seed, repeat]))
+        execution = controller.execute(np.random.default_rng([task.mpc.seed, repeat]), repeat)
         if write is not None:
             write(repeat, execution, time.perf_counter() - started)
         executions.append(execution)

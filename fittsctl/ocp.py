@@ -18,7 +18,7 @@ from contextlib import contextmanager
 import casadi as ca
 import numpy as np
 
-from fittsctl.config import InitialGuess, SolverSettings, TaskConfig
+from fittsctl.config import InitialGuess, PlanningSettings, SolverSettings, TaskConfig
 from fittsctl.errors import ConfigError
 from fittsctl.formulations import FORMULATIONS, OpenLoopFormulation
 from fittsctl.model import ArmModel
@@ -54,7 +54,7 @@ class ReachingProblem:
         self.model, self.intervals, self.settings, self.formulation = model, intervals, solver, formulation
         self.transcription = TrapezoidalTranscription(model, intervals, self.formulation)
         self.n_variables, self.n_constraints = self.transcription.n_variables, self.transcription.n_constraints
-        self._solvers = {False: self._ipopt("reaching_plan", ipopt_options(solver, formulation))}
+        self._solvers = {(): self._ipopt("reaching_plan", ipopt_options(solver, formulation))}
         self.warm_build_time_s = 0.0
         self.build_time_s = time.perf_counter() - started
 
@@ -63,27 +63,34 @@ class ReachingProblem:
     def _ipopt(self, name: str, options: dict) -> ca.Function:
         return _ipopt_function(name, self.transcription.nlp, options, self.settings)
 
-    def _solver(self, warm: bool) -> ca.Function:
-        if warm not in self._solvers:
+    def _solver(self, overlay: dict) -> ca.Function:
+        """The IPOPT instance with the options ``overlay`` over the cold solve's, built on first use."""
+        key = tuple(sorted(overlay.items()))
+        if key not in self._solvers:
             started = time.perf_counter()
             options = ipopt_options(self.settings, self.formulation)
-            options["ipopt"] = {**options["ipopt"], **WARM_START_OPTIONS}
-            cold = self._solvers[False]
+            options["ipopt"] = {**options["ipopt"], **overlay}
+            cold = self._solvers[()]
             # reuse the derivative functions generated for the cold solver instead of generating them again
             options.update(jac_g=cold.get_function("nlp_jac_g"), grad_f=cold.get_function("nlp_grad_f"))
             if self.settings.hessian == "exact":
                 options["hess_lag"] = cold.get_function("nlp_hess_l")
-            self._solvers[warm] = self._ipopt("reaching_replan", options)
-            self.warm_build_time_s = time.perf_counter() - started
-        return self._solvers[warm]
+            self._solvers[key] = self._ipopt("reaching_replan" if overlay == WARM_START_OPTIONS else "reaching_plan_variant", options)
+            if overlay == WARM_START_OPTIONS:
+                self.warm_build_time_s = time.perf_counter() - started
+        return self._solvers[key]
 
     # --- solving -------------------------------------------------------------------------------
 
     def initial_guess(self, parameters: PlanParameters, guess: InitialGuess) -> WarmStart:
         """A first guess: the mean movement of ``guess`` (see :meth:`TrapezoidalTranscription.interpolated_guess`),
         the formulation's variables along it, and zero multipliers."""
-        nlp = self.transcription
-        primal = nlp.guess(nlp.interpolated_guess(parameters, guess), parameters)
+        return self.cold_start(parameters, self.transcription.interpolated_guess(parameters, guess))
+
+    def cold_start(self, parameters: PlanParameters, trajectory: TrajectoryGuess) -> WarmStart:
+        """A first guess along the mean movement ``trajectory``: the formulation's variables guessed along
+        it, and zero multipliers."""
+        primal = self.transcription.guess(trajectory, parameters)
         return WarmStart(primal, np.zeros(self.n_variables), np.zeros(self.n_constraints))
 
     def shifted_start(self, previous: PlanSolution, elapsed_s: float, parameters: PlanParameters) -> WarmStart:
@@ -93,12 +100,14 @@ class ReachingProblem:
         primal = nlp.guess(nlp.shifted_guess(previous, elapsed_s, parameters), parameters)
         return WarmStart(primal, previous.warm_start.bound_multipliers, previous.warm_start.constraint_multipliers)
 
-    def solve(self, parameters: PlanParameters, start: WarmStart, warm: bool = False) -> PlanSolution:
+    def solve(self, parameters: PlanParameters, start: WarmStart, warm: bool = False, ipopt: dict | None = None) -> PlanSolution:
         """Solve the plan for ``parameters`` from the primal values in ``start``; with ``warm``, from its
-        primal and dual values through IPOPT's warm start (for replans from a previous solution)."""
+        primal and dual values through IPOPT's warm start (for replans from a previous solution). ``ipopt``:
+        options over the task's for this solve (a random start's, :func:`random_start_options`), on the
+        same NLP and derivative functions."""
         nlp = self.transcription
         lbx, ubx, lbg, ubg = nlp.bounds(parameters)
-        solver = self._solver(warm)
+        solver = self._solver({**(WARM_START_OPTIONS if warm else {}), **(ipopt or {})})
         started = time.perf_counter()
         with _interruptible():
             result = solver(
@@ -197,42 +206,48 @@ def _interruptible() -> Iterator[None]:
         raise KeyboardInterrupt
 
 
+RANDOM_GUESS = "random first guess"
+"""The ``first_guess`` of a plan solved from a random start of multi-start planning (fittsctl/planning.py)."""
 OPEN_LOOP_GUESS_WIDENINGS = 5
 """Where the open-loop plan of a task is infeasible, its radius is doubled up to this many times to find an
 open-loop optimum to start the plan from (the smallest feasible radius of r 2^k)."""
 
 
-def solve_first_plan(task: TaskConfig, problem: ReachingProblem, parameters: PlanParameters) -> PlanSolution:
+def solve_first_plan(task: TaskConfig, problem: ReachingProblem, parameters: PlanParameters,
+                     guess: TrajectoryGuess | None = None) -> PlanSolution:
     """Solve ``problem`` for ``parameters`` (of ``task``) from its first guess, recorded in the solution.
 
-    An open-loop plan starts from the task's ``initial_guess``. Any other formulation starts from the
-    open-loop optimum of the same task (solved first, on the open-loop NLP of the same arm, N and solver
-    settings), its own variables guessed along it (the feedback plan: K = 0), so it converges wherever the
-    open-loop plan does. Where the open-loop plan is infeasible (a small target), the radius is doubled
-    until it is feasible (at most :data:`OPEN_LOOP_GUESS_WIDENINGS` times); the formulation's plan at that
-    radius, from the open-loop optimum there, then warm-starts the plan at the task's radius (9-27
-    iterations instead of 90-230 from the open-loop optimum, measured on the example reach at radii
-    0.002-0.01 m). If no radius tried is feasible open loop, the plan starts from ``initial_guess``.
+    An open-loop plan starts from ``guess`` (a random start of multi-start planning), by default the
+    task's ``initial_guess``. Any other formulation starts from the open-loop optimum of the same task
+    from that guess (solved first, on the open-loop NLP of the same arm, N and solver settings), its own
+    variables guessed along it (the feedback plan: K = 0), so it converges wherever the open-loop plan does.
+    Where the open-loop plan is infeasible (a small target), the radius is doubled until it is feasible (at
+    most :data:`OPEN_LOOP_GUESS_WIDENINGS` times); the formulation's plan at that radius, from the open-loop
+    optimum there, then warm-starts the plan at the task's radius (9-27 iterations instead of 90-230 from
+    the open-loop optimum, measured on the example reach at radii 0.002-0.01 m). If no radius tried is
+    feasible open loop, the plan starts from the guess itself.
     """
+    source = RANDOM_GUESS if guess is not None else "initial_guess"
+    options = random_start_options(task.planning) if guess is not None else None
+    if guess is None:
+        guess = problem.transcription.interpolated_guess(parameters, task.initial_guess)
     if isinstance(problem.formulation, OpenLoopFormulation):
-        solution = problem.solve(parameters, problem.initial_guess(parameters, task.initial_guess))
-        return dataclasses.replace(solution, first_guess=FirstGuess("initial_guess"))
+        solution = problem.solve(parameters, problem.cold_start(parameters, guess), ipopt=options)
+        return dataclasses.replace(solution, first_guess=FirstGuess(source))
     open_loop = problem_for(task.with_changes(formulation=OpenLoopFormulation.name))
     spent = []
     for widening in range(OPEN_LOOP_GUESS_WIDENINGS + 1):
         wider = dataclasses.replace(parameters, radius=parameters.radius * 2**widening)
-        guess = open_loop.solve(wider, open_loop.initial_guess(wider, task.initial_guess))
-        spent.append(guess)
-        if guess.success:
+        optimum = open_loop.solve(wider, open_loop.cold_start(wider, guess), ipopt=options)
+        spent.append(optimum)
+        if optimum.success:
             break
     else:
-        record = FirstGuess("initial_guess", float("nan"), *_spent(spent))
-        solution = problem.solve(parameters, problem.initial_guess(parameters, task.initial_guess))
+        record = FirstGuess(source, float("nan"), *_spent(spent))
+        solution = problem.solve(parameters, problem.cold_start(parameters, guess), ipopt=options)
         return dataclasses.replace(solution, first_guess=record)
 
-    nlp = problem.transcription
-    trajectory = TrajectoryGuess(guess.state, guess.activation, guess.duration)
-    start = WarmStart(nlp.guess(trajectory, wider), np.zeros(problem.n_variables), np.zeros(problem.n_constraints))
+    start = problem.cold_start(wider, TrajectoryGuess(optimum.state, optimum.activation, optimum.duration))
     if widening == 0:
         record = FirstGuess("open-loop optimum", wider.radius, *_spent(spent))
         return dataclasses.replace(problem.solve(parameters, start), first_guess=record)
@@ -243,6 +258,11 @@ def solve_first_plan(task: TaskConfig, problem: ReachingProblem, parameters: Pla
         return dataclasses.replace(problem.solve(parameters, at_wider.warm_start, warm=True), first_guess=record)
     record = FirstGuess("open-loop optimum at a larger radius", wider.radius, *_spent(spent))
     return dataclasses.replace(problem.solve(parameters, start), first_guess=record)
+
+
+def random_start_options(planning: PlanningSettings) -> dict:
+    """IPOPT options of a solve from a random first guess: its own iteration limit and barrier strategy."""
+    return {"max_iter": planning.max_iter, "mu_strategy": planning.mu_strategy}
 
 
 def _spent(solutions: list[PlanSolution]) -> tuple[int, float]:

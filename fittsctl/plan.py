@@ -11,7 +11,8 @@ import numpy as np
 
 from fittsctl.config import TaskConfig
 from fittsctl.model import ArmModel, HandTrajectory
-from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for, solve_first_plan
+from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for
+from fittsctl.planning import NO_START, MultiStartPlan, solve_starts
 from fittsctl.outputs import undone_if_nothing_written
 from fittsctl.storage import RESULT_FILE, prepare_plan_folder, write_plan_run
 from fittsctl.transcription import FeedbackLaw, FirstGuess, PlanSolution
@@ -76,6 +77,8 @@ class PlanResult(SolvedPlan):
     """Where the solve started (the feedback plan: from the open-loop optimum, solved first)."""
     feedback: FeedbackLaw | None = field(default=None, repr=False)
     """The planned feedback gains, sensed mean and command stds of a feedback plan; None open loop."""
+    starts: MultiStartPlan | None = field(default=None, repr=False)
+    """Every start of multi-start planning (``planning.starts``), this plan being the selected one."""
 
     def summary(self) -> dict:
         """The numbers of ``fittsctl plan --json``: success, status, duration (s), iterations, solve and
@@ -90,21 +93,38 @@ class PlanResult(SolvedPlan):
             "objective": self.objective,
             "formulation": self.task.formulation,
             "first_guess": self.first_guess.source if self.first_guess else None,
+            **(self.starts_summary() if self.starts is not None and self.starts.random else {}),
+        }
+
+    def starts_summary(self) -> dict:
+        """Multi-start planning in ``--json``: starts, converged starts, distinct optima, the selected start
+        (-1: none converged) and how many starts reached the least-cost optimum."""
+        starts = self.starts
+        return {
+            "starts": len(starts.solutions),
+            "converged_starts": int(sum(solution.success for solution in starts.solutions)),
+            "optima": int(starts.optimum.max(initial=NO_START)) + 1,
+            "selected_start": starts.selected,
+            "starts_at_best_optimum": int(sum(starts.optimum == 0)),
         }
 
 
-def _solve(task: TaskConfig, problem: ReachingProblem) -> PlanSolution:
-    return solve_first_plan(task, problem, plan_parameters(task))
+def _solve(task: TaskConfig, problem: ReachingProblem) -> MultiStartPlan:
+    return solve_starts(task, problem, plan_parameters(task))
 
 
-def _result(task: TaskConfig, problem: ReachingProblem, solution: PlanSolution, started: float) -> PlanResult:
+def _result(task: TaskConfig, problem: ReachingProblem, starts: MultiStartPlan, started: float) -> PlanResult:
+    solution = starts.plan
+    fields = SolvedPlan.fields_of(problem.model, solution)
+    fields["success"] = solution.success and starts.selected != NO_START
     return PlanResult(
-        **SolvedPlan.fields_of(problem.model, solution),
+        **fields,
         task=task,
         build_time_s=problem.build_time_s,
         wall_time_s=time.perf_counter() - started,
         first_guess=solution.first_guess,
         feedback=solution.feedback,
+        starts=starts,
     )
 
 
@@ -153,7 +173,7 @@ def run_plan(task: TaskConfig, out_dir: Path, force: bool = False) -> PlanRun:
     problem = problem_for(task)
     with undone_if_nothing_written(out_dir):
         kept = prepare_plan_folder(out_dir, force)
-        solution = _solve(task, problem)
-    result = _result(task, problem, solution, started)
-    write_plan_run(out_dir, task, problem, solution, result.wall_time_s)
-    return PlanRun(out_dir, result, solution, time.perf_counter() - started, kept)
+        starts = _solve(task, problem)
+    result = _result(task, problem, starts, started)
+    write_plan_run(out_dir, task, problem, starts, result.wall_time_s)
+    return PlanRun(out_dir, result, starts.plan, time.perf_counter() - started, kept)

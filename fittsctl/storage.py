@@ -29,6 +29,7 @@ from fittsctl.execution import Execution
 from fittsctl.kinematics import HAND_AXES, N_HAND_AXES, N_MUSCLES, N_STATES, STATE_NAMES, STATE_UNITS
 from fittsctl.model import HandTrajectory
 from fittsctl.ocp import ReachingProblem, plan_parameters
+from fittsctl.planning import NO_START, MultiStartPlan
 from fittsctl.provenance import provenance
 from fittsctl.outputs import (
     add_to_manifest,
@@ -47,6 +48,7 @@ SUMMARY_FILE = "summary.json"
 ERROR_FILE = "error.json"
 REPEAT_PREFIX = "repeat-"
 CHECK_NOISE_GROUP = "check_noise"
+STARTS_GROUP = "starts"
 SWEEP_FILE = "sweep.yaml"
 SWEEP_TRIALS = "trials"
 """A sweep folder holds its resolved ``sweep.yaml`` and its trials' run folders in ``trials/`` (see ``sweep``)."""
@@ -283,11 +285,39 @@ def write_feedback_group(group: h5py.Group, feedback: FeedbackLaw, time_name: st
                   "std of each muscle's command from feedback, sqrt(diag(K (S P S^T + Sigma_s) K^T))")
 
 
-def write_plan_run(folder: Path, task: TaskConfig, problem: ReachingProblem, solution: PlanSolution, wall_time_s: float) -> None:
-    """A plan run folder: the plan of ``task`` at the root of ``result.h5``, and its config."""
+def write_starts_group(result: h5py.File, problem: ReachingProblem, starts: MultiStartPlan) -> None:
+    """``/starts``: per start of multi-start planning its outcome (datasets over the ``start`` dimension) and,
+    in ``/starts/NNN``, its plan in the plan layout; attribute ``selected`` (-1: none converged)."""
+    group = result.create_group(STARTS_GROUP)
+    solutions = starts.solutions
+    scale = dimension_scale(group, "start", np.arange(len(solutions)), "1",
+                            "start k, its first guess drawn from numpy.random.default_rng([planning.seed, k])")
+    columns = {
+        "duration": ([s.duration for s in solutions], float, "s", "planned duration T"),
+        "objective": ([s.objective for s in solutions], float, "1", "final cost"),
+        "success": ([s.success for s in solutions], bool, "1", "IPOPT converged"),
+        "return_status": ([s.return_status for s in solutions], h5py.string_dtype(), "1", "IPOPT's return status"),
+        "iterations": ([s.iterations for s in solutions], np.int64, "1", "IPOPT iterations of the start's last solve"),
+        "solve_time_s": ([s.solve_time_s for s in solutions], float, "s", "wall time of the start's last IPOPT solve"),
+        "optimum": (starts.optimum, np.int64, "1",
+                    "index of the distinct optimum reached (0 the least-cost; cost and duration within 0.1 %), -1 if not converged"),
+    }
+    for name, (values, dtype, units, description) in columns.items():
+        dataset = group.create_dataset(name, data=np.asarray(values, dtype=dtype))
+        dataset.attrs.update({"units": units, "description": description})
+        dataset.dims[0].attach_scale(scale)
+    group.attrs.update({"selected": starts.selected, "optima": int(starts.optimum.max(initial=-1)) + 1})
+    for index, solution in enumerate(solutions):
+        write_plan_group(group.create_group(f"{index:03d}"), problem, solution)
+
+
+def write_plan_run(folder: Path, task: TaskConfig, problem: ReachingProblem, starts: MultiStartPlan, wall_time_s: float) -> None:
+    """A plan run folder: the (selected) plan of ``task`` at the root of ``result.h5``, its random starts under
+    ``/starts`` if there were any, and its config."""
+    solution = starts.plan
     attributes = {
         "mode": "plan",
-        "success": solution.success,
+        "success": solution.success and starts.selected != NO_START,
         "status": solution.return_status,
         "duration": solution.duration,
         "wall_time_s": wall_time_s,
@@ -296,6 +326,8 @@ def write_plan_run(folder: Path, task: TaskConfig, problem: ReachingProblem, sol
     def fill(result: h5py.File) -> None:
         write_task_group(result, task)
         write_plan_group(result, problem, solution)
+        if starts.random:
+            write_starts_group(result, problem, starts)
 
     write_run_folder(folder, task.to_yaml(), attributes, fill)
 
@@ -330,6 +362,8 @@ def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, ex
         )
         mpc = result.create_group("mpc")
         mpc.attrs.update(task.mpc.model_dump())
+        if execution.starts is not None:
+            write_starts_group(result, problem, execution.starts)
         plans = result.create_group("plans")
         for index, record in enumerate(execution.plans):
             group = plans.create_group(f"{index:03d}")
@@ -560,6 +594,38 @@ class RunData:
     """The root ``/solver`` attributes of a plan (IPOPT's status, iterations, times, multipliers); empty for mpc."""
     feedback: FeedbackLaw | None = None
     """The ``/feedback`` group of a feedback plan (gains (K, 6, 4), sensed mean (K, 4), command std (K, 6))."""
+    starts: Starts | None = None
+    """The ``/starts`` group of multi-start planning (``planning.starts > 1``), else None."""
+
+
+@dataclass(frozen=True)
+class Starts:
+    """``/starts``: the outcome of every start of multi-start planning, in draw order."""
+
+    duration: np.ndarray
+    """(S,), s."""
+    objective: np.ndarray
+    success: np.ndarray
+    """(S,) bool."""
+    return_status: list[str]
+    iterations: np.ndarray
+    solve_time_s: np.ndarray
+    optimum: np.ndarray
+    """(S,) int: the distinct optimum each start reached, 0 the least-cost one; -1 if it did not converge."""
+    selected: int
+    """The start reported at the root; -1 if none converged."""
+    plans: list[Trajectory]
+    """Each start's plan (``/starts/NNN``), read with ``read_run(..., with_starts=True)``; else empty."""
+
+
+def _starts(group: h5py.Group, with_plans: bool) -> Starts:
+    statuses = [value.decode() if isinstance(value, bytes) else str(value) for value in group["return_status"][:]]
+    plans = [_trajectory(group[name]) for name in sorted(name for name in group if name.isdigit())] if with_plans else []
+    return Starts(
+        duration=group["duration"][:], objective=group["objective"][:], success=group["success"][:].astype(bool),
+        return_status=statuses, iterations=group["iterations"][:], solve_time_s=group["solve_time_s"][:],
+        optimum=group["optimum"][:], selected=int(group.attrs["selected"]), plans=plans,
+    )
 
 
 def _trajectory(group: h5py.Group) -> Trajectory:
@@ -605,9 +671,9 @@ def _stored_config(path: Path, text: str) -> TaskConfig:
         ) from None
 
 
-def read_run(path: Path, with_plans: bool = False) -> RunData:
+def read_run(path: Path, with_plans: bool = False, with_starts: bool = False) -> RunData:
     """Read ``path`` (a ``result.h5`` or the run folder holding one); with ``with_plans`` also every plan of
-    an mpc run."""
+    an mpc run, with ``with_starts`` every start's plan of multi-start planning."""
     path = path / RESULT_FILE if path.is_dir() else path
     try:
         with h5py.File(path, "r") as result:
@@ -623,6 +689,7 @@ def read_run(path: Path, with_plans: bool = False) -> RunData:
                 trajectory=_trajectory(result), plans=plans, check_noise=check,
                 solver=dict(result["solver"].attrs) if "solver" in result else {},
                 feedback=_feedback(result["feedback"]) if "feedback" in result else None,
+                starts=_starts(result[STARTS_GROUP], with_starts) if STARTS_GROUP in result else None,
             )
             _check_shapes(run)
             return run
@@ -662,6 +729,13 @@ def _check_shapes(run: RunData) -> None:
             array = np.asarray(getattr(run.feedback, name))
             if array.shape != shape or array.dtype.kind != "f" or not np.all(np.isfinite(array)):
                 problems.append(f"/feedback/{name} is not {shape} finite numbers")
+    if run.starts is not None:
+        count = run.starts.duration.shape
+        for name in ("objective", "success", "iterations", "solve_time_s", "optimum"):
+            if getattr(run.starts, name).shape != count or len(count) != 1:
+                problems.append(f"/starts/{name} has shape {getattr(run.starts, name).shape}, expected {count}")
+        if not -1 <= run.starts.selected < count[0]:
+            problems.append(f"/starts selected is {run.starts.selected}, not a start of {count[0]}")
     for name, shape in (("start_state", (N_STATES,)), ("initial_covariance", (N_STATES, N_STATES)), ("target", (N_HAND_AXES,))):
         value = np.asarray(run.task.get(name))
         if value.shape != shape or value.dtype.kind != "f" or not np.all(np.isfinite(value)):

@@ -87,8 +87,16 @@ def enumerate_trials(sweep: SweepConfig, sweep_path: Path) -> list[Trial]:
             # the validated model is shared by every trial, not copied
             data.update(name=name, model=sweep.model, mpc=sweep.mpc.model_copy(update={"seed": trial_seed(sweep.mpc.seed, index)}))
             apply_overrides(data, [(tuple(key.split(".")), copy.deepcopy(value)) for key, value in values.items()])
-            trials.append(Trial(index, name, mode, values, validate_trial(sweep_path, data, name, keys)))
+            trials.append(Trial(index, name, mode, values, _with_planning_seed(validate_trial(sweep_path, data, name, keys), index)))
     return trials
+
+
+def _with_planning_seed(task: TaskConfig, index: int) -> TaskConfig:
+    """Trial ``index``'s random first guesses come from a seed derived from ``planning.seed`` and the index,
+    as its MPC noise does (a single guess, ``starts: 1``, draws nothing and keeps the seed as given)."""
+    if task.planning.starts == 1:
+        return task
+    return task.model_copy(update={"planning": task.planning.model_copy(update={"seed": trial_seed(task.planning.seed, index)})})
 
 
 def parse_shard(text: str) -> tuple[int, int]:

@@ -115,3 +115,28 @@ def formulation_sweep(tmp_path_factory) -> FormulationSweep:
     sweep = load_sweep_config(sweep_file)
     run = run_sweep(sweep, enumerate_trials(sweep, sweep_file), root / "sweep", workers=2)
     return FormulationSweep(root / "sweep", run)
+
+
+@dataclass(frozen=True)
+class PlanningSweep:
+    """``configs/fitts-quick.yaml`` (4 plans) with 4 random starts per task, run once on 2 workers."""
+
+    out: Path
+    sweep_file: Path
+    run: SweepRun
+
+
+PLANNING_STARTS = 4
+
+
+@pytest.fixture(scope="session")
+def planning_sweep(tmp_path_factory) -> PlanningSweep:
+    root = tmp_path_factory.mktemp("planning-sweep")
+    data = yaml.safe_load(QUICK.read_text())
+    data.update(name="planning", model=str(CONFIGS / "model.yaml"))
+    data["base"].update(planning={"starts": PLANNING_STARTS, "seed": 3}, solver={"max_iter": 300})
+    sweep_file = root / "planning.yaml"
+    sweep_file.write_text(yaml.safe_dump(data))
+    sweep = load_sweep_config(sweep_file)
+    run = run_sweep(sweep, enumerate_trials(sweep, sweep_file), root / "sweep", workers=2)
+    return PlanningSweep(root / "sweep", sweep_file, run)

@@ -143,8 +143,8 @@ class _FailingReplans:
     def __getattr__(self, name):
         return getattr(self._problem, name)
 
-    def solve(self, parameters, start, warm=False):
-        solution = self._problem.solve(parameters, start, warm)
+    def solve(self, parameters, start, warm=False, ipopt=None):
+        solution = self._problem.solve(parameters, start, warm, ipopt)
         if warm and self.failures > 0:
             self.failures -= 1
             return dataclasses.replace(solution, success=False, return_status="Maximum_Iterations_Exceeded")

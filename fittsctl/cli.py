@@ -385,6 +385,13 @@ def fit(
     ] = "all",
     min_id: MinIdOption = 0.0,
     max_duration: MaxDurationOption = None,
+    planning: Annotated[
+        Literal["selected", "mean", "best"],
+        typer.Option(
+            "--planning",
+            help="A plan's MD when it has /starts (planning.starts > 1): selected (the plan reported), mean (over the converged starts) or best (the least-cost converged start).",
+        ),
+    ] = "selected",
     json_output: JsonOption = False,
     out: Annotated[Optional[Path], typer.Option("--out", help="Write the JSON report to this file.")] = None,
     csv_path: Annotated[
@@ -395,7 +402,8 @@ def fit(
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Also list every skipped trial and why.")] = False,
 ) -> None:
     """Fit Fitts' law MD = a + b ID, apart for trials whose accuracy bound is active and inactive, Welford's
-    two-part model, the throughput and the paper's kinematic metrics over run folders (no solving).
+    two-part model, the throughput and the paper's kinematic metrics over run folders (no solving); for
+    plans with random starts, their planning variability against ID and radius.
 
     Example: fittsctl fit runs/fitts --id-formula shannon --csv runs/fitts/fit-trials.csv
     """
@@ -407,12 +415,16 @@ def fit(
     from fittsctl.fitting import MODES, FitOptions, fit_records, read_records
     from fittsctl.outputs import write_text_atomic
 
+    planning_labels = {
+        "starts_at_best_fraction": "starts at best optimum", "optima": "distinct optima",
+        "duration_std_over_starts_s": "MD std (s)", "duration_mean_over_starts_s": "MD mean (s)",
+    }
     set_verbosity(quiet, verbose)
     modes = MODES if mode == "all" else (mode,)
     records = read_records(paths, modes, allow_duplicates=allow_duplicates)
     if not records:
         raise fail(f"no {' or '.join(modes)} runs found under {', '.join(map(str, paths))}")
-    report = fit_records(records, FitOptions(id_formula, min_id, max_duration, modes))
+    report = fit_records(records, FitOptions(id_formula, min_id, max_duration, modes, planning))
     document = report.to_json()
 
     table = Table(
@@ -465,10 +477,29 @@ def fit(
             _number((metrics["peak_time_normalized"] or {}).get("mean")),
             _number(metrics["t_delay"]) + (f" ({paper_delay})" if paper_delay is not None else ""),
         )
+    variability = Table(
+        title=f"planning variability over the starts (mean over used trials with /starts; MD = {document['planning']}): "
+        "slope (r) against ID, mean slope against the radius at fixed distance"
+    )
+    for column in ("mode", "statistic", "n", "mean", "per bit (r)", "per m (distances)"):
+        variability.add_column(column)
+    for name, entry in document["fits"].items():
+        for statistic, label in planning_labels.items():
+            values = entry.get("planning", {}).get(statistic)
+            if values is None:
+                continue
+            against_id, against_radius = values["against_id"], values["against_radius"]
+            variability.add_row(
+                name, label, str(values["n_trials"]), _number(values["mean"]),
+                f"{_number(against_id['slope_per_bit'])} ({_number(against_id['r'], 2)})",
+                f"{_number(against_radius['mean_slope_per_m'])} ({len(against_radius['by_distance'])})",
+            )
     if _verbosity >= NORMAL:
         stderr.print(table)
         stderr.print(two_part)
         stderr.print(kinematics)
+        if variability.row_count:
+            stderr.print(variability)
     for warning in document["warnings"]:
         say(f"warning: {warning}")
     for skipped in document["skipped"]:
@@ -494,7 +525,7 @@ def fit(
         raise typer.Exit(EXIT_FAILURE)
 
 
-PlotKindChoice = Literal["fitts", "two-part", "velocity", "activations", "feedback", "trajectory", "states", "check-noise", "all"]
+PlotKindChoice = Literal["fitts", "two-part", "velocity", "starts", "activations", "feedback", "trajectory", "states", "check-noise", "all"]
 PlotKind = enum.Enum("PlotKind", {name: name for name in get_args(PlotKindChoice)}, type=str)
 """The figure kinds as an enum, for the repeatable ``--kind`` of plot (Typer takes no list of Literals)."""
 FigureFormatChoice = Literal["png", "pdf", "svg"]
@@ -702,9 +733,11 @@ def reproduce(
     feedback: Annotated[Path, typer.Option("--feedback", help="The sweep of open-loop and feedback plans (run into OUT/feedback).")] = Path("configs/fitts-feedback.yaml"),
     feedback_task: Annotated[Path, typer.Option("--feedback-task", help="The example reach planned both ways and checked in closed loop.")] = Path("configs/reach.yaml"),
     skip_feedback: Annotated[bool, typer.Option("--skip-feedback", help="Do not run the feedback experiment; the report says so.")] = False,
+    planning: Annotated[Path, typer.Option("--planning", help="The multi-start sweep of planning variability (run into OUT/planning).")] = Path("configs/fitts-planning.yaml"),
+    skip_planning: Annotated[bool, typer.Option("--skip-planning", help="Do not run the planning-variability experiment; the report says so.")] = False,
     quiet: QuietOption = False,
 ) -> None:
-    """Run the whole experiment, the width and feedback experiments, the checks and the figures, and write the reproduction report.
+    """Run the whole experiment, the width, feedback and planning-variability experiments, the checks and the figures, and write the reproduction report.
 
     Example: fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --width configs/fitts-width.yaml --out runs/reproduce
     """
@@ -716,7 +749,7 @@ def reproduce(
         result = run_reproduction(
             sweep_file, task, out, report, default_workers() if workers is None else workers, samples,
             width_file=None if skip_width else width, feedback_file=None if skip_feedback else feedback,
-            feedback_task_file=feedback_task,
+            feedback_task_file=feedback_task, planning_file=None if skip_planning else planning,
         )
     except OSError as error:
         raise fail(f"cannot write {error.filename or report}: {error.strerror}") from None

@@ -2,11 +2,12 @@
 
 A row is one run: a plan, or one MPC repeat (an MPC task of K repeats gives K rows with the same
 ``trial_id``; ``repeat`` is -1 for a plan). Per row: the task's geometry and the sweep's grid values
-as coordinates, the outcome, timings, kinematics, IDs and end-point bound usage as scalars with their
-units in the name, and the trajectory (planned, or executed for an MPC repeat) on a ``point``
-dimension, NaN-padded to the longest run. ``per_trial(dataset).to_dataframe()`` is the table of the
-scalars, one row per run. Everything is read through :mod:`fittsctl.storage` and the sweep's own
-``sweep.yaml``; the science comes from :mod:`fittsctl.metrics` and :mod:`fittsctl.fitting`.
+as coordinates, the outcome, timings, kinematics, IDs, end-point bound usage and the starts of
+multi-start planning as scalars with their units in the name, and the trajectory (planned, or executed
+for an MPC repeat) on a ``point`` dimension, NaN-padded to the longest run.
+``per_trial(dataset).to_dataframe()`` is the table of the scalars, one row per run. Everything is
+read through :mod:`fittsctl.storage` and the sweep's own ``sweep.yaml``; the science comes from
+:mod:`fittsctl.metrics` and :mod:`fittsctl.fitting`.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from fittsctl.config import SweepConfig, load_sweep_config
 from fittsctl.errors import ConfigError, RunFormatError
 from fittsctl.fitting import ID_FORMULAS, MODES, ModelCache, end_point_bounds, fit_mode, index_of_difficulty
 from fittsctl.kinematics import HAND_AXES, STATE_NAMES, STATE_UNITS
-from fittsctl.metrics import velocity_peak
+from fittsctl.metrics import summary_statistics, velocity_peak
 from fittsctl.outputs import atomic_path, write_text_atomic
 from fittsctl.storage import (
     RESULT_FILE,
@@ -72,6 +73,13 @@ SCALARS = {
     "velocity_bound_usage_x": ("1", "sqrt([V P_N V^T]_xx) / (v_acc/2): end-point hand velocity std over its bound (1 = active)"),
     "velocity_bound_usage_y": ("1", "sqrt([V P_N V^T]_yy) / (v_acc/2)"),
     "n_points": ("1", "points of this row's trajectory; the rest of the point dimension is NaN"),
+    "starts": ("1", "S: starts of multi-start planning (planning.starts); 1 for a run without /starts"),
+    "converged_starts": ("1", "starts whose IPOPT solve converged"),
+    "optima": ("1", "distinct optima the converged starts reached (cost and duration within 0.1 %)"),
+    "starts_at_best_fraction": ("1", "fraction of the S starts that reached the least-cost optimum (optimum 0)"),
+    "duration_mean_over_starts": ("s", "mean planned duration T over the converged starts; NaN if none converged"),
+    "duration_std_over_starts": ("s", "std (ddof 1; 0 for one) of T over the converged starts; NaN if none converged"),
+    "selected_start": ("1", "the start whose plan the run reports; -1 if none converged"),
 }
 TRAJECTORIES = {
     "time": ("s", "time of each point", ()),
@@ -122,11 +130,35 @@ def _row(run: RunData, models: ModelCache, trial_id: str, path: str, grid: dict)
     for axis, position, velocity in zip(HAND_AXES, position_usage, velocity_usage):
         values[f"position_bound_usage_{axis}"] = float(position)
         values[f"velocity_bound_usage_{axis}"] = float(velocity)
+    values.update(_start_values(run))
     arrays = {
         "time": trajectory.time, "hand_position": trajectory.hand_position, "hand_velocity": trajectory.hand_velocity,
         "state": trajectory.state, "activation": trajectory.activation,
     }
     return _Row(values, grid, arrays, list(run.muscle_names))
+
+
+def _start_values(run: RunData) -> dict:
+    """The multi-start variables of a row, from ``/starts``; a run without it has one start, its (first) plan:
+    a plan's root, an MPC repeat's ``/plans/000``."""
+    if run.starts is not None:
+        durations, success, optimum, selected = run.starts.duration, run.starts.success, run.starts.optimum, run.starts.selected
+    else:
+        if run.mode == "plan":
+            converged, duration = bool(run.attrs["success"]), float(run.attrs["duration"])
+        else:
+            first = run.plans[0]
+            converged, duration = bool(first.attrs["success"]), float(first.time[-1] - first.time[0])
+        durations, success = np.array([duration]), np.array([converged])
+        optimum, selected = np.array([0 if converged else -1]), 0 if converged else -1
+    statistics = summary_statistics([float(duration) for duration in durations[success]])
+    return {
+        "starts": len(durations), "converged_starts": int(np.sum(success)), "optima": int(np.max(optimum, initial=-1)) + 1,
+        "starts_at_best_fraction": float(np.mean(optimum == 0)),
+        "duration_mean_over_starts": statistics["mean"] if statistics else math.nan,
+        "duration_std_over_starts": statistics["std"] if statistics else math.nan,
+        "selected_start": int(selected),
+    }
 
 
 def _read(result: Path, models: ModelCache, trial_id: str | None, path: str, grid: dict) -> _Row:
@@ -232,7 +264,7 @@ def _grid_coordinate(values: list) -> np.ndarray:
 
 _TYPES = {
     **dict.fromkeys(("trial_id", "mode", "formulation", "path", "status"), object),
-    **dict.fromkeys(("repeat", "iterations", "n_points"), np.int64),
+    **dict.fromkeys(("repeat", "iterations", "n_points", "starts", "converged_starts", "optima", "selected_start"), np.int64),
     "success": bool,
 }
 """The per-row values that are not floats (texts are stored as Python strings)."""

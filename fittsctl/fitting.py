@@ -11,6 +11,12 @@ Beyond the paper (MODEL.md, "Fitts analysis beyond the paper"), per trial: the e
 (whether the accuracy bound is active, and fits of the active and the inactive trials apart), the
 effective width and throughput (ISO 9241-411; ``id_formula = "effective"`` fits ``MD = a + b ID_e``),
 and per mode Welford's two-part model ``MD = a + b_A log2(A) - b_W log2(W)``.
+
+Planning variability (MODEL.md, "Planning variability"; a plan with ``planning.starts > 1`` keeps every start
+under ``/starts``): ``FitOptions.planning`` says which duration is a plan's MD (:data:`PLANNING_DURATIONS`),
+and per mode the fraction of starts at the best optimum, the number of distinct optima and the MD spread
+over the converged starts are related to ID and to the radius at fixed distance (Al Borno et al. 2020:
+smaller targets, larger spread and fewer good solutions).
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ from __future__ import annotations
 import json
 import math
 from collections import defaultdict
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +42,7 @@ from fittsctl.metrics import (
     velocity_peak,
 )
 from fittsctl.model import ArmModel
-from fittsctl.storage import RunData, find_results, read_run, run_folder_of, sweep_folder_of
+from fittsctl.storage import RunData, Starts, find_results, read_run, run_folder_of, sweep_folder_of
 
 PAPER_FITS = {"plan": {"a": 0.25, "b": 0.19, "r2": 0.81}, "mpc": {"a": 0.30, "b": 0.13, "r2": 0.72}}
 PAPER_T_DELAY = {"plan": 0.18, "mpc": 0.17}
@@ -57,6 +63,21 @@ a converged plan on an active bound sits at 1 up to IPOPT's tolerance, an inacti
 MIN_EFFECTIVE_REPEATS = 10
 """Fewer MPC repeats than this give an uncertain SD of the end points: the report warns."""
 TWO_PART_MIN_TRIALS = 4
+PLANNING_DURATIONS = {
+    "selected": "the duration of the plan at the root of result.h5 (the start planning.select chose)",
+    "mean": "the mean duration over the converged starts of /starts (the planning-variability prediction)",
+    "best": "the duration of the converged start of least cost in /starts",
+}
+"""The plan durations ``fit`` can use as MD (``--planning``); the same for a plan without ``/starts``."""
+PLANNING_METRICS = {
+    "starts_at_best_fraction": "fraction of all starts that reached the least-cost optimum (optimum 0)",
+    "optima": "number of distinct optima the converged starts reached",
+    "duration_std_over_starts_s": "std (ddof 1) of the duration over the converged starts, s; NaN under 2",
+    "duration_mean_over_starts_s": "mean duration over the converged starts, s",
+}
+"""The per-trial planning-variability statistics of a plan with ``/starts`` (CSV columns and JSON keys)."""
+RADIUS_GROUP_DIGITS = 6
+"""Distances (m) equal to this many decimals (1 um) are one distance of the radius comparison."""
 
 
 def fit_mode(run_mode: str, formulation: str) -> str:
@@ -107,6 +128,8 @@ class TrialRecord:
     """A plan's predicted end-point hand covariance ``H P_N H^T`` (2, 2), m^2; None for MPC or without covariance."""
     check_end_points: np.ndarray | None = None
     """A plan's Monte Carlo end points (samples, 2) from ``fittsctl check-noise``, if it ran."""
+    starts: Starts | None = None
+    """A plan's ``/starts`` of multi-start planning (without the starts' plans); None for MPC or ``starts: 1``."""
 
     @property
     def distance(self) -> float:
@@ -232,6 +255,77 @@ def peak_delay(records: list[TrialRecord]) -> tuple[float | None, int]:
     return (float(np.mean(delays)) if delays else None), len(delays)
 
 
+def planning_statistics(starts: Starts | None) -> dict[str, float]:
+    """The per-trial statistics of :data:`PLANNING_METRICS` and the counts ``starts`` and ``converged_starts``
+    of one plan's ``/starts``; all NaN without ``/starts``, the std also under two converged starts and the mean
+    without any."""
+    if starts is None:
+        return {"starts": math.nan, "converged_starts": math.nan, **{name: math.nan for name in PLANNING_METRICS}}
+    converged = np.asarray(starts.duration, float)[np.asarray(starts.success, bool)]
+    optimum = np.asarray(starts.optimum)
+    return {
+        "starts": len(optimum), "converged_starts": len(converged),
+        "optima": int(optimum.max(initial=-1)) + 1,
+        "starts_at_best_fraction": float(np.mean(optimum == 0)),
+        "duration_std_over_starts_s": float(np.std(converged, ddof=1)) if len(converged) > 1 else math.nan,
+        "duration_mean_over_starts_s": float(np.mean(converged)) if len(converged) else math.nan,
+    }
+
+
+def planned_durations(record: TrialRecord, planning: str) -> list[float]:
+    """A trial's durations with plan MD ``planning`` (:data:`PLANNING_DURATIONS`): the selected plan's, the
+    mean over the converged starts or the least-cost converged start's. MPC and plans without ``/starts``
+    keep theirs; so does a failed plan (no converged start: no duration)."""
+    if planning == "selected" or record.starts is None or not record.durations:
+        return record.durations
+    success = np.asarray(record.starts.success, bool)
+    durations = np.asarray(record.starts.duration, float)
+    if planning == "mean":
+        return [float(np.mean(durations[success]))]
+    objectives = np.where(success, np.asarray(record.starts.objective, float), np.inf)
+    return [float(durations[int(np.argmin(objectives))])]
+
+
+def _slope_and_r(x: np.ndarray, y: np.ndarray) -> tuple[float | None, float | None]:
+    """Least-squares slope of ``y`` on ``x`` and Pearson's r; None where undefined (fewer than two points,
+    no spread in ``x``; r also without spread in ``y``)."""
+    if len(x) < 2 or np.ptp(x) == 0:
+        return None, None
+    dx, dy = x - x.mean(), y - y.mean()
+    slope = float(dx @ dy / (dx @ dx))
+    r = float(dx @ dy / math.sqrt((dx @ dx) * (dy @ dy))) if np.ptp(y) > 0 else None
+    return slope, r
+
+
+def planning_trends(rows: list[dict]) -> dict:
+    """Per :data:`PLANNING_METRICS` over ``rows`` (the used trials with ``/starts`` of one mode): the mean,
+    the slope and r against the fit's ID (per bit) and, per distance with two or more radii, the slope against
+    the radius (per m) with the mean of those slopes. Trials where a statistic is NaN leave it out."""
+    entry: dict = {"n_trials": len(rows)}
+    for name in PLANNING_METRICS:
+        valid = [row for row in rows if math.isfinite(row[name])]
+        values = np.array([row[name] for row in valid], float)
+        slope, r = _slope_and_r(np.array([row["id_bits"] for row in valid], float), values)
+        by_distance: dict[float, list[dict]] = defaultdict(list)
+        for row in valid:
+            by_distance[round(row["distance_m"], RADIUS_GROUP_DIGITS)].append(row)
+        radius_slopes = []
+        for distance, group in sorted(by_distance.items()):
+            radii = np.array([row["radius_m"] for row in group], float)
+            if len(set(radii.tolist())) >= 2:
+                radius_slope, _ = _slope_and_r(radii, np.array([row[name] for row in group], float))
+                radius_slopes.append({"distance_m": distance, "n_trials": len(group), "slope_per_m": radius_slope})
+        entry[name] = {
+            "mean": float(np.mean(values)) if len(values) else None, "n_trials": len(values),
+            "against_id": {"slope_per_bit": slope, "r": r},
+            "against_radius": {
+                "by_distance": radius_slopes,
+                "mean_slope_per_m": float(np.mean([item["slope_per_m"] for item in radius_slopes])) if radius_slopes else None,
+            },
+        }
+    return entry
+
+
 @dataclass
 class FitOptions:
     id_formula: str = "fitts"
@@ -241,6 +335,8 @@ class FitOptions:
     max_duration: float | None = None
     """Trials with a duration above this (s) are skipped; None keeps all (the seed used 1 s)."""
     modes: tuple[str, ...] = MODES
+    planning: str = "selected"
+    """One of :data:`PLANNING_DURATIONS`: which duration of a plan with ``/starts`` is its MD."""
 
 
 @dataclass
@@ -256,6 +352,8 @@ class FitReport:
     """Per mode, ``active`` and ``inactive``: the fit of the used trials with that bound state, or why there is none."""
     two_part: dict[str, TwoPartFit | str] = field(default_factory=dict)
     """Per mode, Welford's two-part fit of the used trials, or why there is none."""
+    planning: dict[str, dict] = field(default_factory=dict)
+    """Per mode whose trials have ``/starts``: :func:`planning_trends` of its used trials with ``/starts``."""
     warnings: list[str] = field(default_factory=list)
 
     @property
@@ -274,6 +372,8 @@ class FitReport:
             fits[mode]["n_bound_active_by_axis"] = {
                 axis: sum(1 for row in mode_rows if row["used"] and row["bound_active_axis"] == axis) for axis in HAND_AXES
             }
+            if mode in self.planning:
+                fits[mode]["planning"] = self.planning[mode]
             by_bound[mode] = {}
             for state, subset in self.fits_by_bound[mode].items():
                 rows = [row for row in mode_rows if bound_state(row) == state]
@@ -287,6 +387,7 @@ class FitReport:
         return {
             "id_formula": self.options.id_formula,
             "id_expression": FIT_ID_FORMULAS[self.options.id_formula] + ", A = |target - start hand|, W = 2 radius",
+            "planning": self.options.planning,
             "options": {"min_id": self.options.min_id, "max_duration": self.options.max_duration},
             "fits": fits,
             "fits_by_bound": by_bound,
@@ -380,6 +481,7 @@ def _trial_row(record: TrialRecord, options: FitOptions) -> dict:
         "effective_amplitude_m": amplitude, "effective_sd_m": spread, "effective_width_m": effective_width,
         "effective_width_source": spread_source, "id_effective_bits": effective_id,
         "throughput_bits_s": effective_id / record.duration if record.durations else math.nan,
+        **planning_statistics(record.starts),
         "used": reason is None, "skip_reason": reason or "",
     }
 
@@ -394,6 +496,9 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
     """Fits and metrics of every mode in ``options.modes`` present in ``records``."""
     if options.id_formula not in FIT_ID_FORMULAS:
         raise ValueError(f"unknown ID formula {options.id_formula!r}; choose from {', '.join(FIT_ID_FORMULAS)}")
+    if options.planning not in PLANNING_DURATIONS:
+        raise ValueError(f"unknown planning duration {options.planning!r}; choose from {', '.join(PLANNING_DURATIONS)}")
+    records = [replace(record, durations=planned_durations(record, options.planning)) for record in records]
     report = FitReport(options)
     report.rows = [_trial_row(record, options) for record in records]
     for mode in options.modes:
@@ -420,6 +525,10 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
             report.warnings.append(
                 f"{mode}: the effective width of {len(few)} task(s) comes from fewer than {MIN_EFFECTIVE_REPEATS} repeats "
                 f"(as few as {min(few)}): its SD, ID_e and throughput are uncertain"
+            )
+        if any(record.starts is not None for record in records if record.mode == mode):
+            report.planning[mode] = planning_trends(
+                [row for record, row in zip(records, report.rows) if row["mode"] == mode and row["used"] and record.starts is not None]
             )
         used_records = [record for record, row in zip(records, report.rows) if row["mode"] == mode and row["used"]]
         delay, targets = peak_delay(used_records)
@@ -458,6 +567,7 @@ class _Run:
     velocity_usage: tuple[float, float]
     end_covariance: np.ndarray | None
     check_end_points: np.ndarray | None
+    starts: Starts | None
 
 
 class ModelCache:
@@ -512,7 +622,7 @@ def _read_run(path: Path, models: ModelCache) -> _Run:
         duration=duration, peak_speed=peak_speed, peak_time=peak_time,
         end_point=tuple(float(v) for v in run.trajectory.hand_position[-1]),
         position_usage=position_usage, velocity_usage=velocity_usage, end_covariance=end_covariance,
-        check_end_points=check_end_points,
+        check_end_points=check_end_points, starts=run.starts if run.mode == "plan" else None,
     )
 
 
@@ -555,6 +665,7 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES, allow_duplic
                 end_points=[run.end_point for run in reached],
                 end_covariance=first.end_covariance if first.mode != "mpc" else None,
                 check_end_points=first.check_end_points if first.mode != "mpc" else None,
+                starts=first.starts,
             )
         )
     return sorted(records, key=lambda record: (record.mode, record.sweep, record.path))

@@ -2,7 +2,8 @@
 and as compact tables.
 
 - A run (a plan, or one MPC repeat): the task, the outcome, timings, kinematics, IDs and end-point bound
-  usage (the row of :func:`fittsctl.dataset.load_run`) and the stored check-noise result, if any.
+  usage (the row of :func:`fittsctl.dataset.load_run`), the starts of multi-start planning and their
+  distinct optima if it has ``/starts``, and the stored check-noise result, if any.
 - An MPC run folder: the figures of its ``summary.json``.
 - A sweep folder: its trials counted by the states of ``index.csv`` (``complete``, ``error``, ``missing``,
   ``corrupt``; computed from the run folders by the same function that writes the index), by mode (as the
@@ -29,6 +30,7 @@ from fittsctl.storage import (
     RESULT_FILE,
     SUMMARY_FILE,
     MpcSummary,
+    Starts,
     read_run,
 )
 from fittsctl.sweep import SWEEP_FILE, index_row
@@ -38,7 +40,7 @@ FIT_FILE = "fit.json"
 STATES = ("complete", "error", "missing", "corrupt")
 CHECK_NOISE_KEYS = (
     "samples", "seed", "predicted_endpoint_std", "empirical_endpoint_std", "relative_error",
-    "inside_target_fraction", "max_state_std_relative_error",
+    "inside_target_fraction", "max_state_std_relative_error", "formulation", "clipped_command_fraction",
 )
 CHECK_NOISE_UNITS = {"predicted_endpoint_std": "m", "empirical_endpoint_std": "m"}
 """Units shown beside the check-noise rows that have them (the rest are counts and fractions)."""
@@ -101,7 +103,25 @@ def run_overview(path: Path) -> dict:
         },
         **scalars,
         "repeat": _plain(row["repeat"].values) if run.mode == "mpc" else None,
+        "planning": _starts_overview(run.starts) if run.starts is not None else None,
         "check_noise": {key: _plain(check[key]) for key in CHECK_NOISE_KEYS if key in check} if check is not None else None,
+    }
+
+
+def _starts_overview(starts: Starts) -> dict:
+    """Multi-start planning: the starts, how many converged, the selected one (-1: none converged) and per
+    distinct optimum (0 the least-cost) its starts and the duration (s) and cost of its least-cost start."""
+    per_optimum = []
+    for optimum in range(int(np.max(starts.optimum, initial=-1)) + 1):
+        members = np.flatnonzero(starts.optimum == optimum)
+        best = members[np.argmin(starts.objective[members])]
+        per_optimum.append({"optimum": optimum, "starts": len(members), "duration_s": float(starts.duration[best]),
+                            "objective": float(starts.objective[best])})
+    return {
+        "starts": len(starts.duration), "converged": int(np.sum(starts.success)), "optima": len(per_optimum),
+        "selected": starts.selected,
+        "selected_optimum": int(starts.optimum[starts.selected]) if starts.selected >= 0 else None,
+        "per_optimum": _plain(per_optimum),
     }
 
 
@@ -216,6 +236,20 @@ def _render_run(document: dict) -> list[RenderableType]:
         ("velocity bound usage x, y", [document["velocity_bound_usage_x"], document["velocity_bound_usage_y"]]),
     ]
     tables: list[RenderableType] = [_pairs(title, pairs)]
+    planning = document["planning"]
+    if planning is not None:
+        selected = ("none (no start converged)" if planning["selected"] < 0
+                    else f"{planning['selected']} (optimum {planning['selected_optimum']})")
+        tables.append(_pairs("multi-start planning", [
+            ("starts S", planning["starts"]), ("converged", planning["converged"]), ("distinct optima", planning["optima"]),
+            ("selected start", selected),
+        ]))
+        optima = Table(title="distinct optima (0 = least cost)", title_justify="left")
+        for column in ("optimum", "starts", "duration (s)", "cost"):
+            optima.add_column(column)
+        for entry in planning["per_optimum"]:
+            optima.add_row(*_cells(str(entry["optimum"]), str(entry["starts"]), _shown(entry["duration_s"]), _shown(entry["objective"])))
+        tables.append(optima)
     check = document["check_noise"]
     if check is not None:
         rows = [(key.replace("_", " ") + (f" ({CHECK_NOISE_UNITS[key]})" if key in CHECK_NOISE_UNITS else ""), value)

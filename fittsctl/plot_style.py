@@ -56,6 +56,8 @@ RADIUS_PALETTE = tuple(OKABE_ITO[name] for name in ("black", "orange", "sky_blue
 """Target sizes, smallest first; the mode colours are left out so no target size reads as a mode."""
 DISTANCE_PALETTE = tuple(OKABE_ITO[name] for name in ("black", "orange", "sky_blue", "reddish_purple"))
 """A few distances, shortest first: no mode colour (a fit line has its mode's) and no green beside MPC's vermillion."""
+OPTIMUM_PALETTE = tuple(OKABE_ITO[name] for name in ("blue", "orange", "bluish_green", "reddish_purple", "sky_blue", "vermillion", "black"))
+"""The distinct optima of multi-start planning, the best (least-cost) first; a not converged start is grey."""
 SEQUENTIAL_MAP, SEQUENTIAL_SPAN = "viridis", (0.0, 0.85)
 """Ordered levels (target radii, or more distances than :data:`DISTANCE_PALETTE` holds): viridis, colour-blind safe and
 ordered in lightness, smallest darkest, without its pale yellow end (a hollow marker's edge must show on white)."""
@@ -102,15 +104,18 @@ _SIZES_IN = {
     "paper": {
         "fitts": (PAPER_COLUMN_IN, 4.2), "two-part": (PAPER_COLUMN_IN, 4.4), "velocity": (PAPER_COLUMN_IN, 3.1), "activations": (PAPER_PAGE_IN, 3.9),
         "feedback": (PAPER_PAGE_IN, 4.2), "trajectory": (PAPER_COLUMN_IN, 4.7), "states": (PAPER_PAGE_IN, 3.9), "check-noise": (PAPER_COLUMN_IN, 4.7),
+        "starts": (PAPER_PAGE_IN, 3.6), "starts-tasks": (PAPER_PAGE_IN, 3.0),
         "animation": (3.6, 4.6),
     },
     "notebook": {
         "fitts": (6.4, 5.6), "two-part": (6.4, 5.6), "velocity": (6.0, 5.4), "activations": (10.0, 6.2),
         "feedback": (11.0, 6.6), "trajectory": (6.4, 7.6), "states": (9.0, 6.6), "check-noise": (6.4, 7.6),
+        "starts": (12.0, 6.4), "starts-tasks": (13.0, 5.2),
         "animation": (6.0, 7.0),
     },
 }
-"""Figure sizes (in) per style and kind; ``fitts``, ``two-part`` and ``velocity`` are per panel (one panel per mode, side by side)."""
+"""Figure sizes (in) per style and kind; ``fitts``, ``two-part`` and ``velocity`` are per panel (one panel per mode, side by side);
+``starts`` is the kind's figure of one run, ``starts-tasks`` its figure of several tasks."""
 
 
 @dataclass(frozen=True)

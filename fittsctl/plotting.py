@@ -49,6 +49,7 @@ from fittsctl.plot_style import (
     MODE_MARKERS,
     MUSCLE_COLOURS,
     MUSCLE_LINE_STYLES,
+    OPTIMUM_PALETTE,
     ROLE_COLOURS,
     FigureStyle,
     displayable,
@@ -65,14 +66,15 @@ from fittsctl.plot_style import (
     radius_colours,
     shades,
 )
-from fittsctl.storage import RunData, Trajectory, find_results, read_run
+from fittsctl.storage import RunData, Starts, Trajectory, find_results, read_run
 
 FORMATS = ("png", "pdf", "svg")
 DPI_RANGE = (10, 1200)
 """Raster resolutions allowed: a 7 x 4.8 in figure at 1200 dpi is 8400 x 5760 pixels."""
 SINGLE_RUN_KINDS = ("activations", "feedback", "trajectory", "states", "check-noise")
 SEVERAL_TASK_KINDS = ("fitts", "two-part")
-KINDS = (*SEVERAL_TASK_KINDS, "velocity", *SINGLE_RUN_KINDS)
+KINDS = (*SEVERAL_TASK_KINDS, "velocity", "starts", *SINGLE_RUN_KINDS)
+"""``velocity`` and ``starts`` draw one run or several tasks."""
 AXIS_REACH = math.sqrt(CHI2_95_2DOF) / 2
 """How far (in r) a final 95 % ellipse may reach along x or y when the plan bounds each axis's std by r/2."""
 DIAGONAL_REACH = math.sqrt(CHI2_95_2DOF / 2)
@@ -654,6 +656,172 @@ def check_noise_figure(run: RunData, style: FigureStyle = FigureStyle(), title: 
     return figure
 
 
+def _optimum_label(optimum: int) -> str:
+    return "optimum 0 (best)" if optimum == 0 else f"optimum {optimum}"
+
+
+def starts_figure(run: RunData, style: FigureStyle = FigureStyle(), title: str | None = None, default_title: str = "") -> Figure:
+    """Multi-start planning of one run (``/starts``, read with ``with_starts``): the movement duration against the
+    final cost of every start (a colour per distinct optimum; a not converged start as an x at its last iterate;
+    the selected start circled), and the hand path of every start with the start and the target circle."""
+    starts = run.starts
+    if starts is None or not starts.plans:
+        raise InputError("kind 'starts' needs a multi-start run (planning.starts > 1) read with its starts")
+    converged, count = starts.success, len(starts.success)
+    colours = level_colours(starts.optimum[converged], OPTIMUM_PALETTE)
+    at_best = int(np.sum(starts.optimum == 0))
+    failed = ROLE_COLOURS["samples"]
+    with style.context():
+        width, size = matplotlib.rcParams["lines.linewidth"], matplotlib.rcParams["lines.markersize"]
+        figure = new_figure(style, "starts", title, default_title or f"{count} starts, {run_task_label(run)}")
+        costs, plane = figure.subplots(1, 2, gridspec_kw={"width_ratios": (1.25, 1)})
+        entries, labels = [], []
+        for optimum, colour in colours.items():
+            members = starts.optimum == optimum
+            costs.plot(starts.objective[members], starts.duration[members], "o", color=colour, alpha=0.85)
+            entries.append(Line2D([], [], color=colour, marker="o"))
+            labels.append(f"{_optimum_label(int(optimum))}: {int(members.sum())} start{'s' if members.sum() > 1 else ''}")
+        if not converged.all():
+            costs.plot(starts.objective[~converged], starts.duration[~converged], "x", color=failed, markeredgewidth=width)
+            entries.append(Line2D([], [], color=failed, marker="x", linestyle="--", lw=0.6 * width, markeredgewidth=width))
+            labels.append(f"not converged: {int((~converged).sum())} (at the last iterate)")
+        if starts.selected >= 0:
+            costs.plot(starts.objective[starts.selected], starts.duration[starts.selected], "o", ms=2.6 * size, markerfacecolor="none",
+                       markeredgecolor=ROLE_COLOURS["start"], markeredgewidth=0.8 * width)
+            entries.append(Line2D([], [], linestyle="none", marker="o", ms=2 * size, markerfacecolor="none", markeredgecolor=ROLE_COLOURS["start"]))
+            labels.append("selected start")
+        if starts.objective.min() > 0 and starts.objective.max() > 30 * starts.objective.min():
+            costs.set_xscale("log")
+        costs.set_xlabel("final cost J")
+        costs.set_ylabel("movement duration MD (s)")
+        costs.set_title(f"{at_best} of {count} starts at the best optimum")
+        grid(costs, style)
+        _target(plane, run)
+        for start in np.argsort(-starts.optimum, kind="stable"):  # failed first, the best optimum on top
+            path = starts.plans[start].hand_position
+            if converged[start]:
+                plane.plot(path[:, 0], path[:, 1], "-", color=colours[level_key(starts.optimum[start])],
+                           lw=(1.6 if start == starts.selected else 1.0) * width, alpha=0.85)
+            else:
+                plane.plot(path[:, 0], path[:, 1], "--", color=failed, lw=0.6 * width)
+        origin = starts.plans[0].hand_position[0]
+        plane.plot(origin[0], origin[1], "o", color=ROLE_COLOURS["start"])
+        plane.set_title(f"hand path of every start, {run_task_label(run)}")
+        _plane(plane, style, "hand")
+        _frame_paths(plane, run, [plan for plan, success in zip(starts.plans, converged) if success] or starts.plans)
+        radius = float(run.task["radius"])
+        entries += [Circle((0, 0), radius, facecolor=ROLE_COLOURS["target"], alpha=0.3, edgecolor=ROLE_COLOURS["target"]),
+                    Line2D([], [], linestyle="none", marker="o", color=ROLE_COLOURS["start"])]
+        labels += [f"target, r = {_radius_cm(radius)} cm", "start"]
+        figure.legend(entries, labels, loc="outside lower center", ncols=min(len(entries), 3 if style.paper else 4), handler_map=LEGEND_HANDLERS)
+        settle(figure)
+    return figure
+
+
+def _frame_paths(axes, run: RunData, plans: list[Trajectory], margin: float = 0.15) -> None:
+    """A square view of ``plans``' hand paths and the target circle, ``margin`` of their span around (an equal-aspect
+    box): a not converged start's path, which may wander far, is cut at the edge."""
+    target, radius = np.asarray(run.task["target"]), float(run.task["radius"])
+    points = np.vstack([plan.hand_position for plan in plans] + [target - radius, target + radius])
+    centre, half = (points.min(axis=0) + points.max(axis=0)) / 2, (1 + 2 * margin) * np.ptp(points, axis=0).max() / 2
+    axes.set_aspect("equal", adjustable="box")
+    axes.set_xlim(centre[0] - half, centre[0] + half)
+    axes.set_ylim(centre[1] - half, centre[1] + half)
+
+
+@dataclass(frozen=True)
+class TaskStarts:
+    """One task's multi-start outcome (``/starts``) and the fit's row of the task (``mode``, ``distance_m``,
+    ``radius_m``, ``id_bits``: the ID of the fit's options)."""
+
+    row: dict
+    starts: Starts
+    result: Path
+    """The ``result.h5`` it was read from."""
+
+    @property
+    def best_fraction(self) -> float:
+        """The fraction of all starts that reached the best (least-cost) optimum."""
+        return float(np.mean(self.starts.optimum == 0))
+
+    @property
+    def _durations(self) -> np.ndarray:
+        return self.starts.duration[self.starts.success]
+
+    @property
+    def duration_spread_s(self) -> float:
+        """The std (s, ddof 1; 0 for one) of the converged starts' durations; NaN if none converged."""
+        durations = self._durations
+        return float(np.std(durations, ddof=1)) if len(durations) > 1 else (0.0 if len(durations) else math.nan)
+
+    @property
+    def mean_duration_s(self) -> float:
+        """The mean duration (s) of the converged starts; NaN if none converged."""
+        return float(np.mean(self._durations)) if self.starts.success.any() else math.nan
+
+    @property
+    def best_duration_s(self) -> float:
+        """The duration (s) of the least-cost converged start; NaN if none converged."""
+        if not self.starts.success.any():
+            return math.nan
+        converged = np.flatnonzero(self.starts.success)
+        return float(self.starts.duration[converged[np.argmin(self.starts.objective[converged])]])
+
+
+def starts_tasks_figure(tasks: list[TaskStarts], id_formula: str, style: FigureStyle = FigureStyle(), title: str | None = None) -> Figure:
+    """Multi-start planning over tasks, against ID (``id_formula``, as the fit): the fraction of starts at the best
+    optimum, the spread (std) of the converged starts' durations, and the best and the mean duration; one point
+    per task, coloured by distance and marked by radius as in the fitts figure."""
+    rows = [task.row for task in tasks]
+    encoding = _encoding(rows, "distance")
+    total = sum(len(task.starts.success) for task in tasks)
+    short_id = "ID_e = log2(A_e/W_e + 1) (bits)" if id_formula == EFFECTIVE else f"ID = {FIT_ID_FORMULAS[id_formula]} (bits)"
+    with style.context():
+        size = matplotlib.rcParams["lines.markersize"]
+        figure = new_figure(style, "starts-tasks", title, f"multi-start planning: {total} starts over {len(tasks)} tasks")
+        panels = list(figure.subplots(1, 3, sharex=True))
+        fraction, spread, durations = panels
+        for task in tasks:
+            row = task.row
+            look = {"color": encoding.colour(row), "alpha": 0.85}
+            marker = encoding.marker(row)
+            fraction.plot(row["id_bits"], task.best_fraction, marker, **look)
+            spread.plot(row["id_bits"], task.duration_spread_s, marker, **look)
+            durations.plot(row["id_bits"], task.best_duration_s, marker, **look)
+            durations.plot(row["id_bits"], task.mean_duration_s, marker, markerfacecolor="none", ms=1.8 * size, **look)
+        fraction.set_ylim(-0.05, 1.05)
+        fraction.set_ylabel("starts at the best optimum (fraction)")
+        spread.set_ylabel("MD std over converged starts (s)")
+        spread.set_ylim(bottom=0.0)
+        durations.set_ylabel("movement duration MD (s)")
+        for axes in panels:
+            axes.set_xlabel(short_id)
+            grid(axes, style)
+        grey = ROLE_COLOURS["target"]
+        duration_key = ([Line2D([], [], marker="o", linestyle="none", color=grey),
+                         Line2D([], [], marker="o", linestyle="none", color=grey, markerfacecolor="none", ms=1.8 * size)],
+                        ["filled: MD of the best optimum", "hollow: mean MD of the converged starts"])
+        _place_keys(figure, panels, style, [([], []), ([], []), duration_key], _level_key(figure, panels, encoding))
+        settle(figure)
+    return figure
+
+
+def _task_starts(records: list[TrialRecord], report: FitReport, paths: list[Path], allow_duplicates: bool) -> list[TaskStarts]:
+    """The tasks whose run holds ``/starts`` (an MPC task: its first reached repeat, whose group holds the starts of
+    the MPC run), with the fit's row of each."""
+    tasks = []
+    for record, row in zip(records, report.rows):
+        if record.results:
+            result = Path(record.results[0])
+        else:
+            folder = Path(record.sweep) / record.path if record.sweep else Path(record.path)
+            result = find_results([folder], allow_duplicates=True)[0]
+        starts = read_run(result).starts
+        if starts is not None:
+            tasks.append(TaskStarts(row, starts, result))
+    return tasks
+
+
 SINGLE_RUN_FIGURES = {
     "activations": activations_figure,
     "feedback": feedback_figure,
@@ -684,8 +852,8 @@ def plot_runs(
     figure's title; the same run found twice is refused unless ``allow_duplicates``.
 
     ``all`` is every kind that applies: for one task velocity, activations, trajectory and states (and
-    feedback for a feedback plan, check-noise when it ran); for several tasks fitts, two-part (when a mode has a two-part fit) and velocity.
-    Raises :class:`InputError` for a kind that does not apply.
+    feedback for a feedback plan, check-noise when it ran); for several tasks fitts, two-part (when a mode has a two-part fit) and velocity;
+    and starts when a run holds ``/starts``. Raises :class:`InputError` for a kind that does not apply.
     """
     if color_by not in COLOR_BY:
         raise ConfigError("--color-by", f"{color_by!r} is not one of {', '.join(COLOR_BY)}")
@@ -695,6 +863,7 @@ def plot_runs(
         raise InputError(f"no runs found under {', '.join(map(str, paths))}")
     single = len(records) == 1
     report = fit_records(records, fit_options)
+    task_starts = _task_starts(records, report, paths, allow_duplicates) if {"all", "starts"} & set(kinds) else []
     if "all" in kinds:
         kinds = ["velocity", "activations", "trajectory", "states"] if single else ["fitts", "two-part", "velocity"]
         if single and records[0].mode == PLAN_FEEDBACK:
@@ -703,6 +872,8 @@ def plot_runs(
             kinds.append("check-noise")
         if not any(isinstance(fit, TwoPartFit) for fit in report.two_part.values()):
             kinds = [kind for kind in kinds if kind != "two-part"]
+        if task_starts:
+            kinds.append("starts")
     for kind in kinds:
         if kind in SEVERAL_TASK_KINDS and single:
             raise InputError(f"kind '{kind}' needs several tasks (found one); give a sweep folder or several run folders")
@@ -710,6 +881,8 @@ def plot_runs(
             raise InputError(f"kind '{kind}' draws one run; give one run folder (found {len(records)} tasks)")
         if kind == "feedback" and records[0].mode != PLAN_FEEDBACK:
             raise InputError(f"kind 'feedback' needs a feedback plan run (formulation: feedback; found a {records[0].mode} run)")
+        if kind == "starts" and not task_starts:
+            raise InputError(f"no multi-start runs (planning.starts > 1) under {', '.join(map(str, paths))}")
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for kind in dict.fromkeys(kinds):
@@ -720,6 +893,11 @@ def plot_runs(
         elif kind == "velocity":
             curves, default_title, panel_note = _velocity_curves(records, report, paths, allow_duplicates)
             figure = velocity_figure(curves, style, title, default_title, panel_note)
+        elif kind == "starts" and not single:
+            figure = starts_tasks_figure(task_starts, fit_options.id_formula, style, title)
+        elif kind == "starts":
+            run = read_run(task_starts[0].result, with_starts=True)
+            figure = starts_figure(run, style, title, f"starts: {_run_title(run, records[0].repeats)}")
         else:
             record = records[0]
             run = read_run(_first_result(record, paths, allow_duplicates), with_plans=True)

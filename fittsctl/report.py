@@ -40,6 +40,7 @@ from fittsctl.fitting import (
     read_records,
 )
 from fittsctl.feedback_report import FeedbackExperiment, render_feedback, run_feedback_experiment
+from fittsctl.planning_report import PlanningExperiment, render_planning, run_planning_experiment
 from fittsctl.mpc import run_mpc
 from fittsctl.errors import ConfigError
 from fittsctl.noise_check import MAX_SAMPLES, check_noise, store_noise_check
@@ -85,6 +86,8 @@ class Reproduction:
     """The width experiment's fits with the ``fitts`` ID and with the effective ID."""
     feedback: FeedbackExperiment | None = None
     """Open-loop and feedback plans side by side; None when skipped."""
+    planning: PlanningExperiment | None = None
+    """The paper's tasks planned from random first guesses; None when skipped."""
 
 
 class _Stage:
@@ -105,11 +108,13 @@ class _Stage:
 def reproduce(
     sweep_file: Path, task_file: Path, out_dir: Path, report_path: Path, workers: int, samples: int = 2000, dpi: int = 160,
     width_file: Path | None = None, feedback_file: Path | None = None, feedback_task_file: Path | None = None,
+    planning_file: Path | None = None,
 ) -> Reproduction:
     """Run every stage into ``out_dir`` and write the report to ``report_path`` (figures beside it).
     ``width_file`` is the width experiment's sweep (run into ``out_dir/width``), ``feedback_file`` the sweep of
     open-loop and feedback plans (into ``out_dir/feedback``, with the example ``feedback_task_file``, by default
-    ``task_file``, planned both ways); None skips either. Every input (the sweeps, the tasks, ``workers``,
+    ``task_file``, planned both ways), ``planning_file`` the multi-start sweep (into ``out_dir/planning``, with
+    ``task_file`` planned from as many starts); None skips each. Every input (the sweeps, the tasks, ``workers``,
     ``samples``) is validated before the first solve."""
     if workers < 1:
         raise ConfigError("--workers", f"{workers} must be at least 1")
@@ -125,6 +130,10 @@ def reproduce(
     if feedback_file is not None:
         feedback_sweep = load_sweep_config(feedback_file)
         feedback = (feedback_sweep, enumerate_trials(feedback_sweep, feedback_file), load_task(feedback_task_file or task_file))
+    planning = None
+    if planning_file is not None:
+        planning_sweep = load_sweep_config(planning_file)
+        planning = (planning_sweep, enumerate_trials(planning_sweep, planning_file))
     task = load_task(task_file)
     if report_path.is_dir():
         raise ConfigError("--report", f"{report_path} is a folder; give the Markdown file to write")
@@ -147,6 +156,12 @@ def reproduce(
             result.feedback = run_feedback_experiment(*feedback, out_dir / "feedback", workers, samples)
             stage.note = (f"{len(feedback[1])} trials on {workers} workers, the example reach both ways, "
                           f"{samples} closed-loop executions")
+    if planning is not None:
+        with _Stage(result, "planning sweep (random starts per task)") as stage:
+            result.planning = run_planning_experiment(*planning, task, out_dir / "planning", workers)
+            starts = result.planning.settings["starts"]
+            stage.note = (f"{len(planning[1])} trials x {starts} starts on {workers} workers, "
+                          f"the example reach from {starts} starts")
     with _Stage(result, "fit (every ID formula)") as stage:
         result.records = read_records([result.sweep_dir])
         result.reports = {name: fit_records(result.records, FitOptions(id_formula=name)) for name in ID_FORMULAS}
@@ -179,6 +194,11 @@ def reproduce(
             example = result.feedback.example_dirs["feedback"]
             for path in plot_runs([example], ["feedback", "check-noise", "activations"], figures_dir / "feedback-task", "png", dpi):
                 result.figures[f"feedback-task-{path.stem}"] = path
+        if result.planning is not None:
+            for path in plot_runs([result.planning.sweep_dir], ["starts"], figures_dir / "planning", "png", dpi):
+                result.figures[f"planning-{path.stem}"] = path
+            for path in plot_runs([result.planning.example_dir], ["starts"], figures_dir / "planning-task", "png", dpi):
+                result.figures[f"planning-task-{path.stem}"] = path
         stage.note = f"{len(result.figures)} figures"
     with _Stage(result, "local-optimum probe") as stage:
         result.probe = _probe_local_optima(task_file)
@@ -259,6 +279,13 @@ def render(result: Reproduction, report_path: Path) -> str:
         links = [f"![feedback: {name}]({_relative(path, report_path)})" for name, path in result.figures.items()
                  if name.startswith("feedback-")]
         lines += [*render_feedback(result.feedback, links), ""]
+    lines += ["## Planning variability", ""]
+    if result.planning is None:
+        lines += ["The planning-variability experiment was not run (`fittsctl reproduce --skip-planning`).", ""]
+    else:
+        links = [f"![planning: {name}]({_relative(path, report_path)})" for name, path in result.figures.items()
+                 if name.startswith("planning-")]
+        lines += [*render_planning(result.planning, result.reports["fitts"].to_json()["fits"].get("plan"), links), ""]
     lines += ["## Monte Carlo check of the covariance approximation", ""]
     lines += _noise(result)
     lines += ["", f"![check-noise]({_relative(result.figures['task-check-noise'], report_path)}) "

@@ -231,15 +231,14 @@ holds: 0 when that end-point accuracy bound is inactive, positive when active (d
 
 
 def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: PlanSolution, time_offset_s: float = 0.0,
-                     time_name: str = "time") -> None:
+                     time_name: str = "time", time_description: str = "point times from 0 to the duration T") -> None:
     """One plan in the FORMAT.md plan layout, with its ``/solver`` attributes, into ``group``; its time
-    dimension is ``time_name`` (``plan_time`` for the plans of an MPC repeat, whose root ``time`` is executed)."""
+    dimension is ``time_name`` (``plan_time`` for a plan whose points are not its ancestors' ``time``: the plans
+    of an MPC repeat and the starts of multi-start planning)."""
     hand = HandTrajectory.of(problem.model, solution.state, solution.covariance)
     write_trajectory(
         group, solution.time + time_offset_s, solution.state, solution.activation, hand.position, hand.velocity,
-        problem.model.config.muscles.names, solution.covariance, hand.position_covariance, time_name,
-        "plan point times in simulation time, from the plan's start_time" if time_name == PLAN_TIME
-        else "point times from 0 to the duration T",
+        problem.model.config.muscles.names, solution.covariance, hand.position_covariance, time_name, time_description,
     )
     solver = group.create_group("solver")
     solver.attrs.update(
@@ -308,7 +307,8 @@ def write_starts_group(result: h5py.File, problem: ReachingProblem, starts: Mult
         dataset.dims[0].attach_scale(scale)
     group.attrs.update({"selected": starts.selected, "optima": int(starts.optimum.max(initial=-1)) + 1})
     for index, solution in enumerate(solutions):
-        write_plan_group(group.create_group(f"{index:03d}"), problem, solution)
+        write_plan_group(group.create_group(f"{index:03d}"), problem, solution, 0.0, PLAN_TIME,
+                         "the start's point times, from 0 to its duration T")
 
 
 def write_plan_run(folder: Path, task: TaskConfig, problem: ReachingProblem, starts: MultiStartPlan, wall_time_s: float) -> None:
@@ -367,7 +367,8 @@ def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, ex
         plans = result.create_group("plans")
         for index, record in enumerate(execution.plans):
             group = plans.create_group(f"{index:03d}")
-            write_plan_group(group, problem, record.solution, record.start_time_s, PLAN_TIME)
+            write_plan_group(group, problem, record.solution, record.start_time_s, PLAN_TIME,
+                             "plan point times in simulation time, from the plan's start_time")
             group.attrs.update(
                 {
                     "start_time": record.start_time_s,

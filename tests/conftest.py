@@ -134,7 +134,7 @@ def planning_sweep(tmp_path_factory) -> PlanningSweep:
     root = tmp_path_factory.mktemp("planning-sweep")
     data = yaml.safe_load(QUICK.read_text())
     data.update(name="planning", model=str(CONFIGS / "model.yaml"))
-    data["base"].update(planning={"starts": PLANNING_STARTS, "seed": 3}, solver={"max_iter": 300})
+    data["base"].update(planning={"starts": PLANNING_STARTS, "seed": 3})
     sweep_file = root / "planning.yaml"
     sweep_file.write_text(yaml.safe_dump(data))
     sweep = load_sweep_config(sweep_file)

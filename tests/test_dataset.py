@@ -27,11 +27,12 @@ from fittsctl.dataset import (
     load_run,
     load_sweep,
     per_trial,
+    to_csv_text,
 )
 from fittsctl.errors import InputError, RunFormatError
 from fittsctl.sweep import run_sweep
 from fittsctl.trials import enumerate_trials
-from tests.conftest import QUICK, damage_sweep, parabola_peak
+from tests.conftest import PLANNING_STARTS, QUICK, damage_sweep, parabola_peak
 
 runner = CliRunner()
 
@@ -303,7 +304,8 @@ def test_csv_export_reads_back_to_the_same_scalars(tmp_path: Path, quick_sweep, 
     ds = quick_dataset
     assert len(table) == ds.sizes["trial"]
     renamed = {"target_x": "target_x_m", "target_y": "target_y_m", "radius": "radius_m", "distance": "distance_m",
-               "id_fitts": "id_fitts_bits", "id_shannon": "id_shannon_bits", "id_seed": "id_seed_bits"}
+               "id_fitts": "id_fitts_bits", "id_shannon": "id_shannon_bits", "id_seed": "id_seed_bits",
+               "duration_mean_over_starts": "duration_mean_over_starts_s", "duration_std_over_starts": "duration_std_over_starts_s"}
     expected_columns = ["trial_id", "mode", "repeat", "formulation", "target_x_m", "target_y_m", "radius_m", "distance_m",
                         "path", *(renamed.get(name, name) for name in SCALARS)]
     assert list(table.columns) == expected_columns
@@ -338,3 +340,58 @@ def test_a_feedback_plan_is_mode_plan_feedback_with_formulation_feedback(formula
     feedback = load_sweep(formulation_sweep.out, mode="plan-feedback")
     assert feedback["trial_id"].values.tolist() == [formulation_sweep.folder("feedback").name]
     assert load_run(formulation_sweep.folder("feedback"))["mode"].values.tolist() == ["plan-feedback"]
+
+
+def _mean_and_std(values: list[float]) -> tuple[float, float]:
+    """Mean and sample std (n - 1; 0 for one value), written out."""
+    mean = sum(values) / len(values)
+    return mean, math.sqrt(sum((value - mean) ** 2 for value in values) / (len(values) - 1)) if len(values) > 1 else 0.0
+
+
+def test_multi_start_variables_match_the_starts_datasets(planning_sweep):
+    ds = load_sweep(planning_sweep.out)
+    assert ds.sizes["trial"] == 4
+    for index in range(ds.sizes["trial"]):
+        row = ds.isel(trial=index)
+        with h5py.File(planning_sweep.out / str(row["path"].values)) as result:
+            starts = result["starts"]
+            success, optimum = starts["success"][:].astype(bool), starts["optimum"][:].tolist()
+            durations, selected = starts["duration"][:].tolist(), int(starts.attrs["selected"])
+            root_duration = float(result.attrs["duration"])
+        converged = [duration for duration, ok in zip(durations, success) if ok]
+        assert int(row["starts"]) == len(durations) == PLANNING_STARTS
+        assert int(row["converged_starts"]) == len(converged)
+        assert int(row["optima"]) == len({label for label in optimum if label >= 0})
+        assert float(row["starts_at_best_fraction"]) == optimum.count(0) / PLANNING_STARTS
+        assert int(row["selected_start"]) == selected
+        if converged:
+            mean, std = _mean_and_std(converged)
+            assert float(row["duration_mean_over_starts"]) == pytest.approx(mean, rel=1e-12)
+            assert float(row["duration_std_over_starts"]) == pytest.approx(std, rel=1e-9, abs=1e-15)
+            assert root_duration == durations[selected]  # the root is the selected start
+        else:
+            assert selected == -1 and np.isnan(row["duration_mean_over_starts"]) and np.isnan(row["duration_std_over_starts"])
+    assert ds["starts"].attrs["units"] == "1" and ds["duration_mean_over_starts"].attrs["units"] == "s"
+    header = to_csv_text(ds).splitlines()[0].split(",")
+    assert {"starts", "converged_starts", "optima", "starts_at_best_fraction", "duration_mean_over_starts_s",
+            "duration_std_over_starts_s", "selected_start"} <= set(header)
+
+
+def test_a_run_without_starts_is_one_start_of_its_first_plan(quick_sweep, quick_dataset):
+    ds = quick_dataset
+    for index in range(ds.sizes["trial"]):
+        row = ds.isel(trial=index)
+        with h5py.File(quick_sweep.out / str(row["path"].values)) as result:
+            assert "starts" not in result
+            if str(result.attrs["mode"]) == "plan":
+                converged, planned = bool(result.attrs["success"]), float(result.attrs["duration"])
+            else:
+                first = result["plans/000"]
+                converged, planned = bool(first["solver"].attrs["success"]), float(first["plan_time"][-1] - first["plan_time"][0])
+        assert int(row["starts"]) == 1
+        assert int(row["converged_starts"]) == int(row["optima"]) == int(converged)
+        assert float(row["starts_at_best_fraction"]) == float(converged)
+        assert int(row["selected_start"]) == (0 if converged else -1)
+        if converged:
+            assert float(row["duration_mean_over_starts"]) == pytest.approx(planned, rel=1e-12)
+            assert float(row["duration_std_over_starts"]) == 0.0

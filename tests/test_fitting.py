@@ -6,13 +6,16 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+import yaml
 from typer.testing import CliRunner
 
+from fittsctl import cli
 from fittsctl.cli import app
 from fittsctl.fitting import (
     ACTIVE_USAGE,
@@ -29,7 +32,8 @@ from fittsctl.fitting import (
     read_records,
     velocity_peak,
 )
-from tests.conftest import CONFIGS
+from fittsctl.storage import Starts
+from tests.conftest import CONFIGS, PLANNING_STARTS
 
 @pytest.fixture()
 def plan_runs(quick_sweep) -> list[str]:
@@ -549,3 +553,117 @@ def test_fit_names_the_formulations_of_a_sweep_plan_and_plan_feedback(tmp_path: 
     only = CliRunner().invoke(app, ["fit", str(formulation_sweep.out), "--mode", "plan-feedback", "--json"])
     assert list(json.loads(only.stdout)["fits"]) == ["plan-feedback"]
     assert "cannot fit plan-feedback" in only.stderr
+
+
+def _starts_by_hand(folder: Path) -> dict:
+    """One trial of the planning sweep read directly: its /starts, the stored target and radius, and its
+    Fitts ID log2(2A / W) = log2(A / r) with A from the configured start hand position (MODEL.md)."""
+    with h5py.File(folder / "result.h5", "r") as result:
+        starts = {name: result["starts"][name][:] for name in ("duration", "objective", "success", "optimum")}
+        root_duration = float(result.attrs["duration"])
+    config = yaml.safe_load((folder / "config.yaml").read_text())
+    distance = math.dist(config["start"]["hand"], config["target"])
+    converged = starts["duration"][starts["success"].astype(bool)]
+    objectives = np.where(starts["success"].astype(bool), starts["objective"], np.inf)
+    return {
+        "trial_id": folder.name, "distance": distance, "radius": config["radius"], "id": math.log2(distance / config["radius"]),
+        "root_duration": root_duration, "mean_duration": float(converged.mean()),
+        "best_duration": float(starts["duration"][int(np.argmin(objectives))]),
+        "at_best": float(np.mean(starts["optimum"] == 0)), "optima": len(set(starts["optimum"][starts["optimum"] >= 0].tolist())),
+        "std_duration": float(np.std(converged, ddof=1)), "starts": len(starts["duration"]), "converged": len(converged),
+    }
+
+
+def _planning_fit(planning_sweep, *options: str, csv_path: Path | None = None) -> dict:
+    arguments = ["fit", str(planning_sweep.out), "--json", *options] + (["--csv", str(csv_path)] if csv_path else [])
+    result = CliRunner().invoke(app, arguments)
+    assert result.exit_code == 0, result.output
+    return json.loads(result.stdout)
+
+
+def test_planning_mean_fits_the_mean_over_the_converged_starts_against_a_hand_computation(planning_sweep, tmp_path: Path):
+    trials = [_starts_by_hand(folder) for folder in sorted((planning_sweep.out / "trials").glob("plan-*"))]
+    assert len(trials) == 4 and all(trial["starts"] == PLANNING_STARTS and trial["converged"] >= 2 for trial in trials)
+    table = tmp_path / "trials.csv"
+    document = _planning_fit(planning_sweep, "--planning", "mean", csv_path=table)
+    assert document["planning"] == "mean"
+    ids = np.array([trial["id"] for trial in trials])
+    design = np.column_stack([np.ones(len(ids)), ids])
+    (a, b), *_ = np.linalg.lstsq(design, np.array([trial["mean_duration"] for trial in trials]), rcond=None)
+    fit = document["fits"]["plan"]
+    assert (fit["a"], fit["b"]) == pytest.approx((a, b), rel=1e-9)
+    planning = fit["planning"]
+    assert planning["n_trials"] == 4
+    for name, key in (("duration_mean_over_starts_s", "mean_duration"), ("starts_at_best_fraction", "at_best"), ("optima", "optima")):
+        values = np.array([trial[key] for trial in trials], float)
+        (_, slope), *_ = np.linalg.lstsq(design, values, rcond=None)
+        entry = planning[name]
+        assert entry["mean"] == pytest.approx(values.mean(), rel=1e-12)
+        assert entry["against_id"]["slope_per_bit"] == pytest.approx(slope, rel=1e-9, abs=1e-12)
+        if np.ptp(values) > 0:
+            assert entry["against_id"]["r"] == pytest.approx(np.corrcoef(ids, values)[0, 1], rel=1e-9)
+        else:
+            assert entry["against_id"]["r"] is None
+        # two distances (0.10 and 0.25 m), two radii each: the slope is the difference quotient
+        by_distance = {}
+        for trial in trials:
+            by_distance.setdefault(round(trial["distance"], 6), []).append(trial)
+        quotients = []
+        for group in by_distance.values():
+            small, large = sorted(group, key=lambda trial: trial["radius"])
+            quotients.append((large[key] - small[key]) / (large["radius"] - small["radius"]))
+        radius = entry["against_radius"]
+        assert [item["n_trials"] for item in radius["by_distance"]] == [2, 2]
+        assert [item["slope_per_m"] for item in radius["by_distance"]] == pytest.approx(quotients, rel=1e-9, abs=1e-9)
+        assert radius["mean_slope_per_m"] == pytest.approx(np.mean(quotients), rel=1e-9, abs=1e-9)
+    with table.open() as handle:
+        rows = {row["trial_id"]: row for row in csv.DictReader(handle)}
+    for trial in trials:
+        row = rows[trial["trial_id"]]
+        assert (int(row["starts"]), int(row["converged_starts"]), int(row["optima"])) == (trial["starts"], trial["converged"], trial["optima"])
+        assert float(row["starts_at_best_fraction"]) == pytest.approx(trial["at_best"])
+        assert float(row["duration_mean_over_starts_s"]) == pytest.approx(trial["mean_duration"], rel=1e-12)
+        assert float(row["duration_std_over_starts_s"]) == pytest.approx(trial["std_duration"], rel=1e-9, abs=1e-15)
+        assert float(row["duration_s"]) == pytest.approx(trial["mean_duration"], rel=1e-12)
+
+
+def test_planning_selected_is_the_default_and_best_is_the_least_cost_converged_start(planning_sweep, tmp_path: Path):
+    trials = {trial["trial_id"]: trial for trial in map(_starts_by_hand, sorted((planning_sweep.out / "trials").glob("plan-*")))}
+    default, selected = _planning_fit(planning_sweep), _planning_fit(planning_sweep, "--planning", "selected")
+    assert default == selected and default["planning"] == "selected"
+    for planning, key in (("selected", "root_duration"), ("best", "best_duration")):
+        table = tmp_path / f"{planning}.csv"
+        _planning_fit(planning_sweep, "--planning", planning, csv_path=table)
+        with table.open() as handle:
+            durations = {row["trial_id"]: float(row["duration_s"]) for row in csv.DictReader(handle)}
+        assert durations == pytest.approx({name: trial[key] for name, trial in trials.items()}, rel=1e-12)
+
+
+def test_an_unknown_planning_duration_is_one_line_and_exit_2(tmp_path: Path, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["fittsctl", "fit", str(tmp_path), "--planning", "worst"])
+    with pytest.raises(SystemExit) as stopped:
+        cli.run()
+    error = capsys.readouterr().err
+    assert stopped.value.code == 2 and len(error.strip().splitlines()) == 1, error
+    assert "'--planning': 'worst' is not one of 'selected', 'mean', 'best'" in error
+
+
+def test_best_skips_failed_starts_and_runs_without_starts_keep_their_duration():
+    # start 0 failed at the lowest cost, start 2 is the least-cost converged one, start 1 was selected
+    starts = Starts(
+        duration=np.array([0.2, 0.5, 0.4, 0.9]), objective=np.array([1.0, 3.0, 2.0, 2.5]),
+        success=np.array([False, True, True, True]), return_status=["Maximum_Iterations_Exceeded"] + ["Solve_Succeeded"] * 3,
+        iterations=np.array([300, 20, 25, 30]), solve_time_s=np.ones(4), optimum=np.array([-1, 2, 0, 1]), selected=1, plans=[],
+    )
+    with_starts = _record(durations=(0.5,))
+    with_starts.starts = starts
+    without = _record(radius=0.01, durations=(0.3,))
+    for planning, expected in (("selected", 0.5), ("mean", 0.6), ("best", 0.4)):
+        report = fit_records([with_starts, without], FitOptions(planning=planning))
+        assert [row["duration_s"] for row in report.rows] == pytest.approx([expected, 0.3])
+    row = report.rows[0]
+    assert (row["starts"], row["converged_starts"], row["optima"], row["starts_at_best_fraction"]) == (4, 3, 3, 0.25)
+    assert row["duration_std_over_starts_s"] == pytest.approx(math.sqrt((0.1**2 + 0.2**2 + 0.3**2) / 2))
+    assert math.isnan(report.rows[1]["starts"]) and math.isnan(report.rows[1]["duration_mean_over_starts_s"])
+    assert report.to_json()["fits"]["plan"]["planning"]["n_trials"] == 1
+    assert "planning" not in fit_records([without], FitOptions()).to_json()["fits"]["plan"]

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from fittsctl.cli import app
 from fittsctl.noise_check import check_noise, store_noise_check
-from tests.conftest import damage_sweep, parabola_peak
+from tests.conftest import PLANNING_STARTS, damage_sweep, parabola_peak
 
 runner = CliRunner()
 
@@ -22,6 +22,11 @@ def _show_json(path: Path) -> dict:
     result = runner.invoke(app, ["show", str(path), "--json"])
     assert result.exit_code == 0, result.output
     return json.loads(result.stdout)
+
+
+def _table_rows(text: str) -> list[list[str]]:
+    """The cells of every table row of ``fittsctl show``'s text output."""
+    return [[cell.strip() for cell in line.strip().strip("│").split("│")] for line in text.splitlines() if line.startswith("│")]
 
 
 def test_a_plan_run_shows_its_task_outcome_and_bound_usage(tmp_path: Path, quick_sweep):
@@ -48,6 +53,7 @@ def test_a_plan_run_shows_its_task_outcome_and_bound_usage(tmp_path: Path, quick
             (position_std / (task["radius"] / 2)).tolist(), rel=1e-12
         )
     assert document["check_noise"] is None
+    assert document["planning"] is None and document["starts"] == 1
 
     check = check_noise(folder, samples=200, seed=3)
     store_noise_check(folder, check)
@@ -57,11 +63,42 @@ def test_a_plan_run_shows_its_task_outcome_and_bound_usage(tmp_path: Path, quick
         assert checked["samples"] == stored["samples"] == 200 and checked["seed"] == 3
         assert checked["inside_target_fraction"] == stored["inside_target_fraction"]
         assert checked["empirical_endpoint_std"] == stored["empirical_endpoint_std"].tolist()
+        assert checked["formulation"] == stored["formulation"] == "open-loop"
+        assert checked["clipped_command_fraction"] is None and np.isnan(stored["clipped_command_fraction"])
 
     text = runner.invoke(app, ["show", str(folder)])
     assert text.exit_code == 0
-    for shown in ("plan run", "Solve_Succeeded", "position bound usage", "check-noise", "inside target fraction"):
+    for shown in ("plan run", "Solve_Succeeded", "position bound usage", "check-noise", "inside target fraction",
+                  "clipped command fraction"):
         assert shown in text.stdout, shown
+
+
+def test_a_multi_start_plan_shows_its_starts_and_distinct_optima(planning_sweep):
+    folder = min((planning_sweep.out / "trials").glob("plan-*"))
+    planning = _show_json(folder)["planning"]
+    with h5py.File(folder / "result.h5") as result:
+        starts = result["starts"]
+        optimum, objective, duration = starts["optimum"][:].tolist(), starts["objective"][:], starts["duration"][:]
+        success, selected = starts["success"][:].astype(bool), int(starts.attrs["selected"])
+    labels = sorted({label for label in optimum if label >= 0})
+    assert planning["starts"] == PLANNING_STARTS and planning["converged"] == int(success.sum())
+    assert planning["optima"] == len(labels) and planning["selected"] == selected
+    assert planning["selected_optimum"] == (optimum[selected] if selected >= 0 else None)
+    expected = []
+    for label in labels:
+        members = [start for start in range(PLANNING_STARTS) if optimum[start] == label]
+        best = min(members, key=lambda start: objective[start])
+        expected.append({"optimum": label, "starts": len(members), "duration_s": duration[best], "objective": objective[best]})
+    assert planning["per_optimum"] == expected
+    if len(labels) > 1:  # numbered in order of cost
+        assert [entry["objective"] for entry in expected] == sorted(entry["objective"] for entry in expected)
+
+    rows = _table_rows(runner.invoke(app, ["show", str(folder)]).stdout)
+    assert ["starts S", str(PLANNING_STARTS)] in rows and ["converged", str(int(success.sum()))] in rows
+    assert ["distinct optima", str(len(labels))] in rows
+    assert ["selected start", f"{selected} (optimum {optimum[selected]})" if selected >= 0 else "none (no start converged)"] in rows
+    for entry in expected:
+        assert [str(entry["optimum"]), str(entry["starts"]), f"{entry['duration_s']:.4g}", f"{entry['objective']:.4g}"] in rows
 
 
 def test_an_mpc_run_shows_its_summary(quick_sweep):

@@ -14,8 +14,10 @@ import sys
 from pathlib import Path
 from typing import get_args
 
+import h5py
 import numpy as np
 import pytest
+import yaml
 from matplotlib.colors import same_color, to_hex, to_rgba
 from matplotlib.text import Text
 from typer.testing import CliRunner
@@ -31,7 +33,7 @@ from fittsctl.plan import run_plan
 from fittsctl.plot_style import ROLE_COLOURS, FigureStyle, parse_figsize
 from fittsctl.plotting import fit_label, fitts_figure, task_label
 from fittsctl.storage import read_run
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, PLANNING_STARTS
 
 runner = CliRunner()
 REACH_LABEL = "A = 15 cm, r = 3.0 cm"
@@ -522,3 +524,113 @@ def test_the_feedback_kind_of_an_open_loop_plan_is_one_line_and_exit_2(formulati
     result = runner.invoke(app, ["plot", str(formulation_sweep.folder("open-loop")), "--kind", "feedback", "--out", str(tmp_path)])
     assert result.exit_code == 2 and not list(tmp_path.iterdir())
     assert result.stderr.strip().count("\n") == 0 and "kind 'feedback' needs a feedback plan run" in result.stderr
+
+
+# --- multi-start planning (/starts) -------------------------------------------------------------------------
+
+
+def _stored_starts(folder: Path) -> dict:
+    """A run's ``/starts`` and its task, read with h5py and its config.yaml (not through fittsctl)."""
+    with h5py.File(folder / "result.h5", "r") as result:
+        group = result["starts"]
+        starts = {name: group[name][:] for name in ("duration", "objective", "success", "optimum")}
+        starts["selected"] = int(group.attrs["selected"])
+        starts["paths"] = [group[name]["hand/position"][:] for name in sorted(name for name in group if name.isdigit())]
+        start = result["hand/position"][0]
+    config = yaml.safe_load((folder / "config.yaml").read_text())
+    starts["distance"], starts["radius"] = math.dist(start, config["target"]), config["radius"]
+    return starts
+
+
+def _marker_points(axes, filled: bool | None = None, marker: str | None = None) -> list[tuple[float, float]]:
+    """The (x, y) of every marker of ``axes``' lines with ``marker`` (any if None), filled or hollow (either if None)."""
+    points = []
+    for line in axes.get_lines():
+        hollow = line.get_markerfacecolor() == "none"
+        if line.get_marker() in ("None", "", None) or (marker is not None and line.get_marker() != marker):
+            continue
+        if filled is None or filled != hollow:
+            points += [(float(x), float(y)) for x, y in zip(np.ravel(line.get_xdata()), np.ravel(line.get_ydata()))]
+    return sorted(points)
+
+
+def _same_points(drawn: list[tuple[float, float]], expected: list[tuple[float, float]], atol: float = 0.0) -> None:
+    assert len(drawn) == len(expected)
+    np.testing.assert_allclose(np.reshape(drawn, (-1, 2)), np.reshape(sorted(expected), (-1, 2)), rtol=1e-9, atol=atol)
+
+
+def test_the_starts_figure_of_a_multi_start_plan(planning_sweep, tmp_path: Path, drawn: dict):
+    folder = sorted((planning_sweep.out / "trials").iterdir())[-1]
+    result = runner.invoke(app, ["plot", str(folder), "--kind", "starts", "--out", str(tmp_path), "--dpi", "50"])
+    assert result.exit_code == 0, result.output
+    figure, stored = drawn["starts.png"], _stored_starts(folder)
+    costs, plane = figure.axes
+    success, optimum, selected = stored["success"], stored["optimum"], stored["selected"]
+    assert len(success) == PLANNING_STARTS and selected >= 0 and success[selected]
+    at = list(zip(stored["objective"].tolist(), stored["duration"].tolist()))
+    _same_points(_marker_points(costs, filled=True, marker="o"), sorted(p for p, ok in zip(at, success) if ok))
+    _same_points(_marker_points(costs, marker="x"), sorted(p for p, ok in zip(at, success) if not ok))
+    _same_points(_marker_points(costs, filled=False), [at[selected]])  # the ring around the selected start
+    assert costs.get_title() == f"{int(np.sum(optimum == 0))} of {PLANNING_STARTS} starts at the best optimum"
+    assert (costs.get_xlabel(), costs.get_ylabel()) == ("final cost J", "movement duration MD (s)")
+    paths = {True: [], False: []}
+    for line in plane.get_lines():
+        if len(line.get_xdata()) > 1:
+            paths[line.get_linestyle() == "-"].append(np.column_stack(line.get_data()))
+    assert len(paths[True]) == int(success.sum()) and len(paths[False]) == int((~success).sum())
+    for converged, drawn_paths in paths.items():
+        expected = [path for path, ok in zip(stored["paths"], success) if ok == converged]
+        assert sorted(map(np.ndarray.tolist, drawn_paths)) == sorted(map(np.ndarray.tolist, expected))
+    texts = _legend_texts(figure)
+    best = int(np.sum(optimum == 0))
+    assert f"optimum 0 (best): {best} start{'s' if best > 1 else ''}" in texts and "selected start" in texts
+    assert ("not converged" in " ".join(texts)) == (not success.all())
+    assert f"target, r = {plotting._radius_cm(stored['radius'])} cm" in texts
+    width, height = FigureStyle().size("starts")
+    assert _png_size(tmp_path / "starts.png") == (round(width * 50), round(height * 50))
+
+
+def test_the_starts_figure_of_a_sweep_is_per_task_against_id(planning_sweep, tmp_path: Path, drawn: dict):
+    result = runner.invoke(app, ["plot", str(planning_sweep.out), "--kind", "starts", "--out", str(tmp_path), "--dpi", "50"])
+    assert result.exit_code == 0, result.output
+    fraction, spread, durations = drawn["starts.png"].axes[:3]
+    expected = {"fraction": [], "spread": [], "best": [], "mean": []}
+    for folder in sorted((planning_sweep.out / "trials").iterdir()):
+        stored = _stored_starts(folder)
+        identifier = math.log2(2 * stored["distance"] / (2 * stored["radius"]))  # Fitts: log2(2A/W), W = 2r
+        converged = stored["duration"][stored["success"]]
+        best = stored["duration"][stored["success"]][np.argmin(stored["objective"][stored["success"]])]
+        expected["fraction"].append((identifier, np.count_nonzero(stored["optimum"] == 0) / PLANNING_STARTS))
+        expected["spread"].append((identifier, np.std(converged, ddof=1)))
+        expected["best"].append((identifier, best))
+        expected["mean"].append((identifier, np.mean(converged)))
+    _same_points(_marker_points(fraction), sorted(expected["fraction"]))
+    _same_points(_marker_points(spread), expected["spread"], atol=1e-12)
+    _same_points(_marker_points(durations, filled=True), sorted(expected["best"]))
+    _same_points(_marker_points(durations, filled=False), sorted(expected["mean"]))
+    assert fraction.get_xlabel() == "ID = log2(2A/W) (bits)"
+    assert {"A = 10 cm", "A = 25 cm", "r = 3.0 cm", "r = 4.0 cm"} <= set(_legend_texts(drawn["starts.png"]))
+
+
+def _without_starts(folder: Path, copy: Path) -> Path:
+    shutil.copytree(folder, copy)
+    with h5py.File(copy / "result.h5", "r+") as result:
+        del result["starts"]
+    return copy
+
+
+def test_runs_without_starts_are_skipped_and_none_is_one_line_and_exit_2(planning_sweep, tmp_path: Path, drawn: dict):
+    first, second = sorted((planning_sweep.out / "trials").iterdir())[:2]
+    chosen = tmp_path / "chosen"
+    shutil.copytree(first, chosen / first.name)
+    _without_starts(second, chosen / second.name)
+    result = runner.invoke(app, ["plot", str(chosen), "--kind", "starts", "--out", str(tmp_path / "figs"), "--dpi", "50"])
+    assert result.exit_code == 0, result.output
+    stored = _stored_starts(chosen / first.name)
+    only = (math.log2(stored["distance"] / stored["radius"]), np.mean(stored["optimum"] == 0))  # log2(2A/W), W = 2r
+    _same_points(_marker_points(drawn["starts.png"].axes[0]), [only])  # the run without /starts is skipped
+    plain = tmp_path / "plain"
+    _without_starts(first, plain / first.name)
+    result = runner.invoke(app, ["plot", str(plain), "--kind", "starts", "--out", str(tmp_path / "none")])
+    assert result.exit_code == 2 and not (tmp_path / "none").exists()
+    assert result.stderr.strip() == f"fittsctl: error: no multi-start runs (planning.starts > 1) under {plain}"

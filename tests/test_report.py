@@ -7,6 +7,7 @@ import re
 import shutil
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import yaml
@@ -59,6 +60,30 @@ def _check_feedback_section(section: str, runs: Path) -> None:
     assert f"| x | {check['predicted_endpoint_std'][0] * 1e3:.2f} | {check['empirical_endpoint_std'][0] * 1e3:.2f} |" in section
 
 
+def _check_planning_section(section: str, sweep: Path) -> None:
+    """The section "Planning variability", recomputed from the /starts of its runs with h5py."""
+    ids, best, mean, at_best, optima, converged, total = [], [], [], [], [], 0, 0
+    for result_path in sorted((sweep / "trials").glob("*/result.h5")):
+        with h5py.File(result_path) as result:
+            success, optimum = result["starts/success"][:], result["starts/optimum"][:]
+            duration, objective = result["starts/duration"][:], result["starts/objective"][:]
+            distance = math.dist(result["hand/position"][0], result["task"].attrs["target"])
+            radius = float(result["task"].attrs["radius"])
+        converged, total = converged + int(success.sum()), total + success.size
+        ids.append(math.log2(distance / radius))
+        best.append(duration[success][np.argmin(objective[success])])
+        mean.append(duration[success].mean())
+        at_best.append(np.mean(optimum == 0))
+        optima.append(optimum.max() + 1)
+    assert f"{converged} of {total} starts ({converged / total:.1%}) converged." in section
+    for count in set(optima):
+        assert f"| {count} | {optima.count(count)} |" in section
+    assert f"in {np.mean(at_best):.1%} of all starts on average" in section
+    for label, durations in (("best start (least cost)", best), ("mean over converged starts", mean)):
+        a, b = _line(ids, durations)
+        assert f"| {label} | {len(ids)} | {a:.3f} | {b:.3f} |" in section, label
+
+
 def _two_part_slopes(rows: list[dict], mode: str) -> tuple[float, float]:
     """(b_A, b_W) by numpy least squares of ``MD = a + b_A log2(A) - b_W log2(W)`` over the used rows of ``mode``."""
     used = [row for row in rows if row["mode"] == mode and row["used"]]
@@ -92,13 +117,15 @@ def _check_bound_states(text: str, rows: list[dict], mode: str) -> None:
 
 
 @pytest.mark.slow
-def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep):
+def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep, planning_sweep):
     # the session's quick sweep, already run: the report resumes it (and says so) instead of solving it again
     shutil.copytree(quick_sweep.out, tmp_path / "runs" / "sweep")
+    shutil.copytree(planning_sweep.out, tmp_path / "runs" / "planning" / "sweep")
     report_path = tmp_path / "docs" / "REPRODUCTION.md"
     width_file = _reduced_width_sweep(tmp_path)
     result = reproduce(quick_sweep.sweep_file, CONFIGS / "reach.yaml", tmp_path / "runs", report_path, workers=1, samples=200,
-                       width_file=width_file, feedback_file=_reduced_feedback_sweep(tmp_path))
+                       width_file=width_file, feedback_file=_reduced_feedback_sweep(tmp_path),
+                       planning_file=planning_sweep.sweep_file)
     text = report_path.read_text()
 
     for name in ("fitts", "shannon", "seed"):
@@ -110,7 +137,7 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep):
     assert "- plan: 4 of 4 plans converged (100%)." in text and "8 of 8 executions reached the target" in text
     assert [name for name, _, _ in result.stage_times] == [
         "sweep (plan and mpc)", "width sweep (plan and mpc)", "feedback sweep (plans, open loop and feedback)",
-        "fit (every ID formula)", "plan of the example task",
+        "planning sweep (random starts per task)", "fit (every ID formula)", "plan of the example task",
         "check-noise of the example task", "plot", "local-optimum probe", "noise linearization comparison",
         "MPC replan covariance comparison",
     ]
@@ -121,8 +148,12 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep):
         assert (report_path.parent / link).stat().st_size > 5000, link
     assert "nan" not in text.lower().replace("nanoseconds", "")
     for heading in ("## Convergence", "## Fitts' law", "## Kinematics", "## Which mechanism makes the fit",
-                    "## Feedback plan", "## Monte Carlo check", "## Differences", "## Wall time"):
+                    "## Feedback plan", "## Planning variability", "## Monte Carlo check", "## Differences", "## Wall time"):
         assert heading in text
+    _check_planning_section(text[text.index("## Planning variability"):text.index("## Monte Carlo check")],
+                            tmp_path / "runs" / "planning" / "sweep")
+    assert "4 trials x 4 starts on 1 workers" in text
+    assert result.figures["planning-starts"].exists() and result.figures["planning-task-starts"].exists()
     _check_feedback_section(text[text.index("## Feedback plan"):text.index("## Monte Carlo check")], tmp_path / "runs")
 
     # "Which mechanism makes the fit", recomputed from the run folders themselves

@@ -24,10 +24,11 @@ pytest.importorskip("h5netcdf")
 NODES = 20
 POINTS = NODES + 1
 SAMPLES = 50
+STARTS = 2
 STATES = ["shoulder_angle", "elbow_angle", "shoulder_velocity", "elbow_velocity"]
 STATE_UNITS = "rad, rad, rad/s, rad/s"
 SCALE_UNITS = {
-    "time": "s", "plan_time": "s", "interval": "s", "sample": "1", "muscle": "1",
+    "time": "s", "plan_time": "s", "interval": "s", "sample": "1", "muscle": "1", "start": "1",
     "state_variable": STATE_UNITS, "state_row": STATE_UNITS, "state_column": STATE_UNITS,
     "axis": "m", "axis_row": "m", "axis_column": "m",
 }
@@ -37,15 +38,17 @@ LABELS = {"state_variable": STATES, "state_row": STATES, "state_column": STATES,
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, Path]:
-    """A plan, the same plan after check-noise, and one MPC repeat, of the example task with 20 intervals."""
+    """A plan, the same plan after check-noise, one MPC repeat and a plan from two random starts, of the example
+    task with 20 intervals."""
     root = tmp_path_factory.mktemp("xarray")
     task = load_task(CONFIGS / "reach.yaml", None, [f"nodes={NODES}", "mpc.repeats=1"])
     run_plan(task, root / "plan")
     shutil.copytree(root / "plan", root / "checked")
     store_noise_check(root / "checked", check_noise(root / "checked", samples=SAMPLES, seed=2))
     run_mpc(task, root / "mpc")
+    run_plan(task.with_changes(planning={"starts": STARTS}), root / "starts")
     return {"plan": root / "plan" / "result.h5", "checked": root / "checked" / "result.h5",
-            "mpc": root / "mpc" / "repeat-000" / "result.h5"}
+            "mpc": root / "mpc" / "repeat-000" / "result.h5", "starts": root / "starts" / "result.h5"}
 
 
 def _plan_dims(time: str) -> tuple[dict, dict]:
@@ -62,6 +65,10 @@ def _expected_dims(kind: str, path: Path) -> dict[str, dict[str, int]]:
         check = {"time": POINTS, "state_variable": 4, "state_row": 4, "state_column": 4, "axis": 2, "axis_row": 2,
                  "axis_column": 2, "sample": SAMPLES}
         return {"/": root, "/hand": hand, "/check_noise": check}
+    if kind == "starts":
+        plan, plan_hand = _plan_dims("plan_time")
+        starts = {f"/starts/{k:03d}": plan for k in range(STARTS)} | {f"/starts/{k:03d}/hand": plan_hand for k in range(STARTS)}
+        return {"/": root, "/hand": hand, "/starts": {"start": STARTS}, **starts}
     with h5py.File(path) as result:
         executed, plans = len(result["state"]), sorted(result["plans"])
     plan, plan_hand = _plan_dims("plan_time")
@@ -103,7 +110,7 @@ def _h5py_scales(path: Path, group_name: str) -> dict[str, tuple[np.ndarray, dic
     return scales
 
 
-@pytest.mark.parametrize("kind", ["plan", "checked", "mpc"])
+@pytest.mark.parametrize("kind", ["plan", "checked", "mpc", "starts"])
 def test_every_group_opens_alone_with_a_coordinate_for_every_dimension(runs, kind):
     path = runs[kind]
     expected = _expected_dims(kind, path)
@@ -127,7 +134,7 @@ def test_every_group_opens_alone_with_a_coordinate_for_every_dimension(runs, kin
                 assert variable.attrs["units"] and variable.attrs["description"]
 
 
-@pytest.mark.parametrize("kind", ["plan", "checked", "mpc"])
+@pytest.mark.parametrize("kind", ["plan", "checked", "mpc", "starts"])
 def test_the_whole_file_opens_as_a_datatree_with_the_values_h5py_reads(runs, kind):
     path = runs[kind]
     with xr.open_datatree(path, engine="h5netcdf") as tree, h5py.File(path) as result:
@@ -137,7 +144,8 @@ def test_the_whole_file_opens_as_a_datatree_with_the_values_h5py_reads(runs, kin
             assert set(node.data_vars) == set(stored), group
             for name, dataset in stored.items():
                 assert set(node[name].dims) <= set(dims)
-                np.testing.assert_array_equal(node[name].values, dataset[:])
+                stored_values = dataset.asstr()[:] if h5py.check_string_dtype(dataset.dtype) else dataset[:]
+                np.testing.assert_array_equal(node[name].values, stored_values)
             for name, length in dims.items():
                 scale = result[group][name]
                 values = scale.asstr()[:] if h5py.check_string_dtype(scale.dtype) else scale[:]

@@ -268,9 +268,12 @@ class PlanningSettings(_Settings):
     """a (rad): a random first guess's joint path is the smooth start-to-target path plus, per joint,
     sum_{k=1..3} (c_k / k) sin(pi s) sin(k pi s) with c_k uniform on [-a, a] (s the normalized time; the
     path still starts and ends at rest)."""
-    max_iter: Annotated[int, Field(gt=0, le=MAX_IPOPT_INT)] = 300
+    max_iter: Annotated[int, Field(gt=0, le=MAX_IPOPT_INT)] = 150
     """IPOPT iteration limit of a solve from a random first guess (the planner's budget); a start that
-    reaches it is a failed start. ``solver.max_iter`` still limits the other solves."""
+    reaches it is a failed start. Of the 2560 random starts of configs/fitts-planning.yaml 90.8 % converge
+    within 150 iterations (median 27); on 740 of them a budget of 300 let 97 % converge, at 1.2 times the
+    time (the starts that wander spend a third of a sweep's time at 300). ``solver.max_iter`` still limits
+    the other solves."""
     mu_strategy: Literal["adaptive", "monotone"] = "adaptive"
     """IPOPT's barrier update for a solve from a random first guess. ``adaptive``: on 20 random starts of
     the example reach 19 converged (median 29 iterations); ``monotone`` (the default guess's): 16 (median

@@ -25,8 +25,9 @@ from fittsctl.config import SweepConfig, load_sweep_config
 from fittsctl.errors import ConfigError, RunFormatError
 from fittsctl.fitting import ID_FORMULAS, MODES, ModelCache, end_point_bounds, fit_mode, index_of_difficulty
 from fittsctl.kinematics import HAND_AXES, STATE_NAMES, STATE_UNITS
-from fittsctl.metrics import summary_statistics, velocity_peak
+from fittsctl.metrics import velocity_peak
 from fittsctl.outputs import atomic_path, write_text_atomic
+from fittsctl.planning import start_statistics
 from fittsctl.storage import (
     RESULT_FILE,
     SUMMARY_FILE,
@@ -78,7 +79,7 @@ SCALARS = {
     "optima": ("1", "distinct optima the converged starts reached (cost and duration within 0.1 %)"),
     "starts_at_best_fraction": ("1", "fraction of the S starts that reached the least-cost optimum (optimum 0)"),
     "duration_mean_over_starts": ("s", "mean planned duration T over the converged starts; NaN if none converged"),
-    "duration_std_over_starts": ("s", "std (ddof 1; 0 for one) of T over the converged starts; NaN if none converged"),
+    "duration_std_over_starts": ("s", "std (ddof 1) of T over the converged starts; NaN under two"),
     "selected_start": ("1", "the start whose plan the run reports; -1 if none converged"),
 }
 TRAJECTORIES = {
@@ -142,21 +143,22 @@ def _start_values(run: RunData) -> dict:
     """The multi-start variables of a row, from ``/starts``; a run without it has one start, its (first) plan:
     a plan's root, an MPC repeat's ``/plans/000``."""
     if run.starts is not None:
-        durations, success, optimum, selected = run.starts.duration, run.starts.success, run.starts.optimum, run.starts.selected
+        starts = run.starts
+        statistics = start_statistics(starts.duration, starts.objective, starts.success, starts.optimum)
+        selected = starts.selected
     else:
         if run.mode == "plan":
             converged, duration = bool(run.attrs["success"]), float(run.attrs["duration"])
         else:
             first = run.plans[0]
             converged, duration = bool(first.attrs["success"]), float(first.time[-1] - first.time[0])
-        durations, success = np.array([duration]), np.array([converged])
-        optimum, selected = np.array([0 if converged else -1]), 0 if converged else -1
-    statistics = summary_statistics([float(duration) for duration in durations[success]])
+        selected = 0 if converged else -1
+        statistics = start_statistics(np.array([duration]), np.zeros(1), np.array([converged]), np.array([selected]))
     return {
-        "starts": len(durations), "converged_starts": int(np.sum(success)), "optima": int(np.max(optimum, initial=-1)) + 1,
-        "starts_at_best_fraction": float(np.mean(optimum == 0)),
-        "duration_mean_over_starts": statistics["mean"] if statistics else math.nan,
-        "duration_std_over_starts": statistics["std"] if statistics else math.nan,
+        "starts": statistics["starts"], "converged_starts": statistics["converged_starts"], "optima": statistics["optima"],
+        "starts_at_best_fraction": statistics["starts_at_best_fraction"],
+        "duration_mean_over_starts": statistics["duration_mean_over_starts_s"],
+        "duration_std_over_starts": statistics["duration_std_over_starts_s"],
         "selected_start": int(selected),
     }
 

@@ -42,6 +42,7 @@ from fittsctl.metrics import (
     velocity_peak,
 )
 from fittsctl.model import ArmModel
+from fittsctl.planning import start_statistics
 from fittsctl.storage import RunData, Starts, find_results, read_run, run_folder_of, sweep_folder_of
 
 PAPER_FITS = {"plan": {"a": 0.25, "b": 0.19, "r2": 0.81}, "mpc": {"a": 0.30, "b": 0.13, "r2": 0.72}}
@@ -257,19 +258,11 @@ def peak_delay(records: list[TrialRecord]) -> tuple[float | None, int]:
 
 def planning_statistics(starts: Starts | None) -> dict[str, float]:
     """The per-trial statistics of :data:`PLANNING_METRICS` and the counts ``starts`` and ``converged_starts``
-    of one plan's ``/starts``; all NaN without ``/starts``, the std also under two converged starts and the mean
-    without any."""
+    of one plan's ``/starts`` (:func:`fittsctl.planning.start_statistics`); all NaN without ``/starts``."""
     if starts is None:
         return {"starts": math.nan, "converged_starts": math.nan, **{name: math.nan for name in PLANNING_METRICS}}
-    converged = np.asarray(starts.duration, float)[np.asarray(starts.success, bool)]
-    optimum = np.asarray(starts.optimum)
-    return {
-        "starts": len(optimum), "converged_starts": len(converged),
-        "optima": int(optimum.max(initial=-1)) + 1,
-        "starts_at_best_fraction": float(np.mean(optimum == 0)),
-        "duration_std_over_starts_s": float(np.std(converged, ddof=1)) if len(converged) > 1 else math.nan,
-        "duration_mean_over_starts_s": float(np.mean(converged)) if len(converged) else math.nan,
-    }
+    statistics = start_statistics(starts.duration, starts.objective, starts.success, starts.optimum)
+    return {name: statistics[name] for name in ("starts", "converged_starts", *PLANNING_METRICS)}
 
 
 def planned_durations(record: TrialRecord, planning: str) -> list[float]:

@@ -11,6 +11,7 @@ open-loop optimum of its random guess). Starts whose cost and duration agree wit
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -107,6 +108,23 @@ def distinct_optima(durations: np.ndarray, objectives: np.ndarray, success: np.n
             labels[start] = len(representatives)
             representatives.append((float(objectives[start]), float(durations[start])))
     return labels
+
+
+def start_statistics(duration: np.ndarray, objective: np.ndarray, success: np.ndarray, optimum: np.ndarray) -> dict[str, float]:
+    """One task's planning-variability numbers from its starts (arrays over the S starts): ``starts``,
+    ``converged_starts``, ``optima`` (distinct), ``starts_at_best_fraction`` (of all S starts at optimum 0),
+    the mean and std (ddof 1, NaN under two) of the duration over the converged starts (s) and
+    ``best_duration_s``, the least-cost converged start's (NaN where nothing converged)."""
+    success = np.asarray(success, bool)
+    converged, costs = np.asarray(duration, float)[success], np.asarray(objective, float)[success]
+    optimum = np.asarray(optimum)
+    return {
+        "starts": len(optimum), "converged_starts": len(converged), "optima": int(optimum.max(initial=NO_START)) + 1,
+        "starts_at_best_fraction": float(np.mean(optimum == 0)),
+        "duration_mean_over_starts_s": float(np.mean(converged)) if len(converged) else math.nan,
+        "duration_std_over_starts_s": float(np.std(converged, ddof=1)) if len(converged) > 1 else math.nan,
+        "best_duration_s": float(converged[np.argmin(costs)]) if len(converged) else math.nan,
+    }
 
 
 def select_start(solutions: list[PlanSolution], settings: PlanningSettings, repeat: int = 0) -> int:

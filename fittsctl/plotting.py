@@ -66,6 +66,7 @@ from fittsctl.plot_style import (
     radius_colours,
     shades,
 )
+from fittsctl.planning import start_statistics
 from fittsctl.storage import RunData, Starts, Trajectory, find_results, read_run
 
 FORMATS = ("png", "pdf", "svg")
@@ -740,32 +741,10 @@ class TaskStarts:
     """The ``result.h5`` it was read from."""
 
     @property
-    def best_fraction(self) -> float:
-        """The fraction of all starts that reached the best (least-cost) optimum."""
-        return float(np.mean(self.starts.optimum == 0))
-
-    @property
-    def _durations(self) -> np.ndarray:
-        return self.starts.duration[self.starts.success]
-
-    @property
-    def duration_spread_s(self) -> float:
-        """The std (s, ddof 1; 0 for one) of the converged starts' durations; NaN if none converged."""
-        durations = self._durations
-        return float(np.std(durations, ddof=1)) if len(durations) > 1 else (0.0 if len(durations) else math.nan)
-
-    @property
-    def mean_duration_s(self) -> float:
-        """The mean duration (s) of the converged starts; NaN if none converged."""
-        return float(np.mean(self._durations)) if self.starts.success.any() else math.nan
-
-    @property
-    def best_duration_s(self) -> float:
-        """The duration (s) of the least-cost converged start; NaN if none converged."""
-        if not self.starts.success.any():
-            return math.nan
-        converged = np.flatnonzero(self.starts.success)
-        return float(self.starts.duration[converged[np.argmin(self.starts.objective[converged])]])
+    def statistics(self) -> dict[str, float]:
+        """:func:`fittsctl.planning.start_statistics` of the task (the numbers of ``fit``)."""
+        starts = self.starts
+        return start_statistics(starts.duration, starts.objective, starts.success, starts.optimum)
 
 
 def starts_tasks_figure(tasks: list[TaskStarts], id_formula: str, style: FigureStyle = FigureStyle(), title: str | None = None) -> Figure:
@@ -785,10 +764,12 @@ def starts_tasks_figure(tasks: list[TaskStarts], id_formula: str, style: FigureS
             row = task.row
             look = {"color": encoding.colour(row), "alpha": 0.85}
             marker = encoding.marker(row)
-            fraction.plot(row["id_bits"], task.best_fraction, marker, **look)
-            spread.plot(row["id_bits"], task.duration_spread_s, marker, **look)
-            durations.plot(row["id_bits"], task.best_duration_s, marker, **look)
-            durations.plot(row["id_bits"], task.mean_duration_s, marker, markerfacecolor="none", ms=1.8 * size, **look)
+            statistics = task.statistics
+            fraction.plot(row["id_bits"], statistics["starts_at_best_fraction"], marker, **look)
+            spread.plot(row["id_bits"], statistics["duration_std_over_starts_s"], marker, **look)
+            durations.plot(row["id_bits"], statistics["best_duration_s"], marker, **look)
+            durations.plot(row["id_bits"], statistics["duration_mean_over_starts_s"], marker, markerfacecolor="none",
+                           ms=1.8 * size, **look)
         fraction.set_ylim(-0.05, 1.05)
         fraction.set_ylabel("starts at the best optimum (fraction)")
         spread.set_ylabel("MD std over converged starts (s)")

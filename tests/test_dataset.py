@@ -343,9 +343,9 @@ def test_a_feedback_plan_is_mode_plan_feedback_with_formulation_feedback(formula
 
 
 def _mean_and_std(values: list[float]) -> tuple[float, float]:
-    """Mean and sample std (n - 1; 0 for one value), written out."""
+    """Mean and sample std (n - 1; NaN for one value), written out."""
     mean = sum(values) / len(values)
-    return mean, math.sqrt(sum((value - mean) ** 2 for value in values) / (len(values) - 1)) if len(values) > 1 else 0.0
+    return mean, math.sqrt(sum((value - mean) ** 2 for value in values) / (len(values) - 1)) if len(values) > 1 else math.nan
 
 
 def test_multi_start_variables_match_the_starts_datasets(planning_sweep):
@@ -367,7 +367,7 @@ def test_multi_start_variables_match_the_starts_datasets(planning_sweep):
         if converged:
             mean, std = _mean_and_std(converged)
             assert float(row["duration_mean_over_starts"]) == pytest.approx(mean, rel=1e-12)
-            assert float(row["duration_std_over_starts"]) == pytest.approx(std, rel=1e-9, abs=1e-15)
+            assert float(row["duration_std_over_starts"]) == pytest.approx(std, rel=1e-9, abs=1e-15, nan_ok=True)
             assert root_duration == durations[selected]  # the root is the selected start
         else:
             assert selected == -1 and np.isnan(row["duration_mean_over_starts"]) and np.isnan(row["duration_std_over_starts"])
@@ -394,4 +394,4 @@ def test_a_run_without_starts_is_one_start_of_its_first_plan(quick_sweep, quick_
         assert int(row["selected_start"]) == (0 if converged else -1)
         if converged:
             assert float(row["duration_mean_over_starts"]) == pytest.approx(planned, rel=1e-12)
-            assert float(row["duration_std_over_starts"]) == 0.0
+            assert np.isnan(row["duration_std_over_starts"])  # one start: no spread to estimate

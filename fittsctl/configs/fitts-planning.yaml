@@ -19,7 +19,7 @@ base:
     duration_range_s: [0.1, 1.5]    # s: T of a first guess ~ U(0.1, 1.5)
     activation_max: 0.3             # activations of a first guess ~ U(0.001, 0.3)
     path_perturbation_rad: 0.2      # rad: smooth random joint-path perturbation
-    max_iter: 300                   # IPOPT iterations a start may take; a start that needs more has failed
+    max_iter: 150                   # IPOPT iterations a start may take; a start that needs more has failed
     mu_strategy: adaptive
     select: best                    # the plan reported: best | first | sample
 grid:

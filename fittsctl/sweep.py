@@ -31,6 +31,7 @@ from fittsctl.mpc import run_mpc
 from fittsctl.ocp import check_solver_settings
 from fittsctl.outputs import (
     MANIFEST_FILE,
+    is_temporary,
     make_folder,
     read_manifest,
     remove_entry,
@@ -159,7 +160,9 @@ def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, trials: list[Trial],
     for folder in (out_dir / SWEEP_TRIALS, out_dir / CLAIMS_DIR):
         if folder.is_symlink() or folder.exists() and not folder.is_dir():
             raise ConfigError("--out", f"{folder} exists and is not a folder fittsctl made")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not existing.is_file() and not read_manifest(out_dir):
+    # a temporary file is another fittsctl writing this folder's manifest at this moment (shards starting together)
+    entries = [entry for entry in out_dir.iterdir() if not is_temporary(entry.name)] if out_dir.is_dir() else []
+    if entries and not existing.is_file() and not read_manifest(out_dir):
         raise ConfigError("--out", f"{out_dir} is not empty and holds no fittsctl sweep; use another --out")
     make_folder(out_dir)
     remove_stale_temporaries(out_dir)

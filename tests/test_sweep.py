@@ -329,6 +329,17 @@ def test_a_sweep_will_not_take_over_a_folder_of_other_files(tmp_path: Path):
     assert [p.name for p in tmp_path.iterdir()] == ["photo.jpg"]
 
 
+def test_a_shard_starting_while_another_writes_the_manifest_is_not_refused(tmp_path: Path):
+    """Two shards on a new folder: the first's manifest, still a temporary file, is not "other files"."""
+    out = tmp_path / "out"
+    out.mkdir()
+    writing = out / f".{sweep_module.MANIFEST_FILE}.otherhost.{os.getpid()}.a1b2c3.tmp"
+    writing.write_text("{")
+    sweep = load_sweep_config(QUICK)
+    assert sweep_module.prepare_sweep_folder(out, sweep, enumerate_trials(sweep, QUICK), force=False) == []
+    assert (out / "sweep.yaml").read_text() == sweep.to_yaml() and writing.exists()
+
+
 def _children(pid: int) -> list[int]:
     found = []
     for stat in Path("/proc").glob("[0-9]*/stat"):

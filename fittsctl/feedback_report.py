@@ -190,7 +190,8 @@ def _closed_loop_check(noise: dict) -> list[str]:
 
 def _co_contraction_rows(values: dict[str, dict[str, tuple[float, float]]]) -> list[str]:
     lines = ["Means over the example reach of each antagonist pair's summed commands and of the smaller of the two "
-             "(a co-contraction index): commands raised on both sides of a joint give feedback room to act both ways.", "",
+             "(a co-contraction index): the sum is the pair's total activation, the smaller one how much both muscles "
+             "are active at once.", "",
              "| pair | open loop: sum | open loop: smaller | feedback: sum | feedback: smaller |",
              "| --- | ---: | ---: | ---: | ---: |"]
     for pair in ANTAGONIST_PAIRS:

@@ -276,16 +276,13 @@ def render(result: Reproduction, report_path: Path) -> str:
     if result.feedback is None:
         lines += ["The feedback experiment was not run (`fittsctl reproduce --skip-feedback`).", ""]
     else:
-        links = [f"![feedback: {name}]({_relative(path, report_path)})" for name, path in result.figures.items()
-                 if name.startswith("feedback-")]
-        lines += [*render_feedback(result.feedback, links), ""]
+        lines += [*render_feedback(result.feedback, _figure_links(result, "feedback", report_path)), ""]
     lines += ["## Planning variability", ""]
     if result.planning is None:
         lines += ["The planning-variability experiment was not run (`fittsctl reproduce --skip-planning`).", ""]
     else:
-        links = [f"![planning: {name}]({_relative(path, report_path)})" for name, path in result.figures.items()
-                 if name.startswith("planning-")]
-        lines += [*render_planning(result.planning, result.reports["fitts"].to_json()["fits"].get("plan"), links), ""]
+        lines += [*render_planning(result.planning, result.reports["fitts"].to_json()["fits"].get("plan"),
+                                   _figure_links(result, "planning", report_path)), ""]
     lines += ["## Monte Carlo check of the covariance approximation", ""]
     lines += _noise(result)
     lines += ["", f"![check-noise]({_relative(result.figures['task-check-noise'], report_path)}) "
@@ -296,6 +293,12 @@ def render(result: Reproduction, report_path: Path) -> str:
     lines += [f"| {name} | {seconds:.1f} | {note} |" for name, seconds, note in result.stage_times]
     lines += ["", f"Activations of the example plan: ![activations]({_relative(result.figures['task-activations'], report_path)})", ""]
     return "\n".join(lines)
+
+
+def _figure_links(result: Reproduction, section: str, report_path: Path) -> list[str]:
+    """Markdown image links to the figures of ``section`` (those named ``section-...``)."""
+    return [f"![{section}: {name}]({_relative(path, report_path)})" for name, path in result.figures.items()
+            if name.startswith(f"{section}-")]
 
 
 def _relative(path: Path, report_path: Path) -> str:

@@ -240,7 +240,8 @@ class SensingSettings(_Settings):
     velocity_std: NonNegativeFloat = 2.4e-3
     """Continuous-time std sigma_v of the sensed hand velocity (m/s, variance sigma_v^2 / dt per interval)."""
     delay_s: NonNegativeFloat = 0.0
-    """Sensory delay (s): what is sensed at t is the hand at t - delay_s. The feedback plan needs 0."""
+    """Sensory delay (s): what is sensed at t is the hand at t - delay_s. The feedback plan needs 0; MPC with
+    ``mpc.estimator: ekf`` takes at most ``mpc.replan_interval``."""
 
 
 class FeedbackSettings(_Settings):
@@ -307,9 +308,22 @@ class MpcSettings(_Settings):
     integrator: Literal["trapezoid", "rk4"] = "trapezoid"
     """Integration of the executed system over each interval: the implicit trapezoid of the plan, solved by
     Newton's method (the seed's), or explicit RK4 with 10 substeps; the noise is held over the interval."""
-    replan_covariance: Literal["initial", "predicted"] = "initial"
+    replan_covariance: Literal["initial", "predicted", "estimate"] = "initial"
     """P_0 of every replan: ``initial``, the task's P_0 (the seed's); ``predicted``, the previous plan's
-    covariance at the point where its execution stopped."""
+    covariance at the point where its execution stopped; ``estimate``, the state estimator's covariance at
+    the replan (``estimator: ekf`` only)."""
+    estimator: Literal["true-state", "ekf"] = "true-state"
+    """What each replan starts from and the stop test reads: ``true-state``, the executed state itself (the
+    paper's MPC); ``ekf``, an extended Kalman filter's estimate from the hand sensed with the task's
+    ``sensing`` noise and delay (MODEL.md, "MPC with sensory noise, delay and state estimation")."""
+
+    @model_validator(mode="after")
+    def _estimate_needs_estimator(self) -> MpcSettings:
+        if self.replan_covariance == "estimate" and self.estimator != "ekf":
+            raise _KeyedError(
+                ("mpc", "replan_covariance"), f"estimate: the replans' P_0 from the estimator needs mpc.estimator ekf, not {self.estimator}"
+            )
+        return self
 
     @model_validator(mode="after")
     def _last_repeat_fits(self) -> MpcSettings:
@@ -357,7 +371,8 @@ class TaskConfig(_Settings):
     with time-varying feedback gains on the sensed hand position and velocity, and the closed-loop
     covariance (MODEL.md, "Feedback stochastic plan"); it is solved from the open-loop optimum."""
     sensing: SensingSettings = SensingSettings()
-    """Sensory noise and delay of the sensed hand position and velocity (the feedback plan's)."""
+    """Sensory noise and delay of the sensed hand position and velocity: the feedback plan's, and MPC's with
+    ``mpc.estimator: ekf``."""
     feedback: FeedbackSettings = FeedbackSettings()
     """Settings of the feedback plan."""
     noise_linearization: Literal["zero", "seed"] = "zero"
@@ -402,6 +417,19 @@ class TaskConfig(_Settings):
                 raise _KeyedError(
                     ("noise_linearization",), f"{self.noise_linearization}: the feedback plan linearizes at w = 0; use zero"
                 )
+        return self
+
+    @model_validator(mode="after")
+    def _delay_within_replan_interval(self) -> TaskConfig:
+        """The estimator buffers the commands of at most one replan interval between taking a measurement and
+        receiving it: with a longer delay a replan would start before any measurement of the previous plan's
+        execution arrived (MODEL.md's delay of 0.05-0.12 s fits the paper's 0.1 s)."""
+        if self.mpc.estimator == "ekf" and self.sensing.delay_s > self.mpc.replan_interval + 1e-12:
+            raise _KeyedError(
+                ("sensing", "delay_s"),
+                f"{self.sensing.delay_s:g}: the sensory delay is longer than the replan interval "
+                f"(mpc.replan_interval = {self.mpc.replan_interval:g} s); use at most that",
+            )
         return self
 
     @model_validator(mode="after")

@@ -25,6 +25,30 @@ class PlanRecord:
 
 
 @dataclass(frozen=True)
+class EstimationRecord:
+    """What the state estimator of one reach (``mpc.estimator: ekf``) believed and what it was given.
+
+    K executed points; M measurements, one taken at the end of each executed interval (M = K - 1)."""
+
+    state: np.ndarray
+    """(K, 4): the estimate at each executed point (rad, rad/s), from the measurements delivered by then."""
+    covariance: np.ndarray
+    """(K, 4, 4): its covariance."""
+    measurement_value: np.ndarray
+    """(M, 4): sensed hand position (m) and velocity (m/s), sensory noise included."""
+    measurement_time: np.ndarray
+    """(M,), s: when each measurement was taken."""
+    measurement_delivered: np.ndarray
+    """(M,), s: when it reached the controller (taken + delay; later than the stop for the last ones)."""
+
+    def end_nees(self, true_state: np.ndarray) -> float:
+        """Normalized estimation error squared at the last point, ``e^T Sigma^-1 e`` with ``e = x - x_hat``
+        (chi-square with 4 degrees of freedom for a consistent filter)."""
+        error = true_state[-1] - self.state[-1]
+        return float(error @ np.linalg.solve(self.covariance[-1], error))
+
+
+@dataclass(frozen=True)
 class Execution:
     """One noisy MPC reach: the executed trajectory and every plan solved on the way."""
 
@@ -39,8 +63,14 @@ class Execution:
     plans: list[PlanRecord]
     reached: bool
     status: str
+    true_end_inside: bool = False
+    """The true (executed) end point is inside the target by the stop test's per-axis position criterion."""
+    end_error_m: float = float("nan")
+    """Distance of the true end point to the target centre, m."""
     starts: MultiStartPlan | None = None
     """The first plan's random starts (``planning.starts > 1``), the first plan being the selected one."""
+    estimation: EstimationRecord | None = None
+    """The state estimator's record (``mpc.estimator: ekf``); None for the true-state MPC."""
 
     @property
     def duration(self) -> float:

@@ -7,6 +7,12 @@ re-solved from the executed state, with ``u_0`` fixed to the last applied activa
 from the previous solution shifted in time. The hand's stop region is checked after every executed
 interval: inside the target (per axis ``|p - p_target| < r``) and slow (per axis ``|v| < v_acc``).
 A replan that fails is recorded and the previous plan's next activations are executed instead.
+
+With ``mpc.estimator: ekf`` the controller does not see the executed state: each executed interval ends
+with one measurement of the hand (``sensing`` noise, from a generator separate from the motor noise's),
+delivered ``sensing.delay_s`` later to an extended Kalman filter (:mod:`fittsctl.estimation`); the stop test
+reads the estimate and every replan starts from it. The true end point is scored apart (inside the target
+by the stop test's position criterion, and its distance to the target centre).
 """
 
 from __future__ import annotations
@@ -22,7 +28,9 @@ import numpy as np
 
 from fittsctl.config import TaskConfig
 from fittsctl.errors import ConfigError
-from fittsctl.execution import Execution, PlanRecord
+from fittsctl.estimation import ExtendedKalmanFilter, Measurement, ReachEstimator, sensory_noise_variance
+from fittsctl.execution import EstimationRecord, Execution, PlanRecord
+from fittsctl.formulations.feedback import N_SENSED
 from fittsctl.kinematics import N_MUSCLES
 from fittsctl.metrics import summary_statistics, velocity_peak
 from fittsctl.model import ArmModel, HandTrajectory
@@ -30,7 +38,7 @@ from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for
 from fittsctl.planning import MultiStartPlan, solve_starts
 from fittsctl.outputs import undone_if_nothing_written
 from fittsctl.plan import SolvedPlan
-from fittsctl.simulation import ArmSimulator, sample_motor_noise
+from fittsctl.simulation import ArmSimulator, sample_motor_noise, sample_sensory_noise
 from fittsctl.storage import (
     MpcSummary,
     RepeatSummary,
@@ -47,8 +55,11 @@ class ModelPredictiveController:
     def __init__(self, problem: ReachingProblem, task: TaskConfig):
         self.problem, self.task, self.settings = problem, task, task.mpc
         self.simulator = ArmSimulator(problem.model, task.mpc.integrator)
+        self.kalman_filter = (
+            ExtendedKalmanFilter(problem.model, task.motor_noise_std, task.noise_linearization)
+            if task.mpc.estimator == "ekf" else None
+        )
         self._starts: MultiStartPlan | None = None
-        self._first: MultiStartPlan | None = None
 
     def first_plans(self, repeat: int) -> MultiStartPlan:
         """The first plan's starts (``task.planning``), solved on the first call and reused by every repeat,
@@ -58,23 +69,34 @@ class ModelPredictiveController:
         return self._starts.select(self.task.planning, repeat)
 
     def _in_stop_region(self, state: np.ndarray) -> bool:
-        task, model = self.task, self.problem.model
-        position = np.array(model.hand_position(state)).ravel()
-        velocity = np.array(model.hand_velocity(state)).ravel()
-        return bool(np.all(np.abs(position - task.target) < task.radius) and np.all(np.abs(velocity) < task.velocity_accuracy))
+        return bool(self._inside_target(state) and np.all(np.abs(self._hand(state)[1]) < self.task.velocity_accuracy))
 
-    def execute(self, rng: np.random.Generator, repeat: int = 0) -> Execution:
-        """One noisy reach with the motor noise of ``rng``; ``repeat`` selects its first plan (:meth:`first_plans`)."""
+    def _inside_target(self, state: np.ndarray) -> bool:
+        """The stop test's position criterion: per axis ``|p - p_target| < r``."""
+        return bool(np.all(np.abs(self._hand(state)[0] - self.task.target) < self.task.radius))
+
+    def _hand(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        model = self.problem.model
+        return np.array(model.hand_position(state)).ravel(), np.array(model.hand_velocity(state)).ravel()
+
+    def execute(self, rng: np.random.Generator, repeat: int = 0, sensing_rng: np.random.Generator | None = None) -> Execution:
+        """One noisy reach with the motor noise of ``rng``; ``repeat`` selects its first plan (:meth:`first_plans`).
+        With ``mpc.estimator: ekf`` the sensory noise comes from ``sensing_rng`` (default: :func:`sensing_generator`)."""
         problem, task, settings = self.problem, self.task, self.settings
         intervals = problem.intervals
         first_parameters = plan_parameters(task)
-        self._first = self.first_plans(repeat)
-        current = self._first.plan
+        first = self.first_plans(repeat)
+        current = first.plan
         records = [[0.0, current, 0]]
         state = first_parameters.start_state.copy()
-        times, states, activations, noises = [0.0], [state], [current.activation[0]], []
+        reach = _Reach(first, records, [0.0], [state], [current.activation[0]], [])
+        if self.kalman_filter is not None:
+            sensing_rng = sensing_generator(settings.seed, repeat) if sensing_rng is None else sensing_rng
+            reach.estimator = ReachEstimator(self.kalman_filter, state, first_parameters.initial_covariance)
+            reach.estimates, reach.estimate_covariances = [state], [first_parameters.initial_covariance]
+        belief, belief_covariance = state, first_parameters.initial_covariance
         if not current.success:
-            return self._execution(times, states, activations, noises, records, False, f"first plan failed ({current.return_status})")
+            return self._execution(reach, False, f"first plan failed ({current.return_status})")
         in_use, offset, now = 0, 0, 0.0
         while True:
             dt = current.duration / intervals
@@ -86,33 +108,32 @@ class ModelPredictiveController:
                     state = self.simulator.step(state, current.activation[i], current.activation[i + 1], noise, dt)
                 except RuntimeError as error:  # the Newton solve of the executed system did not converge
                     reason = str(error).strip().splitlines()[-1]
-                    return self._execution(
-                        times, states, activations, noises, records, False,
-                        f"executed system: integration failed at t = {now:.4f} s ({reason})",
-                    )
+                    return self._execution(reach, False, f"executed system: integration failed at t = {now:.4f} s ({reason})")
                 now += dt
-                times.append(now)
-                states.append(state)
-                activations.append(current.activation[i + 1])
-                noises.append(noise)
+                reach.add(now, state, current.activation[i + 1], noise)
                 records[in_use][2] += 1
-                if self._in_stop_region(state):
+                belief = state
+                if reach.estimator is not None:
+                    belief, belief_covariance = self._sensed_and_estimated(
+                        reach, sensing_rng, current.activation[i], current.activation[i + 1], dt, now)
+                if self._in_stop_region(belief):
                     reached = True
                     break
             offset = i + 1
             if reached:
-                return self._execution(times, states, activations, noises, records, True, "reached")
+                return self._execution(reach, True, "reached")
             if len(records) - 1 >= settings.max_replans:
-                return self._execution(
-                    times, states, activations, noises, records, False, f"not reached after {settings.max_replans} replans"
-                )
+                return self._execution(reach, False, f"not reached after {settings.max_replans} replans")
+            covariances = {
+                "initial": first_parameters.initial_covariance,
+                "predicted": current.covariance[offset],
+                "estimate": belief_covariance,
+            }
             parameters = dataclasses.replace(
                 first_parameters,
-                start_state=state,
+                start_state=belief,
                 start_activation=current.activation[offset],
-                initial_covariance=(
-                    current.covariance[offset] if settings.replan_covariance == "predicted" else first_parameters.initial_covariance
-                ),
+                initial_covariance=covariances[settings.replan_covariance],
             )
             solution = problem.solve(parameters, problem.shifted_start(current, offset * dt, parameters), warm=True)
             records.append([now, solution, 0])
@@ -120,24 +141,89 @@ class ModelPredictiveController:
                 current, in_use, offset = solution, len(records) - 1, 0
             elif offset >= intervals:
                 return self._execution(
-                    times, states, activations, noises, records, False,
+                    reach, False,
                     f"no usable plan: replan {len(records) - 1} failed ({solution.return_status}) at the end of the previous plan",
                 )
 
-    def _execution(self, times, states, activations, noises, records, reached: bool, status: str) -> Execution:
-        failed = sum(not solution.success for _, solution, _ in records[1:])
+    def _sensed_and_estimated(self, reach: _Reach, sensing_rng: np.random.Generator, activation: np.ndarray,
+                              next_activation: np.ndarray, dt: float, now: float) -> tuple[np.ndarray, np.ndarray]:
+        """Take the measurement at the end of the interval just executed and return the estimate at ``now``."""
+        sensing = self.task.sensing
+        nu = sample_sensory_noise(sensing_rng, sensing.position_std, sensing.velocity_std, dt, ())
+        measurement = Measurement(
+            value=self.kalman_filter.sensed(reach.states[-1]) + nu, noise_variance=sensory_noise_variance(sensing, dt),
+            time_s=now, delivered_s=now + sensing.delay_s, node=len(reach.times) - 1,
+        )
+        reach.measurements.append(measurement)
+        reach.estimator.executed(activation, next_activation, dt, measurement)
+        belief, belief_covariance = reach.estimator.estimate(now)
+        reach.estimates.append(belief)
+        reach.estimate_covariances.append(belief_covariance)
+        return belief, belief_covariance
+
+    def _execution(self, reach: _Reach, reached: bool, status: str) -> Execution:
+        failed = sum(not solution.success for _, solution, _ in reach.records[1:])
         if failed and reached:
             status += f" ({failed} failed replan{'s' if failed > 1 else ''}: the previous plan was continued)"
+        end_position = self._hand(reach.states[-1])[0]
         return Execution(
-            time=np.array(times),
-            state=np.array(states),
-            activation=np.array(activations),
-            noise=np.array(noises).reshape(-1, N_MUSCLES),
-            plans=[PlanRecord(start, solution, executed) for start, solution, executed in records],
+            time=np.array(reach.times),
+            state=np.array(reach.states),
+            activation=np.array(reach.activations),
+            noise=np.array(reach.noises).reshape(-1, N_MUSCLES),
+            plans=[PlanRecord(start, solution, executed) for start, solution, executed in reach.records],
             reached=reached,
             status=status,
-            starts=self._first if self._first.random else None,
+            true_end_inside=self._inside_target(reach.states[-1]),
+            end_error_m=float(np.linalg.norm(end_position - np.asarray(self.task.target))),
+            starts=reach.first if reach.first.random else None,
+            estimation=reach.estimation(),
         )
+
+
+@dataclass
+class _Reach:
+    """What one reach has recorded so far (the lists :class:`Execution` is made of)."""
+
+    first: MultiStartPlan
+    records: list
+    """Per plan: [start time s, solution, executed intervals]."""
+    times: list
+    states: list
+    activations: list
+    noises: list
+    estimator: ReachEstimator | None = None
+    estimates: list = field(default_factory=list)
+    estimate_covariances: list = field(default_factory=list)
+    measurements: list[Measurement] = field(default_factory=list)
+
+    def add(self, time_s: float, state: np.ndarray, activation: np.ndarray, noise: np.ndarray) -> None:
+        """One more executed point, reached over an interval with motor noise ``noise``."""
+        self.times.append(time_s)
+        self.states.append(state)
+        self.activations.append(activation)
+        self.noises.append(noise)
+
+    def estimation(self) -> EstimationRecord | None:
+        if self.estimator is None:
+            return None
+        return EstimationRecord(
+            state=np.array(self.estimates),
+            covariance=np.array(self.estimate_covariances),
+            measurement_value=np.array([m.value for m in self.measurements]).reshape(-1, N_SENSED),
+            measurement_time=np.array([m.time_s for m in self.measurements]),
+            measurement_delivered=np.array([m.delivered_s for m in self.measurements]),
+        )
+
+
+SENSORY_NOISE_STREAM = 1
+"""Spawn key of the sensory noise's generator beside the motor noise's ``default_rng([seed, repeat])``."""
+
+
+def sensing_generator(seed: int, repeat: int) -> np.random.Generator:
+    """The sensory noise of repeat ``repeat``: ``default_rng(SeedSequence([seed, repeat], spawn_key=(1,)))``, a
+    stream separate from the motor noise, so that turning sensing on leaves the motor noise samples unchanged."""
+    return np.random.default_rng(np.random.SeedSequence([seed, repeat], spawn_key=(SENSORY_NOISE_STREAM,)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,6 +272,22 @@ class MpcRepeat:
     """Time of the peak speed divided by the duration."""
     wall_time_s: float
     """Wall time of this repeat, s (its folder's writing included when run by :func:`run_mpc`)."""
+    true_end_inside: bool
+    """The true end point is inside the target by the stop test's per-axis position criterion."""
+    end_error: float
+    """Distance of the true end point to the target centre, m."""
+    estimation: EstimationRecord | None = field(default=None, repr=False)
+    """The estimator's record (``mpc.estimator: ekf``), else None."""
+
+    @property
+    def true_success(self) -> bool:
+        """Reached by the stop test and truly inside the target (the same as ``reached`` for the true-state MPC)."""
+        return self.reached and self.true_end_inside
+
+    @property
+    def end_nees(self) -> float | None:
+        """The normalized estimation error squared at the end, with ``estimator: ekf``; else None."""
+        return None if self.estimation is None else self.estimation.end_nees(self.state)
 
     @classmethod
     def of(cls, model: ArmModel, repeat: int, execution: Execution, wall_time_s: float) -> MpcRepeat:
@@ -201,7 +303,8 @@ class MpcRepeat:
             repeat=repeat, reached=execution.reached, status=execution.status, time=execution.time, state=execution.state,
             activation=execution.activation, noise=execution.noise, hand=hand, plans=plans, replans=execution.replans,
             failed_replans=execution.failed_replans, duration=execution.duration, peak_speed=peak_speed,
-            peak_speed_time_normalized=peak_time, wall_time_s=wall_time_s,
+            peak_speed_time_normalized=peak_time, wall_time_s=wall_time_s, true_end_inside=execution.true_end_inside,
+            end_error=execution.end_error_m, estimation=execution.estimation,
         )
 
     @property
@@ -227,6 +330,10 @@ class MpcRepeat:
             "peak_speed": self.peak_speed,
             "peak_speed_time_s": self.peak_speed_time_s,
             "peak_speed_time_normalized": self.peak_speed_time_normalized,
+            "estimator": "true-state" if self.estimation is None else "ekf",
+            "true_end_inside": self.true_end_inside,
+            "end_error": self.end_error,
+            "end_nees": self.end_nees,
         }
 
 
@@ -279,6 +386,11 @@ class MpcResult:
             "warm_build_time_s": self.warm_build_time_s,
             "wall_time_s": self.wall_time_s,
             "per_repeat": [repeat.summary() for repeat in self.repeats],
+            "estimator": self.task.mpc.estimator,
+            "true_success_fraction": sum(repeat.true_success for repeat in self.repeats) / len(self.repeats),
+            "end_error": summary_statistics([repeat.end_error for repeat in self.repeats if repeat.reached]),
+            "end_nees": (summary_statistics([repeat.end_nees for repeat in self.repeats])
+                         if self.task.mpc.estimator == "ekf" else None),
         }
 
 
@@ -306,7 +418,7 @@ def check_mpc_task(task: TaskConfig, source: str) -> None:
     if task.formulation != "open-loop":
         raise ConfigError(
             source, f"{task.formulation}: MPC replans open-loop plans; plan the feedback formulation with "
-            "'fittsctl plan' (MPC with sensing and estimation is a later issue)", key="formulation",
+            "'fittsctl plan' (MPC senses the hand with mpc.estimator: ekf)", key="formulation",
         )
 
 

@@ -25,7 +25,7 @@ from pydantic import ValidationError
 from fittsctl import __version__
 from fittsctl.config import TaskConfig
 from fittsctl.errors import RunFormatError
-from fittsctl.execution import Execution
+from fittsctl.execution import EstimationRecord, Execution
 from fittsctl.kinematics import HAND_AXES, N_HAND_AXES, N_MUSCLES, N_STATES, STATE_NAMES, STATE_UNITS
 from fittsctl.model import HandTrajectory
 from fittsctl.ocp import ReachingProblem, plan_parameters
@@ -346,6 +346,9 @@ def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, ex
         "seed": task.mpc.seed,
         "repeat": repeat,
         "duration": execution.duration,
+        "estimator": task.mpc.estimator,
+        "true_end_inside": execution.true_end_inside,
+        "end_error": execution.end_error_m,
     }
 
     def fill(result: h5py.File) -> None:
@@ -362,6 +365,9 @@ def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, ex
         )
         mpc = result.create_group("mpc")
         mpc.attrs.update(task.mpc.model_dump())
+        if execution.estimation is not None:
+            result.create_group("sensing").attrs.update(task.sensing.model_dump())
+            write_estimation(result, execution.estimation)
         if execution.starts is not None:
             write_starts_group(result, problem, execution.starts)
         plans = result.create_group("plans")
@@ -381,6 +387,36 @@ def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, ex
             )
 
     write_run_folder(folder, task.to_yaml(), attributes, fill)
+
+
+def write_estimation(result: h5py.File, estimation: EstimationRecord) -> None:
+    """``/estimate`` (the estimator's belief at every executed point) and ``/measurement`` (every measurement,
+    with when it was taken and delivered) of an MPC repeat with ``mpc.estimator: ekf``."""
+    scale = {name: label_scale(result, name) for name in ("state_row", "state_column")}
+    estimate = result.create_group("estimate")
+    write_dataset(estimate, "state", estimation.state, STATE_VARIABLE_UNITS, [result["time"], result["state_variable"]],
+                  "state estimate x_hat at each executed point, from the measurements delivered by then")
+    write_dataset(estimate, "covariance", estimation.covariance, "rad^2, rad^2/s, (rad/s)^2 by entry",
+                  [result["time"], scale["state_row"], scale["state_column"]], "covariance of the state estimate")
+    measurement = result.create_group("measurement")
+    index = dimension_scale(measurement, "measurement", np.arange(len(estimation.measurement_time)), "1",
+                            "measurement m, taken at the end of executed interval m")
+    sensed = dimension_scale(measurement, "sensed", list(SENSED_SIGNALS), "m, m, m/s, m/s",
+                             "sensed signals s = [p_x, p_y, v_x, v_y], hand position and velocity")
+    write_dataset(measurement, "value", estimation.measurement_value, "m, m, m/s, m/s", [index, sensed],
+                  "sensed hand position and velocity s(x) + nu, sensory noise included")
+    write_dataset(measurement, "time", estimation.measurement_time, "s", [index], "when the measurement was taken")
+    write_dataset(measurement, "delivered", estimation.measurement_delivered, "s", [index],
+                  "when it reached the controller: taken + sensing.delay_s (after the stop for the last ones)")
+
+
+def _estimation(result: h5py.File) -> EstimationRecord:
+    estimate, measurement = result["estimate"], result["measurement"]
+    return EstimationRecord(
+        state=estimate["state"][:], covariance=estimate["covariance"][:],
+        measurement_value=measurement["value"][:].reshape(-1, len(SENSED_SIGNALS)),
+        measurement_time=measurement["time"][:], measurement_delivered=measurement["delivered"][:],
+    )
 
 
 def write_check_noise(result_path: Path, attributes: dict, state_mean: np.ndarray, state_covariance: np.ndarray,
@@ -457,6 +493,14 @@ class RepeatSummary:
     """Peak hand speed (m/s)."""
     peak_speed_time_s: float
     peak_speed_time_normalized: float
+    estimator: str = "true-state"
+    """``mpc.estimator``: what the stop test and the replans used (``true-state`` in summaries of older versions)."""
+    true_end_inside: bool | None = None
+    """The true end point is inside the target (the stop test's per-axis position criterion); None in older summaries."""
+    end_error: float | None = None
+    """Distance of the true end point to the target centre, m."""
+    end_nees: float | None = None
+    """With ``estimator: ekf``, the normalized estimation error squared at the end (chi-square, 4 dof, if consistent)."""
 
     @property
     def iterations(self) -> int:
@@ -488,6 +532,13 @@ class MpcSummary:
     wall_time_s: float
     per_repeat: list[RepeatSummary]
     output: str
+    estimator: str = "true-state"
+    true_success_fraction: float | None = None
+    """Fraction of the repeats that reached the target (the stop test) with the true end point inside it."""
+    end_error: dict | None = None
+    """Statistics (mean, std, n) of the true end point's distance to the target centre (m) over the reached repeats."""
+    end_nees: dict | None = None
+    """With ``estimator: ekf``, statistics of the end NEES over all repeats (mean 4 for a consistent filter)."""
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -597,6 +648,8 @@ class RunData:
     """The ``/feedback`` group of a feedback plan (gains (K, 6, 4), sensed mean (K, 4), command std (K, 6))."""
     starts: Starts | None = None
     """The ``/starts`` group of multi-start planning (``planning.starts > 1``), else None."""
+    estimation: EstimationRecord | None = None
+    """``/estimate`` and ``/measurement`` of an MPC repeat with ``mpc.estimator: ekf``, else None."""
 
 
 @dataclass(frozen=True)
@@ -691,6 +744,7 @@ def read_run(path: Path, with_plans: bool = False, with_starts: bool = False) ->
                 solver=dict(result["solver"].attrs) if "solver" in result else {},
                 feedback=_feedback(result["feedback"]) if "feedback" in result else None,
                 starts=_starts(result[STARTS_GROUP], with_starts) if STARTS_GROUP in result else None,
+                estimation=_estimation(result) if "estimate" in result else None,
             )
             _check_shapes(run)
             return run

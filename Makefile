@@ -25,10 +25,10 @@ run: setup
 test: setup
 	$(BIN)/python -m pytest
 
-# Each benchmark checks its targets and writes benchmarks/results/NAME.json; all six run, then it fails if one failed.
+# Each benchmark checks its targets and writes benchmarks/results/NAME.json; all seven run, then it fails if one failed.
 benchmark: setup
 	status=0; \
-	for name in plan mpc sweep check_noise feedback planning; do $(BIN)/python benchmarks/$${name}_benchmark.py || status=1; done; \
+	for name in plan mpc sweep check_noise feedback planning sensing; do $(BIN)/python benchmarks/$${name}_benchmark.py || status=1; done; \
 	exit $$status
 
 # The README's config-key tables, from the field docstrings in fittsctl/config.py.
@@ -40,7 +40,8 @@ docs: setup
 reproduce: setup
 	rm -rf runs/reproduce
 	$(BIN)/fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --width configs/fitts-width.yaml --feedback configs/fitts-feedback.yaml \
-		--planning configs/fitts-planning.yaml --out runs/reproduce --report docs/REPRODUCTION.md
+		--planning configs/fitts-planning.yaml --sensing configs/fitts-sensing.yaml --sensing-task configs/reach-sensing.yaml \
+		--out runs/reproduce --report docs/REPRODUCTION.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

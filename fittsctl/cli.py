@@ -171,7 +171,7 @@ MaxDurationOption = Annotated[
 ]
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="Print only errors on stderr.")]
 VerboseOption = Annotated[bool, typer.Option("--verbose", "-v", help="Print more detail on stderr.")]
-ModeChoice = Literal["plan", "plan-feedback", "mpc", "all"]
+ModeChoice = Literal["plan", "plan-feedback", "mpc", "mpc-ekf", "all"]
 IdFormulaChoice = Literal["fitts", "shannon", "seed", "effective"]
 AllowDuplicatesOption = Annotated[
     bool, typer.Option("--allow-duplicates", help="Merge runs found twice (copies of one sweep, the same config) instead of refusing.")
@@ -254,9 +254,12 @@ def mpc(
     check_mpc_task(config, str(task))
     out_dir = out or default_out(task)
     if not json_output:
+        sensing = config.sensing
         say(
             f"mpc {config.name}: target {list(config.target)} m, radius {config.radius} m, "
             f"{config.mpc.repeats} repeat(s), seed {config.mpc.seed}, t_iter {config.mpc.replan_interval} s"
+            + (f", EKF on the hand sensed with std {sensing.position_std:g} m, {sensing.velocity_std:g} m/s and "
+               f"delay {sensing.delay_s:g} s" if config.mpc.estimator == "ekf" else "")
         )
     with stdout_to_stderr(json_output):
         run = run_mpc(config, out_dir, force)
@@ -267,6 +270,9 @@ def mpc(
             say(
                 f"repeat {entry.repeat}: {entry.status}, duration {entry.duration:.3f} s, "
                 f"{entry.replans} replans, peak speed {entry.peak_speed:.2f} m/s"
+                + (f"; true end point {'inside' if entry.true_end_inside else 'OUTSIDE'} the target, "
+                   f"{entry.end_error * 1e3:.1f} mm from its centre"
+                   + (f", end NEES {entry.end_nees:.2f}" if entry.end_nees is not None else "") if entry.estimator == "ekf" else "")
             )
             say(
                 f"  first plan {entry.first_plan_iterations} iterations in {entry.first_plan_solve_time_s:.2f} s; "
@@ -381,7 +387,11 @@ def fit(
         ),
     ] = "fitts",
     mode: Annotated[
-        ModeChoice, typer.Option("--mode", help="Which runs to fit: plan (open-loop plans), plan-feedback (plans of formulation feedback), mpc, or all.")
+        ModeChoice,
+        typer.Option(
+            "--mode",
+            help="Which runs to fit: plan (open-loop plans), plan-feedback (plans of formulation feedback), mpc (on the true state), mpc-ekf (MPC with mpc.estimator ekf), or all.",
+        ),
     ] = "all",
     min_id: MinIdOption = 0.0,
     max_duration: MaxDurationOption = None,
@@ -392,6 +402,13 @@ def fit(
             help="A plan's MD when it has /starts (planning.starts > 1): selected (the plan reported), mean (over the converged starts) or best (the least-cost converged start).",
         ),
     ] = "selected",
+    mpc_success: Annotated[
+        Literal["stop", "true"],
+        typer.Option(
+            "--mpc-success",
+            help="Which MPC repeats are used: stop (reached by the stop test, on the estimate with an EKF) or true (reached and the true end point inside the target).",
+        ),
+    ] = "stop",
     json_output: JsonOption = False,
     out: Annotated[Optional[Path], typer.Option("--out", help="Write the JSON report to this file.")] = None,
     csv_path: Annotated[
@@ -424,7 +441,7 @@ def fit(
     records = read_records(paths, modes, allow_duplicates=allow_duplicates)
     if not records:
         raise fail(f"no {' or '.join(modes)} runs found under {', '.join(map(str, paths))}")
-    report = fit_records(records, FitOptions(id_formula, min_id, max_duration, modes, planning))
+    report = fit_records(records, FitOptions(id_formula, min_id, max_duration, modes, planning, mpc_success))
     document = report.to_json()
 
     table = Table(
@@ -465,8 +482,11 @@ def fit(
             f"{fit_entry['b_A']:.3f} ± {fit_entry['b_A_stderr']:.3f}", f"{fit_entry['b_W']:.3f} ± {fit_entry['b_W_stderr']:.3f}",
             f"{fit_entry['r2']:.3f}", str(fit_entry["slopes_differ"]), tp,
         )
-    kinematics = Table(title="kinematics (mean over used trials)")
-    for column in ("mode", "MD (s)", "V_max (m/s)", "T_max (normalized)", "t_delay (paper; human ~0.08)"):
+    kinematics = Table(
+        title=f"kinematics (mean over used trials; MPC repeats used: {document['options']['mpc_success']}); "
+        "MPC: fraction of all repeats reached and truly inside, end error over the used repeats"
+    )
+    for column in ("mode", "MD (s)", "V_max (m/s)", "T_max (normalized)", "t_delay (paper; human ~0.08)", "truly inside", "end error (m)"):
         kinematics.add_column(column)
     for name, metrics in document["metrics"].items():
         paper_delay = document["reference"]["paper_t_delay"].get(name)
@@ -476,6 +496,8 @@ def fit(
             _number((metrics["peak_speed_m_s"] or {}).get("mean")),
             _number((metrics["peak_time_normalized"] or {}).get("mean")),
             _number(metrics["t_delay"]) + (f" ({paper_delay})" if paper_delay is not None else ""),
+            _number(metrics.get("true_inside_fraction"), 2),
+            _number((metrics.get("end_error_m") or {}).get("mean"), 4),
         )
     variability = Table(
         title=f"planning variability over the starts (mean over used trials with /starts; MD = {document['planning']}): "
@@ -525,7 +547,7 @@ def fit(
         raise typer.Exit(EXIT_FAILURE)
 
 
-PlotKindChoice = Literal["fitts", "two-part", "velocity", "starts", "activations", "feedback", "trajectory", "states", "check-noise", "all"]
+PlotKindChoice = Literal["fitts", "two-part", "velocity", "starts", "activations", "feedback", "trajectory", "states", "estimation", "check-noise", "all"]
 PlotKind = enum.Enum("PlotKind", {name: name for name in get_args(PlotKindChoice)}, type=str)
 """The figure kinds as an enum, for the repeatable ``--kind`` of plot (Typer takes no list of Literals)."""
 FigureFormatChoice = Literal["png", "pdf", "svg"]
@@ -735,9 +757,12 @@ def reproduce(
     skip_feedback: Annotated[bool, typer.Option("--skip-feedback", help="Do not run the feedback experiment; the report says so.")] = False,
     planning: Annotated[Path, typer.Option("--planning", help="The multi-start sweep of planning variability (run into OUT/planning).")] = Path("configs/fitts-planning.yaml"),
     skip_planning: Annotated[bool, typer.Option("--skip-planning", help="Do not run the planning-variability experiment; the report says so.")] = False,
+    sensing: Annotated[Path, typer.Option("--sensing", help="The sweep of MPC with sensing and an EKF (run into OUT/sensing at each delay and with the true state).")] = Path("configs/fitts-sensing.yaml"),
+    sensing_task: Annotated[Path, typer.Option("--sensing-task", help="The example reach executed by MPC with sensing.")] = Path("configs/reach-sensing.yaml"),
+    skip_sensing: Annotated[bool, typer.Option("--skip-sensing", help="Do not run the sensing experiment; the report says so.")] = False,
     quiet: QuietOption = False,
 ) -> None:
-    """Run the whole experiment, the width, feedback and planning-variability experiments, the checks and the figures, and write the reproduction report.
+    """Run the whole experiment, the width, feedback, planning-variability and sensing experiments, the checks and the figures, and write the reproduction report.
 
     Example: fittsctl reproduce configs/fitts.yaml --task configs/reach.yaml --width configs/fitts-width.yaml --out runs/reproduce
     """
@@ -750,6 +775,7 @@ def reproduce(
             sweep_file, task, out, report, default_workers() if workers is None else workers, samples,
             width_file=None if skip_width else width, feedback_file=None if skip_feedback else feedback,
             feedback_task_file=feedback_task, planning_file=None if skip_planning else planning,
+            sensing_file=None if skip_sensing else sensing, sensing_task_file=sensing_task,
         )
     except OSError as error:
         raise fail(f"cannot write {error.filename or report}: {error.strerror}") from None

@@ -304,7 +304,8 @@ class MpcSettings(_Settings):
     """Index of the first repeat: repeat k draws its noise from the seed sequence (seed, k). A repeat's own
     ``config.yaml`` sets it, so that it reproduces that repeat alone."""
     seed: Annotated[int, Field(ge=0, le=MAX_HDF5_INT)] = 0
-    """Seed of the motor noise."""
+    """Seed of the motor noise, and with ``estimator: ekf`` of the sensory noise (a stream of its own, so that
+    sensing leaves the motor noise samples unchanged)."""
     integrator: Literal["trapezoid", "rk4"] = "trapezoid"
     """Integration of the executed system over each interval: the implicit trapezoid of the plan, solved by
     Newton's method (the seed's), or explicit RK4 with 10 substeps; the noise is held over the interval."""

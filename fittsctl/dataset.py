@@ -3,7 +3,7 @@
 A row is one run: a plan, or one MPC repeat (an MPC task of K repeats gives K rows with the same
 ``trial_id``; ``repeat`` is -1 for a plan). Per row: the task's geometry and the sweep's grid values
 as coordinates, the outcome, timings, kinematics, IDs, end-point bound usage and the starts of
-multi-start planning as scalars with their units in the name, and the trajectory (planned, or executed
+multi-start planning and the state estimator's outcome as scalars with their units in the name, and the trajectory (planned, or executed
 for an MPC repeat) on a ``point`` dimension, NaN-padded to the longest run.
 ``per_trial(dataset).to_dataframe()`` is the table of the scalars, one row per run. Everything is
 read through :mod:`fittsctl.storage` and the sweep's own ``sweep.yaml``; the science comes from
@@ -43,6 +43,8 @@ from fittsctl.trials import Trial, enumerate_trials
 TRIAL, POINT = "trial", "point"
 NO_REPEAT = -1
 """The ``repeat`` of a plan row (MPC repeats count from 0)."""
+NO_ESTIMATOR = "none"
+"""The ``estimator`` of a plan row (an MPC repeat's is its ``mpc.estimator``)."""
 EXPORT_FORMATS = ("netcdf", "csv")
 GEOMETRY_GRID_KEYS = ("target",)
 """Grid keys shown by the geometry coordinates (``target_x``, ``target_y``) rather than as JSON text."""
@@ -50,7 +52,8 @@ GEOMETRY_GRID_KEYS = ("target",)
 COORDINATES = {
     "trial_id": ("", "the sweep's trial id (for a run outside a sweep its task name); shared by the repeats of an MPC task"),
     "mode": ("", "plan (an offline open-loop plan), plan-feedback (an offline plan of formulation feedback; its run folder "
-                 "says plan) or mpc (one repeat of online MPC), as in the fit"),
+                 "says plan), mpc (one repeat of online MPC) or mpc-ekf (one repeat of MPC with mpc.estimator ekf; its run "
+                 "folder says mpc), as in the fit"),
     "repeat": ("1", "MPC repeat index; -1 for a plan"),
     "formulation": ("", "the plan formulation (task key formulation): open-loop or feedback"),
     "target_x": ("m", "target centre, x"),
@@ -81,6 +84,12 @@ SCALARS = {
     "duration_mean_over_starts": ("s", "mean planned duration T over the converged starts; NaN if none converged"),
     "duration_std_over_starts": ("s", "std (ddof 1) of T over the converged starts; NaN under two"),
     "selected_start": ("1", "the start whose plan the run reports; -1 if none converged"),
+    "estimator": ("", "MPC repeat: mpc.estimator, what the stop test and the replans used (true-state or ekf); none for a plan"),
+    "true_end_inside": ("", "MPC repeat: the true (executed) end point is inside the target per axis; a plan: its success"),
+    "end_error_m": ("m", "distance of the end point to the target centre: the true end point of an MPC repeat, a plan's "
+                         "planned mean end point"),
+    "end_nees": ("1", "normalized estimation error squared of the EKF at the end (chi-square, 4 dof, if consistent); "
+                      "NaN without an estimator"),
 }
 TRAJECTORIES = {
     "time": ("s", "time of each point", ()),
@@ -117,7 +126,7 @@ def _row(run: RunData, models: ModelCache, trial_id: str, path: str, grid: dict)
     peak_speed, peak_time = velocity_peak(trajectory.time, trajectory.hand_velocity)
     distance = math.dist(trajectory.hand_position[0], config.target)
     values = {
-        "trial_id": trial_id, "mode": fit_mode(run.mode, config.formulation),
+        "trial_id": trial_id, "mode": fit_mode(run.mode, config.formulation, config.mpc.estimator),
         "repeat": int(run.attrs["repeat"]) if run.mode == "mpc" else NO_REPEAT,
         "formulation": config.formulation, "target_x": float(config.target[0]), "target_y": float(config.target[1]),
         "radius": float(config.radius), "distance": distance, "path": path,
@@ -132,6 +141,7 @@ def _row(run: RunData, models: ModelCache, trial_id: str, path: str, grid: dict)
         values[f"position_bound_usage_{axis}"] = float(position)
         values[f"velocity_bound_usage_{axis}"] = float(velocity)
     values.update(_start_values(run))
+    values.update(_estimation_values(run))
     arrays = {
         "time": trajectory.time, "hand_position": trajectory.hand_position, "hand_velocity": trajectory.hand_velocity,
         "state": trajectory.state, "activation": trajectory.activation,
@@ -161,6 +171,24 @@ def _start_values(run: RunData) -> dict:
         "duration_std_over_starts": statistics["duration_std_over_starts_s"],
         "selected_start": int(selected),
     }
+
+
+def _estimation_values(run: RunData) -> dict:
+    """The estimator variables of a row, from an MPC repeat's root attributes ``estimator``, ``true_end_inside``,
+    ``end_error`` (m) and its ``/estimate``. An MPC repeat of a version without them used the true state: it is
+    inside when it reached, and its end error is that of its final hand position. A plan has no estimator; it is
+    inside when it converged, its end error that of its planned (mean) end point."""
+    if run.mode == "plan":
+        estimator, inside = NO_ESTIMATOR, bool(run.attrs["success"])
+    else:
+        estimator = str(run.attrs.get("estimator", "true-state"))
+        inside = bool(run.attrs.get("true_end_inside", run.attrs["reached"]))
+    if "end_error" in run.attrs:
+        end_error = float(run.attrs["end_error"])
+    else:
+        end_error = math.dist(run.trajectory.hand_position[-1], run.config.target)
+    nees = run.estimation.end_nees(run.trajectory.state) if run.estimation is not None else math.nan
+    return {"estimator": estimator, "true_end_inside": inside, "end_error_m": end_error, "end_nees": nees}
 
 
 def _read(result: Path, models: ModelCache, trial_id: str | None, path: str, grid: dict) -> _Row:
@@ -206,7 +234,7 @@ def read_sweep_trials(out_dir: Path) -> tuple[SweepConfig, list[Trial]]:
 def load_sweep(path: str | Path, mode: str | None = None) -> xr.Dataset:
     """A sweep folder as a tidy dataset: one row per complete run (a plan, or one MPC repeat), in the
     sweep's trial order, with every grid key as a coordinate; ``mode`` (one of :data:`fittsctl.fitting.MODES`:
-    "plan", "plan-feedback" or "mpc") keeps one mode.
+    "plan", "plan-feedback", "mpc" or "mpc-ekf") keeps one mode.
 
     The trials are enumerated from the stored ``SWEEP/sweep.yaml``. Trials that are not complete
     (missing, interrupted, or ended by an exception recorded in ``error.json``) and complete ones that
@@ -224,7 +252,7 @@ def load_sweep(path: str | Path, mode: str | None = None) -> xr.Dataset:
     rows: list[_Row] = []
     absent: list[list[str]] = []
     for trial in trials:
-        if mode is not None and fit_mode(trial.mode, trial.task.formulation) != mode:
+        if mode is not None and fit_mode(trial.mode, trial.task.formulation, trial.task.mpc.estimator) != mode:
             continue
         folder = trial_folder(out_dir, trial)
         if not trial_complete(folder, trial):
@@ -265,9 +293,9 @@ def _grid_coordinate(values: list) -> np.ndarray:
 
 
 _TYPES = {
-    **dict.fromkeys(("trial_id", "mode", "formulation", "path", "status"), object),
+    **dict.fromkeys(("trial_id", "mode", "formulation", "path", "status", "estimator"), object),
     **dict.fromkeys(("repeat", "iterations", "n_points", "starts", "converged_starts", "optima", "selected_start"), np.int64),
-    "success": bool,
+    **dict.fromkeys(("success", "true_end_inside"), bool),
 }
 """The per-row values that are not floats (texts are stored as Python strings)."""
 

@@ -6,7 +6,7 @@ Prediction over an executed interval: the mean through the implicit trapezoid wi
 motor noise ``Sigma_w = sigma_m^2 / dt`` of the interval as process noise). Measurement: the sensed hand
 ``s(x) = [p; v]`` plus ``nu ~ N(0, Sigma_s)``, ``Sigma_s = diag(sp^2, sp^2, sv^2, sv^2) / dt`` of the interval
 the measurement ends. The update is iterated (Gauss-Newton on the update's maximum a posteriori problem, the
-iterated EKF of Bell and Cathey 1993) until its step is below :data:`UPDATE_TOLERANCE`: with small sensory
+iterated EKF of Bell and Cathey 1993; :data:`UPDATE_ITERATIONS` steps): with small sensory
 noise one linearized update would leave the error of one Newton step, with none it inverts the measurement
 exactly, so that MPC with the filter equals the paper's MPC. The covariance update is Joseph's form.
 
@@ -28,9 +28,10 @@ from fittsctl.covariance import CovariancePropagation
 from fittsctl.kinematics import N_MUSCLES, N_STATES
 from fittsctl.model import ArmModel
 
-UPDATE_TOLERANCE = 1e-13
-"""Largest state change (rad, rad/s) of the iterated update's last step."""
-MAX_UPDATE_ITERATIONS = 20
+UPDATE_ITERATIONS = 5
+"""Gauss-Newton steps of the iterated measurement update."""
+INNOVATION_FLOOR = 1e-30
+"""Added to the diagonal of the innovation covariance H P H^T + R (m^2, (m/s)^2): negligible beside any real one."""
 MEAN_STEP_NEWTON_ITERATIONS = 3
 TIME_TOLERANCE_S = 1e-9
 """A measurement whose delivery time is within this of the current time has been delivered."""
@@ -57,6 +58,17 @@ class ExtendedKalmanFilter:
         )
         sensed = ca.vertcat(model.hand_position(x), model.hand_velocity(x))
         self._sensed = ca.Function("sensed", [x], [sensed, ca.jacobian(sensed, x)], ["x"], ["s", "H"])
+        measurement, noise_variance = ca.SX.sym("y", N_STATES), ca.SX.sym("r", N_STATES)
+        self._update = ca.Function(
+            "ekf_update", [x, covariance, measurement, noise_variance],
+            list(_iterated_update(self._sensed, x, covariance, measurement, noise_variance)),
+            ["x", "P", "y", "r"], ["x_updated", "P_updated"],
+        )
+        inverted = x
+        for _ in range(UPDATE_ITERATIONS):
+            value, jacobian = self._sensed(inverted)
+            inverted = inverted + ca.solve(jacobian, measurement - value)
+        self._invert = ca.Function("invert_sensed", [x, measurement], [inverted], ["x", "y"], ["x_sensed"])
 
     def sensed(self, state: np.ndarray) -> np.ndarray:
         """``s(x) = [p; v]`` (4,): hand position (m) and velocity (m/s)."""
@@ -71,22 +83,41 @@ class ExtendedKalmanFilter:
     def update(self, state: np.ndarray, covariance: np.ndarray, measurement: np.ndarray,
                noise_variance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The iterated EKF update of the prior ``state``, ``covariance`` with ``measurement`` (4,) of noise
-        variance ``noise_variance`` (4,)."""
-        noise = np.diag(noise_variance)
-        iterate = state
-        for _ in range(MAX_UPDATE_ITERATIONS):
-            sensed, jacobian = (np.array(value) for value in self._sensed(iterate))
-            innovation = measurement - sensed.ravel() - jacobian @ (state - iterate)
-            gain = _gain(covariance, jacobian, noise)
-            step = state + gain @ innovation - iterate
-            iterate = iterate + step
-            if np.max(np.abs(step)) < UPDATE_TOLERANCE:
-                break
-        jacobian = np.array(self._sensed(iterate)[1])
-        gain = _gain(covariance, jacobian, noise)
-        keep = np.eye(N_STATES) - gain @ jacobian
-        updated = keep @ covariance @ keep.T + gain @ noise @ gain.T
-        return iterate, (updated + updated.T) / 2
+        variance ``noise_variance`` (4,).
+
+        Without sensory noise the measurement determines the state (the update's limit as the noise goes to
+        zero): Newton's method on ``s(x) = y`` from the prior, covariance 0. (The general update cannot take that
+        limit here: the motor noise of one interval enters through the two accelerations only, so after an exact
+        measurement the next prior covariance has rank 2.)"""
+        if not np.any(noise_variance):
+            return np.array(self._invert(state, measurement)).ravel(), np.zeros((N_STATES, N_STATES))
+        updated_state, updated_covariance = self._update(state, covariance, measurement, noise_variance)
+        return np.array(updated_state).ravel(), np.array(updated_covariance)
+
+
+def _iterated_update(sensed: ca.Function, prior, covariance, measurement, noise_variance):
+    """The iterated update in SX: :data:`UPDATE_ITERATIONS` Gauss-Newton steps on
+    ``|x - prior|^2_P^-1 + |y - s(x)|^2_R^-1`` from the prior, then Joseph's covariance update at the last
+    iterate. Without sensory noise the steps converge quadratically (machine precision in three; a test checks
+    that ``s(x)`` equals the measurement to 1e-10), with it linearly: five leave the state within 3e-10 of the
+    converged update for priors of 0.1 rad/s std, far below the estimation error. The floor
+    :data:`INNOVATION_FLOOR` on the innovation covariance keeps the gain defined when the prior covariance and
+    the sensory noise are both zero (the gain is then zero)."""
+    noise = ca.diag(noise_variance)
+
+    def gain_at(jacobian):
+        innovation_covariance = jacobian @ covariance @ jacobian.T + noise + INNOVATION_FLOOR * ca.DM.eye(N_STATES)
+        return ca.solve(innovation_covariance, jacobian @ covariance).T
+
+    iterate = prior
+    for _ in range(UPDATE_ITERATIONS):
+        value, jacobian = sensed(iterate)
+        iterate = prior + gain_at(jacobian) @ (measurement - value - jacobian @ (prior - iterate))
+    jacobian = sensed(iterate)[1]
+    gain = gain_at(jacobian)
+    keep = ca.DM.eye(N_STATES) - gain @ jacobian
+    updated = keep @ covariance @ keep.T + gain @ noise @ gain.T
+    return iterate, (updated + updated.T) / 2
 
 
 def _trapezoid_mean_step(model: ArmModel, x, u, u_next, dt):
@@ -102,16 +133,6 @@ def _trapezoid_mean_step(model: ArmModel, x, u, u_next, dt):
         residual = trapezoid.defect(x, end, rate_start, model.dynamics(end, u_next, zero_noise), dt)
         end = end - ca.solve(trapezoid.defect(0, ca.DM.eye(N_STATES), 0, rate_jacobian, dt), residual)
     return end
-
-
-def _gain(covariance: np.ndarray, jacobian: np.ndarray, noise: np.ndarray) -> np.ndarray:
-    """Kalman gain ``P H^T (H P H^T + R)^-1`` (4 x 4), by a solve (least squares if the innovation covariance is singular)."""
-    innovation_covariance = jacobian @ covariance @ jacobian.T + noise
-    cross = jacobian @ covariance
-    try:
-        return np.linalg.solve(innovation_covariance, cross).T
-    except np.linalg.LinAlgError:
-        return np.linalg.lstsq(innovation_covariance, cross, rcond=None)[0].T
 
 
 @dataclass(frozen=True)

@@ -43,9 +43,13 @@ class EstimationRecord:
 
     def end_nees(self, true_state: np.ndarray) -> float:
         """Normalized estimation error squared at the last point, ``e^T Sigma^-1 e`` with ``e = x - x_hat``
-        (chi-square with 4 degrees of freedom for a consistent filter)."""
+        (chi-square with 4 degrees of freedom for a consistent filter); NaN when the covariance is singular
+        (without sensory noise the filter is certain after each measurement)."""
         error = true_state[-1] - self.state[-1]
-        return float(error @ np.linalg.solve(self.covariance[-1], error))
+        try:
+            return float(error @ np.linalg.solve(self.covariance[-1], error))
+        except np.linalg.LinAlgError:
+            return float("nan")
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,13 @@
 """The ``fit`` stage: Fitts' law and the paper's kinematic metrics over run folders (no solving).
 
 ``MD = a + b ID`` by least squares, per mode (``plan``; ``plan-feedback``, a plan of formulation
-``feedback``; ``mpc``: the paper's reference numbers exist for ``plan`` and ``mpc`` only), with ``ID``
+``feedback``; ``mpc``; ``mpc-ekf``, MPC with ``mpc.estimator: ekf``: the paper's reference numbers exist for
+``plan`` and ``mpc`` only), with ``ID``
 from a named formula (MODEL.md): ``fitts`` = log2(2A / W), ``shannon`` = log2(A / W + 1), ``seed`` = log2(A / (2 r)), where ``A`` is the
 distance from the start hand position to the target centre and ``W = 2 r``. MPC repeats of one task
-are averaged first. Trials are skipped, with the reason recorded, when the solver failed, the target
-was not reached, ``ID <= min_id`` or the duration exceeds ``max_duration``.
+are averaged first: the repeats that reached by the stop test, or with ``FitOptions.mpc_success = "true"`` those
+whose true end point is inside the target as well (:data:`MPC_SUCCESS`). Trials are skipped, with the reason
+recorded, when the solver failed, the target was not reached, ``ID <= min_id`` or the duration exceeds ``max_duration``.
 
 Beyond the paper (MODEL.md, "Fitts analysis beyond the paper"), per trial: the end-point bound usage
 (whether the accuracy bound is active, and fits of the active and the inactive trials apart), the
@@ -47,14 +49,27 @@ from fittsctl.storage import RunData, Starts, find_results, read_run, run_folder
 
 PAPER_FITS = {"plan": {"a": 0.25, "b": 0.19, "r2": 0.81}, "mpc": {"a": 0.30, "b": 0.13, "r2": 0.72}}
 PAPER_T_DELAY = {"plan": 0.18, "mpc": 0.17}
-"""The paper's numbers exist for its two modes only: a feedback plan (``plan-feedback``) has no reference."""
+"""The paper's numbers exist for its two modes only: a feedback plan (``plan-feedback``) and MPC with an EKF
+(``mpc-ekf``) have no reference."""
 HUMAN_A_RANGE_S = (0.0047, 0.5239)
 HUMAN_B_RANGE_S_PER_BIT = (0.0393, 0.1987)
 HUMAN_T_DELAY = 0.08
 PLAN_FEEDBACK = "plan-feedback"
-MODES = ("plan", PLAN_FEEDBACK, "mpc")
+MPC_EKF = "mpc-ekf"
+MODES = ("plan", PLAN_FEEDBACK, "mpc", MPC_EKF)
 """The modes of the fit: ``plan`` (the paper's open-loop plan), ``plan-feedback`` (a plan of formulation
-``feedback``; its run folder says mode plan) and ``mpc``."""
+``feedback``; its run folder says mode plan), ``mpc`` (the paper's MPC on the true state) and ``mpc-ekf``
+(MPC with ``mpc.estimator: ekf``; its run folder says mode mpc)."""
+MPC_MODES = ("mpc", MPC_EKF)
+"""The modes whose tasks are MPC runs (repeats averaged, end points scored against the target)."""
+MPC_SUCCESS = {
+    "stop": "the repeats that reached by the stop test (on the estimate with mpc.estimator ekf)",
+    "true": "the repeats that reached and whose true end point is inside the target (root attribute true_end_inside)",
+}
+"""Which MPC repeats ``fit`` uses (``--mpc-success``); a repeat of an older version without ``true_end_inside``
+counts as inside when it reached."""
+TRULY_OUTSIDE = "reached by the estimate but the true end point is outside the target"
+"""Why an MPC task has no usable repeat with ``mpc_success = "true"`` when some reached."""
 EFFECTIVE = "effective"
 FIT_ID_FORMULAS = {**ID_FORMULAS, EFFECTIVE: "log2(A_e/W_e + 1), W_e = 4.133 SD of the end points on the task axis"}
 """The ID formulas ``fit`` can use: the nominal ones of :data:`ID_FORMULAS` and the effective ID (ISO 9241-411)."""
@@ -81,10 +96,14 @@ RADIUS_GROUP_DIGITS = 6
 """Distances (m) equal to this many decimals (1 um) are one distance of the radius comparison."""
 
 
-def fit_mode(run_mode: str, formulation: str) -> str:
+def fit_mode(run_mode: str, formulation: str, estimator: str = "true-state") -> str:
     """The mode of a run in the fit and the datasets: ``plan-feedback`` for a plan of formulation ``feedback``,
-    else the run's own mode (``plan`` or ``mpc``)."""
-    return PLAN_FEEDBACK if run_mode == "plan" and formulation == "feedback" else run_mode
+    ``mpc-ekf`` for an MPC run with ``mpc.estimator: ekf``, else the run's own mode (``plan`` or ``mpc``)."""
+    if run_mode == "plan" and formulation == "feedback":
+        return PLAN_FEEDBACK
+    if run_mode == "mpc" and estimator == "ekf":
+        return MPC_EKF
+    return run_mode
 
 
 class NotEnoughTrials(ValueError):
@@ -131,6 +150,11 @@ class TrialRecord:
     """A plan's Monte Carlo end points (samples, 2) from ``fittsctl check-noise``, if it ran."""
     starts: Starts | None = None
     """A plan's ``/starts`` of multi-start planning (without the starts' plans); None for MPC or ``starts: 1``."""
+    true_end_inside: list[bool] = field(default_factory=list)
+    """Per duration of an MPC task, whether the repeat's true end point is inside the target (True for an older
+    repeat without the attribute); empty for a plan."""
+    end_errors: list[float] = field(default_factory=list)
+    """Per duration of an MPC task, the distance of the repeat's true end point to the target centre (m); empty for a plan."""
 
     @property
     def distance(self) -> float:
@@ -145,7 +169,7 @@ class TrialRecord:
         covariance, or of the executed end points of the MPC repeats (SD NaN under two repeats)."""
         if self.check_end_points is not None:
             return (*spread_of_samples(self.check_end_points, self.start, self.target), "check-noise samples")
-        if self.mode == "mpc":
+        if self.mode in MPC_MODES:
             if not self.end_points:
                 return math.nan, math.nan, "repeats"
             return (*spread_of_samples(np.array(self.end_points), self.start, self.target), "repeats")
@@ -279,6 +303,25 @@ def planned_durations(record: TrialRecord, planning: str) -> list[float]:
     return [float(durations[int(np.argmin(objectives))])]
 
 
+def successful_repeats(record: TrialRecord, mpc_success: str) -> TrialRecord:
+    """A trial with the MPC repeats ``mpc_success`` (:data:`MPC_SUCCESS`) uses: every reached repeat for ``stop``,
+    only those whose true end point is inside the target as well for ``true`` (none left: the failure says why).
+    A plan is kept as it is."""
+    if mpc_success == "stop" or record.mode not in MPC_MODES or all(record.true_end_inside):
+        return record
+    inside = record.true_end_inside
+
+    def kept(values: list) -> list:
+        return [value for value, keep in zip(values, inside) if keep]
+
+    return replace(
+        record, durations=kept(record.durations), peak_speeds=kept(record.peak_speeds), peak_times=kept(record.peak_times),
+        results=kept(record.results), position_usage=kept(record.position_usage), velocity_usage=kept(record.velocity_usage),
+        end_points=kept(record.end_points), true_end_inside=kept(inside), end_errors=kept(record.end_errors),
+        failure=record.failure or (None if any(inside) else f"{TRULY_OUTSIDE} ({len(inside)} reached repeat(s))"),
+    )
+
+
 def _slope_and_r(x: np.ndarray, y: np.ndarray) -> tuple[float | None, float | None]:
     """Least-squares slope of ``y`` on ``x`` and Pearson's r; None where undefined (fewer than two points,
     no spread in ``x``; r also without spread in ``y``)."""
@@ -330,6 +373,8 @@ class FitOptions:
     modes: tuple[str, ...] = MODES
     planning: str = "selected"
     """One of :data:`PLANNING_DURATIONS`: which duration of a plan with ``/starts`` is its MD."""
+    mpc_success: str = "stop"
+    """One of :data:`MPC_SUCCESS`: which repeats of an MPC task are used."""
 
 
 @dataclass
@@ -381,7 +426,7 @@ class FitReport:
             "id_formula": self.options.id_formula,
             "id_expression": FIT_ID_FORMULAS[self.options.id_formula] + ", A = |target - start hand|, W = 2 radius",
             "planning": self.options.planning,
-            "options": {"min_id": self.options.min_id, "max_duration": self.options.max_duration},
+            "options": {"min_id": self.options.min_id, "max_duration": self.options.max_duration, "mpc_success": self.options.mpc_success},
             "fits": fits,
             "fits_by_bound": by_bound,
             "active_usage": ACTIVE_USAGE,
@@ -475,6 +520,8 @@ def _trial_row(record: TrialRecord, options: FitOptions) -> dict:
         "effective_width_source": spread_source, "id_effective_bits": effective_id,
         "throughput_bits_s": effective_id / record.duration if record.durations else math.nan,
         **planning_statistics(record.starts),
+        "repeats_true_inside": sum(record.true_end_inside) if record.mode in MPC_MODES else math.nan,
+        "end_error_m": float(np.mean(record.end_errors)) if record.mode in MPC_MODES and record.end_errors else math.nan,
         "used": reason is None, "skip_reason": reason or "",
     }
 
@@ -491,6 +538,9 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
         raise ValueError(f"unknown ID formula {options.id_formula!r}; choose from {', '.join(FIT_ID_FORMULAS)}")
     if options.planning not in PLANNING_DURATIONS:
         raise ValueError(f"unknown planning duration {options.planning!r}; choose from {', '.join(PLANNING_DURATIONS)}")
+    if options.mpc_success not in MPC_SUCCESS:
+        raise ValueError(f"unknown MPC success {options.mpc_success!r}; choose from {', '.join(MPC_SUCCESS)}")
+    records = [successful_repeats(record, options.mpc_success) for record in records]
     records = [replace(record, durations=planned_durations(record, options.planning)) for record in records]
     report = FitReport(options)
     report.rows = [_trial_row(record, options) for record in records]
@@ -534,6 +584,11 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
             "t_delay_targets": targets,
             "repeat_duration_std_mean_s": float(np.mean(spreads)) if spreads else None,
         }
+        if mode in MPC_MODES:
+            report.metrics[mode].update(
+                true_inside_fraction=sum(row["repeats_true_inside"] for row in mode_rows) / sum(row["repeats"] for row in mode_rows),
+                end_error_m=summary_statistics([error for record in used_records for error in record.end_errors]),
+            )
     return report
 
 
@@ -543,6 +598,8 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
 @dataclass
 class _Run:
     path: Path
+    run_mode: str
+    """The run folder's own mode (``plan`` or ``mpc``)."""
     mode: str
     """The fit's mode (:func:`fit_mode`)."""
     name: str
@@ -561,6 +618,10 @@ class _Run:
     end_covariance: np.ndarray | None
     check_end_points: np.ndarray | None
     starts: Starts | None
+    true_end_inside: bool
+    """An MPC repeat's root attribute ``true_end_inside`` (True without it, an older version, and for a plan)."""
+    end_error: float
+    """Distance of the executed end point to the target centre (m): the root attribute ``end_error`` if present."""
 
 
 class ModelCache:
@@ -603,19 +664,23 @@ def _read_run(path: Path, models: ModelCache) -> _Run:
     try:
         success = bool(run.attrs["reached"]) if run.mode == "mpc" else bool(run.attrs["success"])
         status, duration = str(run.attrs["status"]), float(run.attrs["duration"])
+        true_end_inside = bool(run.attrs.get("true_end_inside", True))
+        end_point = tuple(float(v) for v in run.trajectory.hand_position[-1])
+        end_error = float(run.attrs["end_error"]) if "end_error" in run.attrs else math.dist(end_point, run.config.target)
     except KeyError as error:
         raise RunFormatError(f"{path}: incomplete fittsctl result (no attribute {error})") from None
     except (ValueError, TypeError) as error:
         raise RunFormatError(f"{path}: not a valid fittsctl result ({type(error).__name__}: {error})") from None
     return _Run(
-        path=path, mode=fit_mode(run.mode, run.config.formulation), name=run.config.name, success=success, status=status,
+        path=path, run_mode=run.mode, mode=fit_mode(run.mode, run.config.formulation, run.config.mpc.estimator),
+        name=run.config.name, success=success, status=status,
         group=_task_identity(run.config.model_dump(mode="json"), run.mode, path),
         start=tuple(float(v) for v in run.trajectory.hand_position[0]),
         target=tuple(float(v) for v in run.config.target), radius=run.config.radius,
         duration=duration, peak_speed=peak_speed, peak_time=peak_time,
-        end_point=tuple(float(v) for v in run.trajectory.hand_position[-1]),
-        position_usage=position_usage, velocity_usage=velocity_usage, end_covariance=end_covariance,
+        end_point=end_point, position_usage=position_usage, velocity_usage=velocity_usage, end_covariance=end_covariance,
         check_end_points=check_end_points, starts=run.starts if run.mode == "plan" else None,
+        true_end_inside=true_end_inside, end_error=end_error,
     )
 
 
@@ -644,8 +709,8 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES, allow_duplic
         reached = [run for run in runs if run.success]
         failure = None
         if not reached:
-            failure = f"not reached: {first.status}" if first.mode == "mpc" else "solver failure: " + first.status
-        folder = run_folder_of(first.path, first.mode)
+            failure = f"not reached: {first.status}" if first.mode in MPC_MODES else "solver failure: " + first.status
+        folder = run_folder_of(first.path, first.run_mode)
         sweep = sweep_folder_of(folder)
         records.append(
             TrialRecord(
@@ -656,9 +721,11 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES, allow_duplic
                 results=[str(run.path) for run in reached],
                 position_usage=[run.position_usage for run in reached], velocity_usage=[run.velocity_usage for run in reached],
                 end_points=[run.end_point for run in reached],
-                end_covariance=first.end_covariance if first.mode != "mpc" else None,
-                check_end_points=first.check_end_points if first.mode != "mpc" else None,
+                end_covariance=first.end_covariance if first.mode not in MPC_MODES else None,
+                check_end_points=first.check_end_points if first.mode not in MPC_MODES else None,
                 starts=first.starts,
+                true_end_inside=[run.true_end_inside for run in reached] if first.mode in MPC_MODES else [],
+                end_errors=[run.end_error for run in reached] if first.mode in MPC_MODES else [],
             )
         )
     return sorted(records, key=lambda record: (record.mode, record.sweep, record.path))

@@ -286,8 +286,12 @@ class MpcRepeat:
 
     @property
     def end_nees(self) -> float | None:
-        """The normalized estimation error squared at the end, with ``estimator: ekf``; else None."""
-        return None if self.estimation is None else self.estimation.end_nees(self.state)
+        """The normalized estimation error squared at the end, with ``estimator: ekf``; else None (and None when
+        the filter's covariance is singular there: no sensory noise)."""
+        if self.estimation is None:
+            return None
+        nees = self.estimation.end_nees(self.state)
+        return nees if math.isfinite(nees) else None
 
     @classmethod
     def of(cls, model: ArmModel, repeat: int, execution: Execution, wall_time_s: float) -> MpcRepeat:
@@ -389,8 +393,7 @@ class MpcResult:
             "estimator": self.task.mpc.estimator,
             "true_success_fraction": sum(repeat.true_success for repeat in self.repeats) / len(self.repeats),
             "end_error": summary_statistics([repeat.end_error for repeat in self.repeats if repeat.reached]),
-            "end_nees": (summary_statistics([repeat.end_nees for repeat in self.repeats])
-                         if self.task.mpc.estimator == "ekf" else None),
+            "end_nees": summary_statistics([repeat.end_nees for repeat in self.repeats if repeat.end_nees is not None]),
         }
 
 

@@ -75,8 +75,9 @@ class ReachingProblem:
             options.update(jac_g=cold.get_function("nlp_jac_g"), grad_f=cold.get_function("nlp_grad_f"))
             if self.settings.hessian == "exact":
                 options["hess_lag"] = cold.get_function("nlp_hess_l")
-            self._solvers[key] = self._ipopt("reaching_replan" if overlay == WARM_START_OPTIONS else "reaching_plan_variant", options)
-            if overlay == WARM_START_OPTIONS:
+            warm = overlay == WARM_START_OPTIONS
+            self._solvers[key] = self._ipopt("reaching_replan" if warm else "reaching_plan_variant", options)
+            if warm:
                 self.warm_build_time_s = time.perf_counter() - started
         return self._solvers[key]
 

@@ -3,11 +3,13 @@ and as compact tables.
 
 - A run (a plan, or one MPC repeat): the task, the outcome, timings, kinematics, IDs and end-point bound
   usage (the row of :func:`fittsctl.dataset.load_run`), the starts of multi-start planning and their
-  distinct optima if it has ``/starts``, and the stored check-noise result, if any.
-- An MPC run folder: the figures of its ``summary.json``.
+  distinct optima if it has ``/starts``, and the stored check-noise result, if any; an MPC repeat also its
+  estimator, its true end point (inside the target, its error) and, with ``mpc.estimator: ekf``, the sensing
+  settings and the end NEES.
+- An MPC run folder: the figures of its ``summary.json`` (with the true success fraction and the end error).
 - A sweep folder: its trials counted by the states of ``index.csv`` (``complete``, ``error``, ``missing``,
   ``corrupt``; computed from the run folders by the same function that writes the index), by mode (as the
-  fit names them: a plan of formulation feedback is ``plan-feedback``) and success, the failures with their reasons, and the fit of ``SWEEP/fit.json`` if it exists.
+  fit names them: a plan of formulation feedback is ``plan-feedback``, MPC with an EKF ``mpc-ekf``) and success, the failures with their reasons, and the fit of ``SWEEP/fit.json`` if it exists.
 """
 
 from __future__ import annotations
@@ -90,7 +92,7 @@ def run_overview(path: Path) -> dict:
     return {
         "kind": "run",
         "path": str(run.path),
-        "mode": fit_mode(run.mode, config.formulation),
+        "mode": fit_mode(run.mode, config.formulation, config.mpc.estimator),
         "task": {
             "name": config.name,
             "start_hand_m": _plain(run.trajectory.hand_position[0]),
@@ -103,6 +105,7 @@ def run_overview(path: Path) -> dict:
         },
         **scalars,
         "repeat": _plain(row["repeat"].values) if run.mode == "mpc" else None,
+        "sensing": config.sensing.model_dump() if run.estimation is not None else None,
         "planning": _starts_overview(run.starts) if run.starts is not None else None,
         "check_noise": {key: _plain(check[key]) for key in CHECK_NOISE_KEYS if key in check} if check is not None else None,
     }
@@ -135,7 +138,8 @@ def mpc_overview(folder: Path) -> dict:
 def sweep_overview(out_dir: Path) -> dict:
     """A sweep folder: its trials by state, mode and success, the failures, and the fit if stored."""
     sweep, trials = read_sweep_trials(out_dir)
-    rows = [{**index_row(out_dir, trial), "mode": fit_mode(trial.mode, trial.task.formulation)} for trial in trials]
+    rows = [{**index_row(out_dir, trial), "mode": fit_mode(trial.mode, trial.task.formulation, trial.task.mpc.estimator)}
+            for trial in trials]
     states = Counter(row["state"] for row in rows)
     by_mode = {}
     for mode in (mode for mode in MODES if any(row["mode"] == mode for row in rows)):
@@ -235,6 +239,15 @@ def _render_run(document: dict) -> list[RenderableType]:
         ("position bound usage x, y", [document["position_bound_usage_x"], document["position_bound_usage_y"]]),
         ("velocity bound usage x, y", [document["velocity_bound_usage_x"], document["velocity_bound_usage_y"]]),
     ]
+    if document["repeat"] is not None:
+        pairs.append(("estimator", document["estimator"]))
+        sensing = document["sensing"]
+        if sensing is not None:
+            pairs.append(("sensing std p (m), v (m/s), delay (s)",
+                          [sensing["position_std"], sensing["velocity_std"], sensing["delay_s"]]))
+        pairs += [("true end inside", document["true_end_inside"]), ("end error (mm)", _millimetres(document["end_error_m"]))]
+        if sensing is not None:
+            pairs.append(("end NEES (4 dof)", document["end_nees"]))
     tables: list[RenderableType] = [_pairs(title, pairs)]
     planning = document["planning"]
     if planning is not None:
@@ -258,8 +271,15 @@ def _render_run(document: dict) -> list[RenderableType]:
     return tables
 
 
-def _statistic(entry: dict | None) -> str:
-    return "-" if not entry else f"{_shown(entry['mean'])} ± {_shown(entry['std'])} (n = {entry['n']})"
+def _millimetres(metres: float | None) -> float | None:
+    return None if metres is None else 1000 * metres
+
+
+def _statistic(entry: dict | None, scale: float = 1.0) -> str:
+    """Mean ± std (n) of a summary statistic, its values times ``scale`` (1000: m shown in mm)."""
+    if not entry:
+        return "-"
+    return f"{_shown(scale * entry['mean'])} ± {_shown(scale * entry['std'])} (n = {entry['n']})"
 
 
 def _render_mpc(document: dict) -> list[RenderableType]:
@@ -271,7 +291,12 @@ def _render_mpc(document: dict) -> list[RenderableType]:
         ("T_max (normalized)", _statistic(document["peak_speed_time_normalized"])),
         ("build time (s), warm", [document["build_time_s"], document["warm_build_time_s"]]),
         ("wall time (s)", document["wall_time_s"]),
+        ("estimator", document["estimator"]),
+        ("true success fraction", document["true_success_fraction"]),
+        ("end error (mm), reached", _statistic(document["end_error"], 1000.0)),
     ]
+    if document["estimator"] == "ekf":
+        pairs.append(("end NEES (4 dof)", _statistic(document["end_nees"])))
     repeats = Table(title="repeats", title_justify="left")
     for column in ("repeat", "reached", "status", "replans", "failed", "duration (s)", "V_max (m/s)", "T_max"):
         repeats.add_column(column)

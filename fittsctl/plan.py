@@ -12,7 +12,7 @@ import numpy as np
 from fittsctl.config import TaskConfig
 from fittsctl.model import ArmModel, HandTrajectory
 from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for
-from fittsctl.planning import NO_START, MultiStartPlan, solve_starts
+from fittsctl.planning import MultiStartPlan, solve_starts
 from fittsctl.outputs import undone_if_nothing_written
 from fittsctl.storage import RESULT_FILE, prepare_plan_folder, write_plan_run
 from fittsctl.transcription import FeedbackLaw, FirstGuess, PlanSolution
@@ -103,7 +103,7 @@ class PlanResult(SolvedPlan):
         return {
             "starts": len(starts.solutions),
             "converged_starts": int(sum(solution.success for solution in starts.solutions)),
-            "optima": int(starts.optimum.max(initial=NO_START)) + 1,
+            "optima": starts.optima,
             "selected_start": starts.selected,
             "starts_at_best_optimum": int(sum(starts.optimum == 0)),
         }
@@ -116,7 +116,7 @@ def _solve(task: TaskConfig, problem: ReachingProblem) -> MultiStartPlan:
 def _result(task: TaskConfig, problem: ReachingProblem, starts: MultiStartPlan, started: float) -> PlanResult:
     solution = starts.plan
     fields = SolvedPlan.fields_of(problem.model, solution)
-    fields["success"] = solution.success and starts.selected != NO_START
+    fields["success"] = starts.success
     return PlanResult(
         **fields,
         task=task,

@@ -83,6 +83,16 @@ class MultiStartPlan:
         return self.solutions[max(self.selected, 0)]
 
     @property
+    def success(self) -> bool:
+        """A start converged and the reported plan is it."""
+        return self.selected != NO_START and self.plan.success
+
+    @property
+    def optima(self) -> int:
+        """How many distinct optima the converged starts reached."""
+        return int(self.optimum.max(initial=NO_START)) + 1
+
+    @property
     def random(self) -> bool:
         """True when the starts are random first guesses (``starts > 1``), recorded under ``/starts``."""
         return len(self.solutions) > 1

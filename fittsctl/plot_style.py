@@ -39,13 +39,14 @@ ROLE_COLOURS = {
     "plan": OKABE_ITO["blue"],  # an offline plan, every plan of MPC, and the covariance they propagate
     "plan-feedback": OKABE_ITO["sky_blue"],  # the feedback plans of a fit (mode plan-feedback), lighter than the open-loop plans
     "mpc": OKABE_ITO["vermillion"],  # what MPC executed
+    "mpc-ekf": OKABE_ITO["orange"],  # what MPC with an EKF executed (mode mpc-ekf), lighter than the true-state MPC
     "empirical": OKABE_ITO["reddish_purple"],  # Monte Carlo estimates (check-noise)
     "target": "#5F5F5F",
     "start": OKABE_ITO["black"],
     "samples": "#8C8C8C",
     "human": "#D9D9D9",
 }
-MODE_MARKERS = {"plan": "o", "plan-feedback": "^", "mpc": "s"}
+MODE_MARKERS = {"plan": "o", "plan-feedback": "^", "mpc": "s", "mpc-ekf": "D"}
 """Markers per mode, so the modes differ in greyscale print too."""
 MUSCLE_COLOURS = tuple(OKABE_ITO[name] for name in ("blue", "blue", "orange", "orange", "reddish_purple", "reddish_purple"))
 MUSCLE_LINE_STYLES = ("-", "--") * 3

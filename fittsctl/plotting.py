@@ -29,6 +29,7 @@ from fittsctl.fitting import (
     FIT_ID_FORMULAS,
     HUMAN_B_RANGE_S_PER_BIT,
     MODES,
+    MPC_EKF,
     FitOptions,
     FitReport,
     TrialRecord,
@@ -40,6 +41,7 @@ from fittsctl.fitting import (
 from fittsctl.formulations.feedback import SENSED_SIGNALS
 from fittsctl.kinematics import STATE_NAMES, STATE_UNITS
 from fittsctl.metrics import velocity_peak
+from fittsctl.model import ArmModel, HandTrajectory
 from fittsctl.outputs import atomic_path
 from fittsctl.plot_style import (
     CHI2_95_2DOF,
@@ -49,6 +51,7 @@ from fittsctl.plot_style import (
     MODE_MARKERS,
     MUSCLE_COLOURS,
     MUSCLE_LINE_STYLES,
+    OKABE_ITO,
     OPTIMUM_PALETTE,
     ROLE_COLOURS,
     FigureStyle,
@@ -72,7 +75,7 @@ from fittsctl.storage import RunData, Starts, Trajectory, find_results, read_run
 FORMATS = ("png", "pdf", "svg")
 DPI_RANGE = (10, 1200)
 """Raster resolutions allowed: a 7 x 4.8 in figure at 1200 dpi is 8400 x 5760 pixels."""
-SINGLE_RUN_KINDS = ("activations", "feedback", "trajectory", "states", "check-noise")
+SINGLE_RUN_KINDS = ("activations", "feedback", "trajectory", "states", "estimation", "check-noise")
 SEVERAL_TASK_KINDS = ("fitts", "two-part")
 KINDS = (*SEVERAL_TASK_KINDS, "velocity", "starts", *SINGLE_RUN_KINDS)
 """``velocity`` and ``starts`` draw one run or several tasks."""
@@ -82,12 +85,18 @@ DIAGONAL_REACH = math.sqrt(CHI2_95_2DOF / 2)
 """... and along a diagonal, when x and y are fully correlated (largest variance 2 (r/2)^2)."""
 MAX_CHOSEN_TASKS = 6
 STATE_LABELS = tuple(f"{name.replace('_', ' ')} ({unit})" for name, unit in zip(STATE_NAMES, STATE_UNITS))
-MODE_TITLES = {"plan": "offline plan", PLAN_FEEDBACK: "offline feedback plan", "mpc": "online MPC (executed)"}
+MODE_TITLES = {"plan": "offline plan", PLAN_FEEDBACK: "offline feedback plan", "mpc": "online MPC (executed)",
+               MPC_EKF: "online MPC with an EKF (executed)"}
 SENSED_LABELS = {"p_x": ("hand position x", "1/m"), "p_y": ("hand position y", "1/m"),
                  "v_x": ("hand velocity x", "s/m"), "v_y": ("hand velocity y", "s/m")}
 """Per sensed signal of a feedback plan (:data:`SENSED_SIGNALS`): what it is and the unit of a gain on it (activation per m or per m/s)."""
 COMMAND_BAND_STD = 2.0
 """The feedback figure's band around the mean command: +- this many standard deviations."""
+ESTIMATE_BAND_STD = 2.0
+"""The estimation figure's band around zero error: +- this many of the filter's standard deviations."""
+STATE_SYMBOLS = ("q_s", "q_e", "dq_s", "dq_e")
+ESTIMATE_COLOUR = OKABE_ITO["black"]
+"""The state estimator's belief (the EKF's estimated hand path), beside the executed path in the MPC colour."""
 
 
 def save_figure(figure: Figure, path: Path, file_format: str, dpi: int, style: FigureStyle = FigureStyle()) -> Path:
@@ -621,12 +630,57 @@ def trajectory_figure(run: RunData, style: FigureStyle = FigureStyle(), title: s
         if run.mode == "mpc":
             executed = run.trajectory.hand_position
             axes.plot(executed[:, 0], executed[:, 1], "-", color=ROLE_COLOURS["mpc"], lw=1.5 * matplotlib.rcParams["lines.linewidth"],
-                      label="executed path")
+                      label="executed path" if run.estimation is None else "true (executed)")
             axes.plot(executed[-1, 0], executed[-1, 1], "x", color=ROLE_COLOURS["mpc"], label="stop")
+        if run.mode == "mpc" and run.estimation is not None:
+            estimated, measured = estimated_hand_position(run), run.estimation.measurement_value[:, :2]
+            axes.plot(estimated[:, 0], estimated[:, 1], "--", color=ESTIMATE_COLOUR, lw=thin, label="estimate")
+            axes.plot(measured[:, 0], measured[:, 1], ".", color=ROLE_COLOURS["samples"], ms=0.6 * matplotlib.rcParams["lines.markersize"],
+                      zorder=1.5, label="measured")
         start = run.trajectory.hand_position[0]
         axes.plot(start[0], start[1], "o", color=ROLE_COLOURS["start"], label="start")
         _plane(axes, style, "hand")
         key_below(figure, axes, style, ellipse_note(f"the hand position propagated by {'each plan' if run.mode == 'mpc' else 'the plan'}"))
+        settle(figure)
+    return figure
+
+
+def estimated_hand_position(run: RunData) -> np.ndarray:
+    """(K, 2), m: the hand position p(x_hat) of the state estimate at each executed point of an MPC repeat with an estimator."""
+    return HandTrajectory.of(ArmModel.build(run.config.model), run.estimation.state).position
+
+
+def estimation_error(run: RunData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the estimation figure draws: the executed time (K,), s; the estimation error ``x - x_hat`` (K, 4) and
+    the half width of the filter's band, :data:`ESTIMATE_BAND_STD` times ``sqrt(diag P)`` (K, 4), in rad and rad/s."""
+    if run.estimation is None:
+        raise InputError("kind 'estimation' needs an MPC run with a state estimator (mpc.estimator: ekf)")
+    estimation = run.estimation
+    spread = ESTIMATE_BAND_STD * np.sqrt(np.diagonal(estimation.covariance, axis1=1, axis2=2))
+    return run.trajectory.time, run.trajectory.state - estimation.state, spread
+
+
+def estimation_figure(run: RunData, style: FigureStyle = FigureStyle(), title: str | None = None, default_title: str = "") -> Figure:
+    """The state estimator of an MPC repeat: per state variable (angles left, velocities right) the estimation
+    error ``x - x_hat`` against time, in the band of +-2 of the filter's standard deviations (``sqrt(diag P)``)."""
+    time, error, spread = estimation_error(run)
+    with style.context():
+        figure = new_figure(style, "states", title, default_title or f"state estimation error, {run_task_label(run)}")
+        panels = figure.subplots(2, 2, sharex=True)
+        for column, axes in enumerate(panels.T.ravel()):
+            axes.fill_between(time, -spread[:, column], spread[:, column], color=ESTIMATE_COLOUR, alpha=0.15, linewidth=0,
+                              label=f"filter ± {ESTIMATE_BAND_STD:g} std")
+            axes.axhline(0.0, color=ROLE_COLOURS["target"], lw=0.5 * matplotlib.rcParams["lines.linewidth"], zorder=0)
+            axes.plot(time, error[:, column], "-", color=ROLE_COLOURS["mpc"], label="error: true - estimate")
+            name, unit = STATE_NAMES[column].replace("_", " "), STATE_UNITS[column]
+            axes.set_title(f"{STATE_SYMBOLS[column]} ({name})")
+            axes.set_ylabel(f"true - estimate ({unit})")
+            grid(axes, style)
+        for axes in panels[-1]:
+            axes.set_xlabel("time (s)")
+        panels[0, 0].set_xlim(time[0], time[-1])
+        handles, _ = panels[0, 0].get_legend_handles_labels()
+        legend_below_panels(figure, handles, len(handles))
         settle(figure)
     return figure
 
@@ -808,6 +862,7 @@ SINGLE_RUN_FIGURES = {
     "feedback": feedback_figure,
     "trajectory": trajectory_figure,
     "states": states_figure,
+    "estimation": estimation_figure,
     "check-noise": check_noise_figure,
 }
 
@@ -833,7 +888,8 @@ def plot_runs(
     figure's title; the same run found twice is refused unless ``allow_duplicates``.
 
     ``all`` is every kind that applies: for one task velocity, activations, trajectory and states (and
-    feedback for a feedback plan, check-noise when it ran); for several tasks fitts, two-part (when a mode has a two-part fit) and velocity;
+    feedback for a feedback plan, estimation for MPC with a state estimator, check-noise when it ran);
+    for several tasks fitts, two-part (when a mode has a two-part fit) and velocity;
     and starts when a run holds ``/starts``. Raises :class:`InputError` for a kind that does not apply.
     """
     if color_by not in COLOR_BY:
@@ -849,6 +905,8 @@ def plot_runs(
         kinds = ["velocity", "activations", "trajectory", "states"] if single else ["fitts", "two-part", "velocity"]
         if single and records[0].mode == PLAN_FEEDBACK:
             kinds.append("feedback")
+        if single and _has_estimate(records[0], paths, allow_duplicates):
+            kinds.append("estimation")
         if single and _has_noise_check(records[0], paths, allow_duplicates):
             kinds.append("check-noise")
         if not any(isinstance(fit, TwoPartFit) for fit in report.two_part.values()):
@@ -862,6 +920,9 @@ def plot_runs(
             raise InputError(f"kind '{kind}' draws one run; give one run folder (found {len(records)} tasks)")
         if kind == "feedback" and records[0].mode != PLAN_FEEDBACK:
             raise InputError(f"kind 'feedback' needs a feedback plan run (formulation: feedback; found a {records[0].mode} run)")
+        if kind == "estimation" and not _has_estimate(records[0], paths, allow_duplicates):
+            raise InputError(f"kind 'estimation' needs an MPC run with a state estimator "
+                             f"(mpc.estimator: ekf; found a {records[0].mode} run without one)")
         if kind == "starts" and not task_starts:
             raise InputError(f"no multi-start runs (planning.starts > 1) under {', '.join(map(str, paths))}")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -894,6 +955,10 @@ def _first_result(record: TrialRecord, paths: list[Path], allow_duplicates: bool
 
 def _has_noise_check(record: TrialRecord, paths: list[Path], allow_duplicates: bool) -> bool:
     return read_run(_first_result(record, paths, allow_duplicates)).check_noise is not None
+
+
+def _has_estimate(record: TrialRecord, paths: list[Path], allow_duplicates: bool) -> bool:
+    return read_run(_first_result(record, paths, allow_duplicates)).estimation is not None
 
 
 def _record_label(record: TrialRecord) -> str:

@@ -41,6 +41,7 @@ from fittsctl.fitting import (
 )
 from fittsctl.feedback_report import FeedbackExperiment, render_feedback, run_feedback_experiment
 from fittsctl.planning_report import PlanningExperiment, render_planning, run_planning_experiment
+from fittsctl.sensing_report import SensingExperiment, render_sensing, run_sensing_experiment
 from fittsctl.mpc import run_mpc
 from fittsctl.errors import ConfigError
 from fittsctl.noise_check import MAX_SAMPLES, check_noise, store_noise_check
@@ -88,6 +89,8 @@ class Reproduction:
     """Open-loop and feedback plans side by side; None when skipped."""
     planning: PlanningExperiment | None = None
     """The paper's tasks planned from random first guesses; None when skipped."""
+    sensing: SensingExperiment | None = None
+    """The paper's tasks executed by MPC with sensing and an EKF at several delays; None when skipped."""
 
 
 class _Stage:
@@ -108,13 +111,15 @@ class _Stage:
 def reproduce(
     sweep_file: Path, task_file: Path, out_dir: Path, report_path: Path, workers: int, samples: int = 2000, dpi: int = 160,
     width_file: Path | None = None, feedback_file: Path | None = None, feedback_task_file: Path | None = None,
-    planning_file: Path | None = None,
+    planning_file: Path | None = None, sensing_file: Path | None = None, sensing_task_file: Path | None = None,
 ) -> Reproduction:
     """Run every stage into ``out_dir`` and write the report to ``report_path`` (figures beside it).
     ``width_file`` is the width experiment's sweep (run into ``out_dir/width``), ``feedback_file`` the sweep of
     open-loop and feedback plans (into ``out_dir/feedback``, with the example ``feedback_task_file``, by default
     ``task_file``, planned both ways), ``planning_file`` the multi-start sweep (into ``out_dir/planning``, with
-    ``task_file`` planned from as many starts); None skips each. Every input (the sweeps, the tasks, ``workers``,
+    ``task_file`` planned from as many starts), ``sensing_file`` the sweep of MPC with sensing (into
+    ``out_dir/sensing``, once per delay and once with the true state, with the example ``sensing_task_file``);
+    None skips each. Every input (the sweeps, the tasks, ``workers``,
     ``samples``) is validated before the first solve."""
     if workers < 1:
         raise ConfigError("--workers", f"{workers} must be at least 1")
@@ -134,6 +139,11 @@ def reproduce(
     if planning_file is not None:
         planning_sweep = load_sweep_config(planning_file)
         planning = (planning_sweep, enumerate_trials(planning_sweep, planning_file))
+    sensing = None
+    if sensing_file is not None:
+        sensing_sweep = load_sweep_config(sensing_file)
+        enumerate_trials(sensing_sweep, sensing_file)
+        sensing = (sensing_sweep, sensing_file, load_task(sensing_task_file or task_file))
     task = load_task(task_file)
     if report_path.is_dir():
         raise ConfigError("--report", f"{report_path} is a folder; give the Markdown file to write")
@@ -162,6 +172,12 @@ def reproduce(
             starts = result.planning.settings["starts"]
             stage.note = (f"{len(planning[1])} trials x {starts} starts on {workers} workers, "
                           f"the example reach from {starts} starts")
+    if sensing is not None:
+        with _Stage(result, "sensing sweeps (MPC with an EKF, three delays, and the true state)") as stage:
+            result.sensing = run_sensing_experiment(*sensing, out_dir / "sensing", workers)
+            trials = len(result.sensing.conditions[0].tasks)
+            stage.note = (f"{len(result.sensing.conditions)} x {trials} trials on {workers} workers, "
+                          "the example reach with sensing")
     with _Stage(result, "fit (every ID formula)") as stage:
         result.records = read_records([result.sweep_dir])
         result.reports = {name: fit_records(result.records, FitOptions(id_formula=name)) for name in ID_FORMULAS}
@@ -199,6 +215,13 @@ def reproduce(
                 result.figures[f"planning-{path.stem}"] = path
             for path in plot_runs([result.planning.example_dir], ["starts"], figures_dir / "planning-task", "png", dpi):
                 result.figures[f"planning-task-{path.stem}"] = path
+        if result.sensing is not None:
+            for condition in result.sensing.conditions:
+                for path in plot_runs([condition.sweep_dir], ["fitts"], figures_dir / "sensing" / condition.sweep_dir.name, "png", dpi):
+                    result.figures[f"sensing-{condition.sweep_dir.name}-{path.stem}"] = path
+            example = result.sensing.example_dir / "repeat-000"
+            for path in plot_runs([example], ["trajectory", "estimation"], figures_dir / "sensing-task", "png", dpi):
+                result.figures[f"sensing-task-{path.stem}"] = path
         stage.note = f"{len(result.figures)} figures"
     with _Stage(result, "local-optimum probe") as stage:
         result.probe = _probe_local_optima(task_file)
@@ -283,6 +306,11 @@ def render(result: Reproduction, report_path: Path) -> str:
     else:
         lines += [*render_planning(result.planning, result.reports["fitts"].to_json()["fits"].get("plan"),
                                    _figure_links(result, "planning", report_path)), ""]
+    lines += ["## MPC with sensing", ""]
+    if result.sensing is None:
+        lines += ["The sensing experiment was not run (`fittsctl reproduce --skip-sensing`).", ""]
+    else:
+        lines += [*render_sensing(result.sensing, _figure_links(result, "sensing", report_path)), ""]
     lines += ["## Monte Carlo check of the covariance approximation", ""]
     lines += _noise(result)
     lines += ["", f"![check-noise]({_relative(result.figures['task-check-noise'], report_path)}) "

@@ -29,7 +29,7 @@ from fittsctl.execution import EstimationRecord, Execution
 from fittsctl.kinematics import HAND_AXES, N_HAND_AXES, N_MUSCLES, N_STATES, STATE_NAMES, STATE_UNITS
 from fittsctl.model import HandTrajectory
 from fittsctl.ocp import ReachingProblem, plan_parameters
-from fittsctl.planning import NO_START, MultiStartPlan
+from fittsctl.planning import MultiStartPlan
 from fittsctl.provenance import provenance
 from fittsctl.outputs import (
     add_to_manifest,
@@ -305,7 +305,7 @@ def write_starts_group(result: h5py.File, problem: ReachingProblem, starts: Mult
         dataset = group.create_dataset(name, data=np.asarray(values, dtype=dtype))
         dataset.attrs.update({"units": units, "description": description})
         dataset.dims[0].attach_scale(scale)
-    group.attrs.update({"selected": starts.selected, "optima": int(starts.optimum.max(initial=-1)) + 1})
+    group.attrs.update({"selected": starts.selected, "optima": starts.optima})
     for index, solution in enumerate(solutions):
         write_plan_group(group.create_group(f"{index:03d}"), problem, solution, 0.0, PLAN_TIME,
                          "the start's point times, from 0 to its duration T")
@@ -317,7 +317,7 @@ def write_plan_run(folder: Path, task: TaskConfig, problem: ReachingProblem, sta
     solution = starts.plan
     attributes = {
         "mode": "plan",
-        "success": solution.success and starts.selected != NO_START,
+        "success": starts.success,
         "status": solution.return_status,
         "duration": solution.duration,
         "wall_time_s": wall_time_s,
@@ -391,13 +391,15 @@ def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, ex
 
 def write_estimation(result: h5py.File, estimation: EstimationRecord) -> None:
     """``/estimate`` (the estimator's belief at every executed point) and ``/measurement`` (every measurement,
-    with when it was taken and delivered) of an MPC repeat with ``mpc.estimator: ekf``."""
-    scale = {name: label_scale(result, name) for name in ("state_row", "state_column")}
+    with when it was taken and delivered) of an MPC repeat with ``mpc.estimator: ekf``; each group holds its
+    own dimension scales, so that it opens alone as a netCDF group."""
     estimate = result.create_group("estimate")
-    write_dataset(estimate, "state", estimation.state, STATE_VARIABLE_UNITS, [result["time"], result["state_variable"]],
+    time = dimension_scale(estimate, "time", result["time"][:], "s", result["time"].attrs["description"])
+    scale = {name: label_scale(estimate, name) for name in ("state_variable", "state_row", "state_column")}
+    write_dataset(estimate, "state", estimation.state, STATE_VARIABLE_UNITS, [time, scale["state_variable"]],
                   "state estimate x_hat at each executed point, from the measurements delivered by then")
     write_dataset(estimate, "covariance", estimation.covariance, "rad^2, rad^2/s, (rad/s)^2 by entry",
-                  [result["time"], scale["state_row"], scale["state_column"]], "covariance of the state estimate")
+                  [time, scale["state_row"], scale["state_column"]], "covariance of the state estimate")
     measurement = result.create_group("measurement")
     index = dimension_scale(measurement, "measurement", np.arange(len(estimation.measurement_time)), "1",
                             "measurement m, taken at the end of executed interval m")
@@ -784,6 +786,16 @@ def _check_shapes(run: RunData) -> None:
             array = np.asarray(getattr(run.feedback, name))
             if array.shape != shape or array.dtype.kind != "f" or not np.all(np.isfinite(array)):
                 problems.append(f"/feedback/{name} is not {shape} finite numbers")
+    if run.estimation is not None:
+        points = run.trajectory.time.shape[0]
+        measurements = max(points - 1, 0)
+        for name, shape in (("state", (points, N_STATES)), ("covariance", (points, N_STATES, N_STATES)),
+                            ("measurement_value", (measurements, len(SENSED_SIGNALS))), ("measurement_time", (measurements,)),
+                            ("measurement_delivered", (measurements,))):
+            array = np.asarray(getattr(run.estimation, name))
+            if array.shape != shape or array.dtype.kind != "f" or not np.all(np.isfinite(array)):
+                group, dataset = name.split("_", 1) if name.startswith("measurement") else ("estimate", name)
+                problems.append(f"/{group}/{dataset} is not {shape} finite numbers")
     if run.starts is not None:
         count = run.starts.duration.shape
         for name in ("objective", "success", "iterations", "solve_time_s", "optimum"):

@@ -313,7 +313,8 @@ def _recorded_success(folder: Path, trial: Trial) -> bool:
 
 INDEX_COLUMNS = [
     "index", "trial_id", "mode", "target_x_m", "target_y_m", "radius_m", "distance_m", *(f"id_{name}_bits" for name in ID_FORMULAS),
-    "state", "success", "status", "duration_s", "iterations", "solve_time_s", "wall_time_s", "repeats_reached", "path",
+    "state", "success", "status", "duration_s", "iterations", "solve_time_s", "wall_time_s", "repeats_reached",
+    "repeats_true_inside", "path",
 ]
 _TASK_COLUMNS = INDEX_COLUMNS.index("state")
 """The index, id, mode and task geometry lead; the grid keys follow them."""
@@ -349,6 +350,7 @@ def index_row(out_dir: Path, trial: Trial) -> dict:
                     solve_time_s=sum(entry.solve_time_s for entry in repeats),
                     wall_time_s=summary.wall_time_s,
                     repeats_reached=summary.reached,
+                    repeats_true_inside=sum(bool(entry.reached and entry.true_end_inside is not False) for entry in repeats),
                 )
         except RunFormatError as error:
             row.update(state="corrupt", success=False, status=str(error))

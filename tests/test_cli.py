@@ -174,8 +174,24 @@ def test_a_choice_outside_the_list_is_one_line_and_exit_2(tmp_path: Path):
     )
     assert result.returncode == 2 and result.stdout == ""
     assert result.stderr.splitlines() == [
-        "fittsctl: error: Invalid value for '--mode': 'both' is not one of 'plan', 'plan-feedback', 'mpc', 'all'. (see fittsctl fit --help)"
+        "fittsctl: error: Invalid value for '--mode': 'both' is not one of 'plan', 'plan-feedback', 'mpc', 'mpc-ekf', 'all'. (see fittsctl fit --help)"
     ]
+
+
+def test_mpc_success_choices_are_the_fit_modules_own_and_others_are_refused(tmp_path: Path, monkeypatch, capsys):
+    from fittsctl import cli
+    from fittsctl.fitting import MPC_SUCCESS
+
+    monkeypatch.setattr(sys, "argv", ["fittsctl", "fit", str(tmp_path), "--mpc-success", "estimate"])
+    with pytest.raises(SystemExit) as stopped:
+        cli.run()
+    captured = capsys.readouterr()
+    listed = ", ".join(f"'{name}'" for name in MPC_SUCCESS)
+    assert stopped.value.code == 2 and captured.out == ""
+    assert captured.err.splitlines() == [
+        f"fittsctl: error: Invalid value for '--mpc-success': 'estimate' is not one of {listed}. (see fittsctl fit --help)"
+    ]
+    assert runner.invoke(app, ["fit", str(tmp_path), "--mode", "mpc-ekf", "--mpc-success", "true"]).exit_code == 2  # no runs there
 
 
 def test_shell_completion_lists_the_choices():

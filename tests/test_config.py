@@ -526,3 +526,59 @@ def test_with_changes_merges_a_mapping_into_its_section(reach_task):
     assert merged.with_changes(solver={"ipopt": {"tol": 1e-6}}).solver.ipopt == {"tol": 1e-6}
     with pytest.raises(ConfigError, match="mpc.repeatz: no such key"):
         tuned.with_changes(mpc={"repeatz": 2})
+
+
+# --- sensing and the MPC estimator (issue 16) ----------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "extra, expected",
+    [
+        ("sensing: {position_std: -1.0e-4}\n", "task.yaml:5: sensing.position_std: -0.0001: Input should be greater than or equal to 0"),
+        ("sensing: {velocity_std: -0.01}\n", "task.yaml:5: sensing.velocity_std: -0.01: Input should be greater than or equal to 0"),
+        ("sensing: {delay_s: -0.05}\n", "task.yaml:5: sensing.delay_s: -0.05: Input should be greater than or equal to 0"),
+        ("sensing: null\n", "task.yaml:5: sensing: None: Input should be a valid dictionary"),
+        ("mpc: {estimator: ekf}\nsensing: {delay_s: 0.15}\n",
+         "sensing.delay_s: 0.15: the sensory delay is longer than the replan interval (mpc.replan_interval = 0.1 s)"),
+        ("mpc: {estimator: ekf, replan_interval: 0.05}\nsensing: {delay_s: 0.08}\n",
+         "sensing.delay_s: 0.08: the sensory delay is longer than the replan interval (mpc.replan_interval = 0.05 s)"),
+        ("mpc: {replan_covariance: estimate}\n", "task.yaml:5: mpc.replan_covariance: estimate: the replans' P_0 from the estimator needs mpc.estimator ekf"),
+        ("mpc: {estimator: kalman}\n", "task.yaml:5: mpc.estimator: 'kalman'"),
+    ],
+)
+def test_bad_sensing_and_estimator_settings_are_one_located_error(tmp_path: Path, extra: str, expected: str):
+    assert expected in _one_error(_task_with(tmp_path, extra))
+
+
+def test_a_delay_up_to_the_replan_interval_is_accepted_and_true_state_mpc_takes_any_delay(tmp_path: Path):
+    path = _task_file(tmp_path, MINIMAL)
+    task = load_task(path, overrides=["mpc.estimator=ekf", "sensing.delay_s=0.1", "mpc.replan_covariance=estimate"])
+    assert task.sensing.delay_s == task.mpc.replan_interval == 0.1
+    assert load_task(path, overrides=["sensing.delay_s=0.5"]).mpc.estimator == "true-state"
+    defaults = load_task(path).sensing
+    assert (defaults.position_std, defaults.velocity_std, defaults.delay_s) == (3e-4, 2.4e-3, 0.0)
+
+
+@pytest.mark.parametrize(
+    "overrides, expected",
+    [
+        (["sensing.position_std=-1"], "--set: sensing.position_std: -1: Input should be greater than or equal to 0"),
+        (["sensing.velocity_std=-0.5"], "--set: sensing.velocity_std: -0.5: Input should be greater than or equal to 0"),
+        (["sensing.delay_s=-0.01"], "--set: sensing.delay_s: -0.01: Input should be greater than or equal to 0"),
+        (["sensing=null"], "--set: sensing: None: Input should be a valid dictionary"),
+        (["mpc.estimator=ekf", "sensing.delay_s=0.2"], "--set: sensing.delay_s: 0.2: the sensory delay is longer than the replan interval"),
+        (["mpc.replan_covariance=estimate"], "--set: mpc.replan_covariance: estimate: the replans' P_0 from the estimator needs"),
+    ],
+)
+def test_bad_sensing_settings_on_the_command_line_exit_2_with_one_line(tmp_path: Path, overrides: list[str], expected: str):
+    from typer.testing import CliRunner
+
+    from fittsctl.cli import app
+
+    arguments = ["mpc", str(CONFIGS / "reach.yaml"), "--out", str(tmp_path / "run")]
+    for override in overrides:
+        arguments += ["--set", override]
+    result = CliRunner().invoke(app, arguments)
+    assert result.exit_code == 2, result.output
+    assert expected in result.stderr and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert "Traceback" not in result.output and not (tmp_path / "run").exists()

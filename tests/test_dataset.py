@@ -3,6 +3,7 @@ run folders with h5py, json and numpy."""
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import shutil
@@ -30,6 +31,7 @@ from fittsctl.dataset import (
     to_csv_text,
 )
 from fittsctl.errors import InputError, RunFormatError
+from fittsctl.mpc import run_mpc
 from fittsctl.sweep import run_sweep
 from fittsctl.trials import enumerate_trials
 from tests.conftest import PLANNING_STARTS, QUICK, damage_sweep, parabola_peak
@@ -193,7 +195,7 @@ def test_mode_filter_keeps_the_rows_of_one_mode(quick_dataset, quick_sweep):
     assert plans.sizes["point"] == 41  # padded to the longest plan, not the longest MPC repeat
     mpc = load_sweep(quick_sweep.out, mode="mpc")
     assert mpc.sizes["trial"] == 8 and set(mpc["repeat"].values.tolist()) == {0, 1}
-    with pytest.raises(InputError, match="'both' is not one of plan, plan-feedback, mpc"):
+    with pytest.raises(InputError, match="'both' is not one of plan, plan-feedback, mpc, mpc-ekf"):
         load_sweep(quick_sweep.out, mode="both")
 
 
@@ -309,6 +311,7 @@ def test_csv_export_reads_back_to_the_same_scalars(tmp_path: Path, quick_sweep, 
     expected_columns = ["trial_id", "mode", "repeat", "formulation", "target_x_m", "target_y_m", "radius_m", "distance_m",
                         "path", *(renamed.get(name, name) for name in SCALARS)]
     assert list(table.columns) == expected_columns
+    assert {"estimator", "true_end_inside", "end_error_m", "end_nees"} <= set(table.columns)
     for name in [*SCALARS, "trial_id", "mode", "repeat", "target_x", "radius", "distance"]:
         column, values = table[renamed.get(name, name)], ds[name].values
         if values.dtype.kind == "f":
@@ -395,3 +398,86 @@ def test_a_run_without_starts_is_one_start_of_its_first_plan(quick_sweep, quick_
         if converged:
             assert float(row["duration_mean_over_starts"]) == pytest.approx(planned, rel=1e-12)
             assert np.isnan(row["duration_std_over_starts"])  # one start: no spread to estimate
+
+
+@pytest.fixture(scope="module")
+def ekf_run(tmp_path_factory, reach_task) -> Path:
+    """Two repeats of the example reach by MPC with the extended Kalman filter."""
+    folder = tmp_path_factory.mktemp("ekf") / "reach-ekf"
+    run_mpc(reach_task.with_changes(**{"mpc.estimator": "ekf", "mpc.repeats": 2}), folder)
+    return folder
+
+
+def test_an_ekf_repeat_has_its_estimator_true_end_point_and_end_nees(ekf_run, tmp_path: Path):
+    ds = load_run(ekf_run)
+    assert ds["mode"].values.tolist() == ["mpc-ekf", "mpc-ekf"] and ds["repeat"].values.tolist() == [0, 1]
+    assert ds["estimator"].values.tolist() == ["ekf", "ekf"] and ds["true_end_inside"].dtype == bool
+    for index in range(2):
+        row = ds.isel(trial=index)
+        with h5py.File(str(row["path"].values)) as result:
+            task = result["task"].attrs
+            target, radius = np.asarray(task["target"]), float(task["radius"])
+            end = result["hand/position"][-1]
+            error = result["state"][-1] - result["estimate/state"][-1]
+            nees = float(error @ np.linalg.inv(result["estimate/covariance"][-1]) @ error)
+        assert bool(row["true_end_inside"]) == bool(np.all(np.abs(end - target) < radius))
+        assert float(row["end_error_m"]) == pytest.approx(math.hypot(*(end - target)), rel=1e-9)
+        assert float(row["end_nees"]) == pytest.approx(nees, rel=1e-9)
+    summary = json.loads((ekf_run / "summary.json").read_text())
+    assert ds["end_nees"].values.tolist() == pytest.approx([entry["end_nees"] for entry in summary["per_repeat"]])
+    assert ds["end_error_m"].attrs["units"] == "m" and ds["end_nees"].attrs["units"] == "1"
+    destination = tmp_path / "ekf.nc"
+    ds.to_netcdf(destination, engine="h5netcdf")
+    with xr.open_dataset(destination, engine="h5netcdf") as reopened:
+        xr.testing.assert_identical(reopened.load(), ds)
+    table = pd.read_csv(io.StringIO(to_csv_text(ds)))
+    assert table["estimator"].tolist() == ["ekf", "ekf"]
+    assert table["true_end_inside"].tolist() == ds["true_end_inside"].values.tolist()
+    np.testing.assert_array_equal(table["end_nees"].to_numpy(), ds["end_nees"].values)
+
+
+def test_true_state_rows_and_plans_have_no_end_nees(quick_sweep, quick_dataset):
+    ds = quick_dataset
+    for index in range(ds.sizes["trial"]):
+        row = ds.isel(trial=index)
+        with h5py.File(quick_sweep.out / str(row["path"].values)) as result:
+            task = result["task"].attrs
+            end_error = math.hypot(*(result["hand/position"][-1] - np.asarray(task["target"])))
+            if str(result.attrs["mode"]) == "plan":
+                estimator, inside = "none", bool(result.attrs["success"])
+            else:
+                estimator, inside = "true-state", bool(result.attrs["true_end_inside"])
+                assert float(result.attrs["end_error"]) == pytest.approx(end_error, rel=1e-12)
+        assert str(row["estimator"].values) == estimator and bool(row["true_end_inside"]) == inside
+        assert float(row["end_error_m"]) == pytest.approx(end_error, rel=1e-12) and np.isnan(row["end_nees"])
+
+
+def test_an_mpc_repeat_of_an_older_version_used_the_true_state(tmp_path: Path, quick_sweep):
+    folder = tmp_path / "repeat"
+    shutil.copytree(min((quick_sweep.out / "trials").glob("mpc-*")) / "repeat-000", folder)
+    with h5py.File(folder / "result.h5", "a") as result:
+        for name in ("estimator", "true_end_inside", "end_error"):
+            del result.attrs[name]
+        reached = bool(result.attrs["reached"])
+        end_error = math.hypot(*(result["hand/position"][-1] - np.asarray(result["task"].attrs["target"])))
+    row = load_run(folder).isel(trial=0)
+    assert str(row["mode"].values) == "mpc" and str(row["estimator"].values) == "true-state"
+    assert bool(row["true_end_inside"]) == reached
+    assert float(row["end_error_m"]) == pytest.approx(end_error, rel=1e-12) and np.isnan(row["end_nees"])
+
+
+def test_a_sweep_over_the_estimator_has_the_modes_mpc_and_mpc_ekf(tmp_path: Path):
+    data = yaml.safe_load(QUICK.read_text())
+    data.update(name="estimators", model=str(QUICK.parent / "model.yaml"), modes=["mpc"], mpc={"repeats": 1},
+                grid={"target": [[0.0, 0.45]], "radius": [0.03], "mpc.estimator": ["true-state", "ekf"]})
+    sweep_file = tmp_path / "estimators.yaml"
+    sweep_file.write_text(yaml.safe_dump(data))
+    sweep = load_sweep_config(sweep_file)
+    run_sweep(sweep, enumerate_trials(sweep, sweep_file), tmp_path / "out", workers=1)
+    ds = load_sweep(tmp_path / "out")
+    assert ds["mpc.estimator"].values.tolist() == ["true-state", "ekf"]
+    assert ds["mode"].values.tolist() == ["mpc", "mpc-ekf"] and ds["estimator"].values.tolist() == ["true-state", "ekf"]
+    assert np.isnan(ds["end_nees"].values[0]) and np.isfinite(ds["end_nees"].values[1])
+    ekf = load_sweep(tmp_path / "out", mode="mpc-ekf")
+    assert ekf["estimator"].values.tolist() == ["ekf"]
+    xr.testing.assert_equal(per_trial(ekf), per_trial(ds.isel(trial=[1])))

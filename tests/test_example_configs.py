@@ -15,7 +15,8 @@ from fittsctl.config import load_sweep_config, load_task
 from tests.conftest import CONFIGS, REPO
 
 runner = CliRunner()
-EXPECTED = ["fitts-feedback.yaml", "fitts-planning.yaml", "fitts-quick.yaml", "fitts-width.yaml", "fitts.yaml", "model.yaml", "reach-feedback.yaml", "reach.yaml"]
+EXPECTED = ["fitts-feedback.yaml", "fitts-planning.yaml", "fitts-quick.yaml", "fitts-sensing.yaml", "fitts-width.yaml", "fitts.yaml",
+            "model.yaml", "reach-feedback.yaml", "reach-sensing.yaml", "reach.yaml"]
 
 
 def test_init_writes_every_example_and_they_load_from_the_new_folder(tmp_path: Path):

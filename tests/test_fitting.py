@@ -21,10 +21,12 @@ from fittsctl.fitting import (
     ACTIVE_USAGE,
     FIT_ID_FORMULAS,
     ID_FORMULAS,
+    MODES,
     FitOptions,
     NotEnoughTrials,
     TrialRecord,
     fit_line,
+    fit_mode,
     fit_records,
     fit_two_part,
     index_of_difficulty,
@@ -667,3 +669,120 @@ def test_best_skips_failed_starts_and_runs_without_starts_keep_their_duration():
     assert math.isnan(report.rows[1]["starts"]) and math.isnan(report.rows[1]["duration_mean_over_starts_s"])
     assert report.to_json()["fits"]["plan"]["planning"]["n_trials"] == 1
     assert "planning" not in fit_records([without], FitOptions()).to_json()["fits"]["plan"]
+
+
+# --- MPC with an EKF (issue 16): mode mpc-ekf and --mpc-success -------------------------------------
+
+
+@pytest.fixture(scope="module")
+def ekf_runs(tmp_path_factory) -> tuple[Path, Path]:
+    """One reach run by the true-state MPC and by MPC with an EKF, two repeats each: (mpc folder, ekf folder)."""
+    from fittsctl.config import load_task
+    from fittsctl.mpc import run_mpc
+
+    root = tmp_path_factory.mktemp("ekf-runs")
+    task = load_task(CONFIGS / "reach.yaml")
+    run_mpc(task.with_changes(**{"mpc.repeats": 2}), root / "mpc")
+    run_mpc(task.with_changes(**{"mpc.estimator": "ekf", "mpc.repeats": 2}), root / "ekf")
+    return root / "mpc", root / "ekf"
+
+
+def _repeat_attrs(folder: Path) -> list[dict]:
+    """Per repeat of an MPC run folder, read with h5py: duration, reached, true_end_inside (if stored) and the
+    distance of the last hand position to the stored target (m)."""
+    repeats = []
+    for path in sorted(folder.glob("repeat-*/result.h5")):
+        with h5py.File(path) as result:
+            attrs = dict(result.attrs)
+            distance = math.dist(result["hand/position"][-1], result["task"].attrs["target"])
+        repeats.append({"duration": float(attrs["duration"]), "reached": bool(attrs["reached"]),
+                        "true_end_inside": attrs.get("true_end_inside"), "distance": distance})
+    return repeats
+
+
+def _copy_with_inside(source: Path, destination: Path, inside: list[bool | None]) -> Path:
+    """A copy of an MPC run folder whose repeats' root attribute ``true_end_inside`` is set (None: deleted, as
+    an older version wrote it)."""
+    import shutil
+
+    shutil.copytree(source, destination)
+    for path, value in zip(sorted(destination.glob("repeat-*/result.h5")), inside):
+        with h5py.File(path, "r+") as result:
+            if value is None:
+                del result.attrs["true_end_inside"]
+            else:
+                result.attrs["true_end_inside"] = value
+    return destination
+
+
+def test_fit_mode_names_mpc_with_an_ekf_apart():
+    assert fit_mode("mpc", "open-loop", "ekf") == "mpc-ekf"
+    assert fit_mode("mpc", "open-loop") == fit_mode("mpc", "open-loop", "true-state") == "mpc"
+    assert fit_mode("plan", "open-loop", "ekf") == "plan" and fit_mode("plan", "feedback", "ekf") == "plan-feedback"
+    assert MODES == ("plan", "plan-feedback", "mpc", "mpc-ekf")
+
+
+def test_mpc_ekf_is_its_own_mode_without_a_paper_reference():
+    records = [
+        _record(mode, radius=radius, durations=(duration,))
+        for mode in ("mpc", "mpc-ekf") for radius, duration in ((0.03, 0.3), (0.01, 0.4))
+    ]
+    document = fit_records(records, FitOptions()).to_json()
+    assert list(document["fits"]) == ["mpc", "mpc-ekf"]
+    assert document["fits"]["mpc-ekf"]["b"] == pytest.approx(0.1 / math.log2(3))
+    assert document["fits"]["mpc-ekf"]["paper"] is None and document["fits"]["mpc"]["paper"] == {"a": 0.30, "b": 0.13, "r2": 0.72}
+    assert document["options"]["mpc_success"] == "stop"
+    with pytest.raises(ValueError, match="unknown MPC success 'maybe'"):
+        fit_records(records, FitOptions(mpc_success="maybe"))
+
+
+def test_an_ekf_run_and_a_true_state_run_are_fitted_as_two_modes(ekf_runs):
+    mpc, ekf = ekf_runs
+    records = read_records([mpc.parent])
+    assert [(record.mode, record.repeats) for record in records] == [("mpc", 2), ("mpc-ekf", 2)]
+    report = fit_records(records, FitOptions())
+    for record, folder in zip(records, (mpc, ekf)):
+        repeats = _repeat_attrs(folder)
+        assert all(repeat["reached"] for repeat in repeats)
+        assert record.durations == pytest.approx([repeat["duration"] for repeat in repeats])
+        metrics = report.metrics[record.mode]
+        inside = [bool(repeat["true_end_inside"]) for repeat in repeats]
+        assert metrics["true_inside_fraction"] == pytest.approx(sum(inside) / 2)
+        assert metrics["end_error_m"]["n"] == 2
+        assert metrics["end_error_m"]["mean"] == pytest.approx(np.mean([repeat["distance"] for repeat in repeats]), abs=1e-9)
+    assert "true_inside_fraction" not in fit_records([_record()], FitOptions()).metrics["plan"]
+    only = CliRunner().invoke(app, ["fit", str(mpc.parent), "--mode", "mpc-ekf", "--json"])
+    assert only.exit_code == 3 and "cannot fit mpc-ekf" in only.stderr  # one task: no line
+    assert list(json.loads(only.stdout)["fits"]) == ["mpc-ekf"]
+
+
+def test_mpc_success_true_uses_only_the_repeats_truly_inside(ekf_runs, tmp_path: Path):
+    _, ekf = ekf_runs
+    repeats = _repeat_attrs(ekf)
+    assert all(repeat["reached"] for repeat in repeats)
+    one_outside = _copy_with_inside(ekf, tmp_path / "one-outside", [True, False])
+    stop = fit_records(read_records([one_outside]), FitOptions()).rows[0]
+    assert (stop["repeats_used"], stop["repeats_true_inside"]) == (2, 1)
+    assert stop["duration_s"] == pytest.approx(np.mean([repeat["duration"] for repeat in repeats]))
+    true = fit_records(read_records([one_outside]), FitOptions(mpc_success="true"))
+    row = true.rows[0]
+    assert row["used"] and row["repeats"] == 2 and row["repeats_used"] == 1
+    assert row["duration_s"] == pytest.approx(repeats[0]["duration"])
+    assert row["end_error_m"] == pytest.approx(repeats[0]["distance"], abs=1e-9)
+    assert true.metrics["mpc-ekf"]["true_inside_fraction"] == 0.5 and true.metrics["mpc-ekf"]["end_error_m"]["n"] == 1
+
+    all_outside = _copy_with_inside(ekf, tmp_path / "all-outside", [False, False])
+    skipped = fit_records(read_records([all_outside]), FitOptions(mpc_success="true"))
+    assert skipped.skipped[0]["reason"] == "reached by the estimate but the true end point is outside the target (2 reached repeat(s))"
+    assert skipped.metrics["mpc-ekf"]["true_inside_fraction"] == 0.0 and skipped.metrics["mpc-ekf"]["end_error_m"] is None
+    assert fit_records(read_records([all_outside]), FitOptions()).rows[0]["repeats_used"] == 2
+
+    older = _copy_with_inside(ekf, tmp_path / "older", [None, False])  # repeat 0 without the attribute counts as inside
+    row = fit_records(read_records([older]), FitOptions(mpc_success="true")).rows[0]
+    assert row["repeats_used"] == 1 and row["duration_s"] == pytest.approx(repeats[0]["duration"])
+
+    outcome = CliRunner().invoke(app, ["fit", str(one_outside), "--mpc-success", "true", "--json"])
+    document = json.loads(outcome.stdout)
+    assert document["options"]["mpc_success"] == "true"
+    assert document["metrics"]["mpc-ekf"]["duration_s"]["mean"] == pytest.approx(repeats[0]["duration"])
+    assert "MPC repeats used: true" in outcome.stderr

@@ -271,3 +271,14 @@ def test_a_repeat_whose_first_plan_is_infeasible_is_a_readable_recorded_failure(
     assert record.durations == [] and record.failure.startswith("not reached: first plan failed")
     row = load_run(tmp_path / "mpc")
     assert row.sizes["trial"] == 1 and not bool(row["success"].item()) and int(row["n_points"].item()) == 1
+
+
+@pytest.mark.parametrize("estimator", ["true-state", "ekf"])
+def test_mpc_of_the_feedback_formulation_is_refused_with_either_estimator(tmp_path: Path, estimator: str):
+    result = CliRunner().invoke(app, ["mpc", REACH, "--out", str(tmp_path / "run"), "--set", "formulation=feedback",
+                                      "--set", f"mpc.estimator={estimator}"])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert len(result.stderr.strip().splitlines()) == 1 and "formulation: feedback: MPC replans open-loop plans" in result.stderr
+    assert not (tmp_path / "run").exists()
+    with pytest.raises(ConfigError, match="formulation: feedback: MPC replans open-loop plans"):
+        run_mpc(_task("formulation=feedback", f"mpc.estimator={estimator}"), tmp_path / "api")

@@ -12,6 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from fittsctl.cli import app
+from fittsctl.mpc import run_mpc
 from fittsctl.noise_check import check_noise, store_noise_check
 from tests.conftest import PLANNING_STARTS, damage_sweep, parabola_peak
 
@@ -111,8 +112,13 @@ def test_an_mpc_run_shows_its_summary(quick_sweep):
     text = runner.invoke(app, ["show", str(folder)]).stdout
     assert "mpc run" in text and f"{summary['reached']} of {summary['repeats']} repeats" in text
 
+    rows = _table_rows(text)
+    assert ["estimator", "true-state"] in rows and not any(row[0].startswith("end NEES") for row in rows)
+    assert ["true success fraction", f"{summary['true_success_fraction']:.4g}"] in rows
+
     repeat = _show_json(folder / "repeat-001")
     assert repeat["kind"] == "run" and repeat["mode"] == "mpc" and repeat["repeat"] == 1
+    assert repeat["estimator"] == "true-state" and repeat["sensing"] is None and repeat["end_nees"] is None
     entry = summary["per_repeat"][1]
     assert repeat["iterations"] == entry["first_plan_iterations"] + sum(entry["replan_iterations"])
     assert repeat["duration_s"] == entry["duration"] and repeat["status"] == entry["status"]
@@ -183,3 +189,50 @@ def test_show_names_a_feedback_plan_plan_feedback(formulation_sweep):
     assert {mode: counts["succeeded"] for mode, counts in sweep["modes"].items()} == {"plan": 1, "plan-feedback": 1}
     table = runner.invoke(app, ["show", str(formulation_sweep.out)]).stdout
     assert "plan-feedback" in table
+
+
+@pytest.fixture(scope="module")
+def ekf_run(tmp_path_factory, reach_task) -> Path:
+    """Two repeats of the example reach by MPC with the extended Kalman filter."""
+    folder = tmp_path_factory.mktemp("ekf") / "reach-ekf"
+    run_mpc(reach_task.with_changes(**{"mpc.estimator": "ekf", "mpc.repeats": 2}), folder)
+    return folder
+
+
+def test_an_ekf_repeat_shows_its_sensing_true_end_point_and_end_nees(ekf_run):
+    document = _show_json(ekf_run / "repeat-000")
+    with h5py.File(ekf_run / "repeat-000" / "result.h5") as result:
+        sensing = dict(result["sensing"].attrs)
+        target = np.asarray(result["task"].attrs["target"])
+        end_error = float(np.linalg.norm(result["hand/position"][-1] - target))
+        inside = bool(np.all(np.abs(result["hand/position"][-1] - target) < result["task"].attrs["radius"]))
+        error = result["state"][-1] - result["estimate/state"][-1]
+        nees = float(error @ np.linalg.inv(result["estimate/covariance"][-1]) @ error)
+    assert document["mode"] == "mpc-ekf" and document["estimator"] == "ekf"
+    assert document["sensing"] == {key: pytest.approx(value) for key, value in sensing.items()}
+    assert set(document["sensing"]) == {"position_std", "velocity_std", "delay_s"}
+    assert document["true_end_inside"] == inside
+    assert document["end_error_m"] == pytest.approx(end_error, rel=1e-9) and document["end_nees"] == pytest.approx(nees, rel=1e-9)
+
+    rows = _table_rows(runner.invoke(app, ["show", str(ekf_run / "repeat-000")]).stdout)
+    assert ["estimator", "ekf"] in rows and ["true end inside", "yes" if inside else "no"] in rows
+    assert ["end error (mm)", f"{1000 * end_error:.4g}"] in rows and ["end NEES (4 dof)", f"{nees:.4g}"] in rows
+    assert sensing["delay_s"] == 0  # the default: shown as 0
+    assert ["sensing std p (m), v (m/s), delay (s)", f"[{sensing['position_std']:.4g}, {sensing['velocity_std']:.4g}, 0]"] in rows
+    assert "mpc-ekf run (repeat 0)" in runner.invoke(app, ["show", str(ekf_run / "repeat-000")]).stdout
+
+
+def test_an_ekf_mpc_run_shows_its_true_success_and_end_error(ekf_run):
+    summary = json.loads((ekf_run / "summary.json").read_text())
+    reached = [entry for entry in summary["per_repeat"] if entry["reached"]]
+    truly = [entry for entry in reached if entry["true_end_inside"]]
+    errors_mm = [1000 * entry["end_error"] for entry in reached]
+    mean_mm, std_mm = float(np.mean(errors_mm)), float(np.std(errors_mm, ddof=1))
+    document = _show_json(ekf_run)
+    assert document["estimator"] == "ekf" and document["true_success_fraction"] == len(truly) / summary["repeats"]
+    rows = _table_rows(runner.invoke(app, ["show", str(ekf_run)]).stdout)
+    assert ["estimator", "ekf"] in rows
+    assert ["true success fraction", f"{len(truly) / summary['repeats']:.4g}"] in rows
+    assert ["end error (mm), reached", f"{mean_mm:.4g} ± {std_mm:.4g} (n = {len(reached)})"] in rows
+    nees = [entry["end_nees"] for entry in summary["per_repeat"]]
+    assert ["end NEES (4 dof)", f"{np.mean(nees):.4g} ± {np.std(nees, ddof=1):.4g} (n = 2)"] in rows

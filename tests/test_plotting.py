@@ -27,6 +27,7 @@ from fittsctl.cli import app
 from fittsctl.config import load_task
 from fittsctl.errors import ConfigError
 from fittsctl.fitting import FitOptions, fit_records, read_records
+from fittsctl.kinematics import forward_kinematics
 from fittsctl.mpc import run_mpc
 from fittsctl.noise_check import check_noise, store_noise_check
 from fittsctl.plan import run_plan
@@ -634,3 +635,76 @@ def test_runs_without_starts_are_skipped_and_none_is_one_line_and_exit_2(plannin
     result = runner.invoke(app, ["plot", str(plain), "--kind", "starts", "--out", str(tmp_path / "none")])
     assert result.exit_code == 2 and not (tmp_path / "none").exists()
     assert result.stderr.strip() == f"fittsctl: error: no multi-start runs (planning.starts > 1) under {plain}"
+
+
+# --- MPC with sensing and an extended Kalman filter (/estimate, /measurement) -------------------------------
+
+
+@pytest.fixture(scope="module")
+def ekf_run(tmp_path_factory) -> Path:
+    """One repeat of MPC with an EKF on delayed measurements (the reach task); its repeat folder."""
+    folder = tmp_path_factory.mktemp("ekf") / "mpc"
+    task = load_task(CONFIGS / "reach.yaml")
+    run_mpc(task.with_changes(**{"mpc.estimator": "ekf", "sensing.delay_s": 0.05, "mpc.repeats": 1}), folder)
+    return folder / "repeat-000"
+
+
+def _stored_estimation(folder: Path) -> dict:
+    """A repeat's executed time, state and hand path and its ``/estimate`` and ``/measurement``, read with h5py."""
+    with h5py.File(folder / "result.h5", "r") as result:
+        return {"time": result["time"][:], "state": result["state"][:], "hand": result["hand/position"][:],
+                "estimate": result["estimate/state"][:], "covariance": result["estimate/covariance"][:],
+                "measured": result["measurement/value"][:]}
+
+
+@pytest.mark.parametrize("style", ["paper", "notebook"])
+def test_the_estimation_figure_is_the_error_in_the_filters_band(ekf_run: Path, tmp_path: Path, drawn: dict, style: str):
+    result = runner.invoke(app, ["plot", str(ekf_run), "--out", str(tmp_path), "--dpi", "50", "--style", style])
+    assert result.exit_code == 0, result.output
+    assert [Path(line).name for line in result.stdout.split()] == [
+        f"{kind}.png" for kind in ("velocity", "activations", "trajectory", "states", "estimation")]  # all: estimation applies
+    stored, figure = _stored_estimation(ekf_run), drawn["estimation.png"]
+    titles = ["q_s (shoulder angle)", "q_e (elbow angle)", "dq_s (shoulder velocity)", "dq_e (elbow velocity)"]
+    panels = {axes.get_title(): axes for axes in figure.axes}
+    assert sorted(panels) == sorted(titles)
+    for variable, name in enumerate(titles):
+        axes = panels[name]
+        assert axes.get_ylabel() == f"true - estimate ({'rad' if variable < 2 else 'rad/s'})"
+        (error,) = [line for line in axes.get_lines() if line.get_label() == "error: true - estimate"]
+        np.testing.assert_array_equal(error.get_xdata(), stored["time"])
+        np.testing.assert_allclose(error.get_ydata(), stored["state"][:, variable] - stored["estimate"][:, variable], rtol=0, atol=1e-15)
+        std = np.array([math.sqrt(covariance[variable, variable]) for covariance in stored["covariance"]])
+        assert np.all(std > 0)
+        band = axes.collections[0].get_paths()[0].vertices  # the outline of +-2 std around zero at every executed time
+        expected = np.vstack([np.column_stack([stored["time"], 2 * std]), np.column_stack([stored["time"], -2 * std])])
+        assert {tuple(point) for point in np.round(band, 12)} == {tuple(point) for point in np.round(expected, 12)}
+        assert axes.collections[0].get_label() == "filter ± 2 std"
+    assert [text.get_text() for text in figure.legends[0].get_texts()] == ["filter ± 2 std", "error: true - estimate"]
+    assert bool(figure._suptitle) == (style == "notebook")
+    width, height = FigureStyle(style).size("states")  # the states figure's 2 x 2 layout and size
+    assert _png_size(tmp_path / "estimation.png") == (round(width * 50), round(height * 50))
+
+
+def test_the_trajectory_of_an_ekf_run_draws_the_estimate_and_the_measurements(ekf_run: Path, drawn: dict, tmp_path: Path):
+    assert runner.invoke(app, ["plot", str(ekf_run), "--kind", "trajectory", "--out", str(tmp_path)]).exit_code == 0
+    stored, figure = _stored_estimation(ekf_run), drawn["trajectory.png"]
+    skeleton = load_task(ekf_run / "config.yaml").model.skeleton
+    hand = np.array([forward_kinematics(skeleton.l1, skeleton.l2, state[:2]) for state in stored["estimate"]])
+    estimate, measured, true = (_line(figure, label) for label in ("estimate", "measured", "true (executed)"))
+    np.testing.assert_allclose(np.column_stack(estimate.get_data()), hand, rtol=0, atol=1e-12)
+    assert estimate.get_linestyle() == "--"
+    np.testing.assert_array_equal(np.column_stack(measured.get_data()), stored["measured"][:, :2])
+    assert measured.get_linestyle() == "None" and measured.get_marker() == "."
+    np.testing.assert_array_equal(np.column_stack(true.get_data()), stored["hand"])
+    assert {"true (executed)", "estimate", "measured"} <= set(_legend_texts(figure))
+    assert not np.allclose(hand, stored["hand"], atol=1e-4)  # the estimate is not the true path
+
+
+@pytest.mark.parametrize("folder", ["plan", "mpc"])
+def test_the_estimation_kind_of_a_run_without_an_estimate_is_one_line_and_exit_2(runs: Path, tmp_path: Path, folder: str):
+    result = runner.invoke(app, ["plot", str(runs / folder), "--kind", "estimation", "--out", str(tmp_path / "figs")])
+    assert result.exit_code == 2 and not (tmp_path / "figs").exists()
+    assert result.stderr.strip().count("\n") == 0 and "kind 'estimation' needs an MPC run with a state estimator" in result.stderr
+    if folder == "mpc":  # the trajectory of MPC on the true state is unchanged: no estimate, no measurements
+        labels = [line.get_label() for line in plotting.trajectory_figure(read_run(runs / "mpc" / "repeat-000", with_plans=True)).axes[0].get_lines()]
+        assert "executed path" in labels and not {"estimate", "measured", "true (executed)"} & set(labels)

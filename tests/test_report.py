@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import shutil
@@ -37,6 +38,51 @@ def _reduced_feedback_sweep(folder: Path) -> Path:
     path = folder / "fitts-feedback.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
+
+
+def _reduced_sensing_sweep(folder: Path) -> Path:
+    """The shipped sensing sweep cut to two targets at one radius, two repeats each."""
+    data = yaml.safe_load((CONFIGS / "fitts-sensing.yaml").read_text())
+    data["model"] = str(CONFIGS / "model.yaml")
+    data["grid"] = {"target": [[0.0, 0.40], [0.0, 0.55]], "radius": [0.03]}
+    data["mpc"]["repeats"] = 2
+    path = folder / "fitts-sensing.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _reduced_sensing_task(folder: Path) -> Path:
+    """The shipped sensing reach with two repeats."""
+    data = yaml.safe_load((CONFIGS / "reach-sensing.yaml").read_text())
+    data["model"] = str(CONFIGS / "model.yaml")
+    data["mpc"]["repeats"] = 2
+    path = folder / "reach-sensing.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _check_sensing_section(section: str, runs: Path) -> None:
+    """The section "MPC with sensing", recomputed from the summaries of its run folders."""
+    conditions = {"true state (the paper's MPC)": "true-state", "EKF, delay 0 s": "ekf-delay-0",
+                  "EKF, delay 0.05 s": "ekf-delay-0.05", "EKF, delay 0.1 s": "ekf-delay-0.1"}
+    nees_means = {}
+    for label, name in conditions.items():
+        summaries = [json.loads(path.read_text()) for path in sorted((runs / "sensing" / name).glob("trials/*/summary.json"))]
+        assert len(summaries) == 2
+        repeats = [entry for summary in summaries for entry in summary["per_repeat"]]
+        assert all(entry["estimator"] == ("true-state" if name == "true-state" else "ekf") for entry in repeats)
+        reached = np.mean([entry["reached"] for entry in repeats])
+        inside = np.mean([entry["reached"] and entry["true_end_inside"] for entry in repeats])
+        error_mm = np.mean([entry["end_error"] for entry in repeats if entry["reached"]]) * 1e3
+        assert f"| {label} | {reached:.1%} | {inside:.1%} | {error_mm:.1f} |" in section, label
+        if name != "true-state":
+            nees_means[label] = np.mean([entry["end_nees"] for entry in repeats])
+            assert f"| {label} | 4 | {nees_means[label]:.2f} | [" in section
+    # the paper's MPC sees the state: the true end point is where the stop test found it
+    assert "| true state (the paper's MPC) | 100.0% | 100.0% |" in section
+    example = json.loads((runs / "sensing" / "example" / "summary.json").read_text())
+    assert f"`configs/reach-sensing.yaml` (delay 0.05 s), {example['repeats']} repeats" in section
+    assert "![sensing: sensing-task-estimation]" in section and "![sensing: sensing-task-trajectory]" in section
 
 
 def _check_feedback_section(section: str, runs: Path) -> None:
@@ -125,7 +171,8 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep, planning_sweep):
     width_file = _reduced_width_sweep(tmp_path)
     result = reproduce(quick_sweep.sweep_file, CONFIGS / "reach.yaml", tmp_path / "runs", report_path, workers=1, samples=200,
                        width_file=width_file, feedback_file=_reduced_feedback_sweep(tmp_path),
-                       planning_file=planning_sweep.sweep_file)
+                       planning_file=planning_sweep.sweep_file, sensing_file=_reduced_sensing_sweep(tmp_path),
+                       sensing_task_file=_reduced_sensing_task(tmp_path))
     text = report_path.read_text()
 
     for name in ("fitts", "shannon", "seed"):
@@ -137,7 +184,8 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep, planning_sweep):
     assert "- plan: 4 of 4 plans converged (100%)." in text and "8 of 8 executions reached the target" in text
     assert [name for name, _, _ in result.stage_times] == [
         "sweep (plan and mpc)", "width sweep (plan and mpc)", "feedback sweep (plans, open loop and feedback)",
-        "planning sweep (random starts per task)", "fit (every ID formula)", "plan of the example task",
+        "planning sweep (random starts per task)", "sensing sweeps (MPC with an EKF, three delays, and the true state)",
+        "fit (every ID formula)", "plan of the example task",
         "check-noise of the example task", "plot", "local-optimum probe", "noise linearization comparison",
         "MPC replan covariance comparison",
     ]
@@ -148,8 +196,10 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep, planning_sweep):
         assert (report_path.parent / link).stat().st_size > 5000, link
     assert "nan" not in text.lower().replace("nanoseconds", "")
     for heading in ("## Convergence", "## Fitts' law", "## Kinematics", "## Which mechanism makes the fit",
-                    "## Feedback plan", "## Planning variability", "## Monte Carlo check", "## Differences", "## Wall time"):
+                    "## Feedback plan", "## Planning variability", "## MPC with sensing", "## Monte Carlo check",
+                    "## Differences", "## Wall time"):
         assert heading in text
+    _check_sensing_section(text[text.index("## MPC with sensing"):text.index("## Monte Carlo check")], tmp_path / "runs")
     _check_planning_section(text[text.index("## Planning variability"):text.index("## Monte Carlo check")],
                             tmp_path / "runs" / "planning" / "sweep")
     assert "4 trials x 4 starts on 1 workers" in text
@@ -201,6 +251,8 @@ def test_every_input_is_checked_before_the_first_stage(tmp_path: Path):
         ({"task_file": tmp_path / "missing.yaml"}, "missing.yaml: file not found"),
         ({"width_file": tmp_path / "no-width.yaml"}, "no-width.yaml: file not found"),
         ({"feedback_file": tmp_path / "no-feedback.yaml"}, "no-feedback.yaml: file not found"),
+        ({"sensing_file": tmp_path / "no-sensing.yaml"}, "no-sensing.yaml: file not found"),
+        ({"sensing_file": CONFIGS / "fitts-sensing.yaml", "sensing_task_file": tmp_path / "no-task.yaml"}, "no-task.yaml: file not found"),
     ):
         call = {"sweep_file": CONFIGS / "fitts-quick.yaml", "task_file": CONFIGS / "reach.yaml", "out_dir": tmp_path / "runs",
                 "report_path": tmp_path / "R.md", "workers": 1, "samples": 100, "width_file": CONFIGS / "fitts-width.yaml",

@@ -121,6 +121,7 @@ def test_two_workers_run_the_quick_sweep_then_resume_skips_everything(quick_swee
     rows = _index(out)
     assert [row["state"] for row in rows] == ["complete"] * 8 and all(row["success"] == "True" for row in rows)
     assert [row["repeats_reached"] for row in rows] == [""] * 4 + ["2"] * 4
+    assert [row["repeats_true_inside"] for row in rows] == [""] * 4 + ["2"] * 4  # the true-state MPC stops inside
     assert yaml.safe_load((out / "sweep.yaml").read_text())["name"] == "fitts-quick"
     for trial in trials:
         folder = trial_folder(out, trial)

@@ -28,18 +28,19 @@ STARTS = 2
 STATES = ["shoulder_angle", "elbow_angle", "shoulder_velocity", "elbow_velocity"]
 STATE_UNITS = "rad, rad, rad/s, rad/s"
 SCALE_UNITS = {
-    "time": "s", "plan_time": "s", "interval": "s", "sample": "1", "muscle": "1", "start": "1",
+    "time": "s", "plan_time": "s", "interval": "s", "sample": "1", "muscle": "1", "start": "1", "measurement": "1",
+    "sensed": "m, m, m/s, m/s",
     "state_variable": STATE_UNITS, "state_row": STATE_UNITS, "state_column": STATE_UNITS,
     "axis": "m", "axis_row": "m", "axis_column": "m",
 }
-LABELS = {"state_variable": STATES, "state_row": STATES, "state_column": STATES,
+LABELS = {"state_variable": STATES, "state_row": STATES, "state_column": STATES, "sensed": ["p_x", "p_y", "v_x", "v_y"],
           "axis": ["x", "y"], "axis_row": ["x", "y"], "axis_column": ["x", "y"]}
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, Path]:
-    """A plan, the same plan after check-noise, one MPC repeat and a plan from two random starts, of the example
-    task with 20 intervals."""
+    """A plan, the same plan after check-noise, one MPC repeat (true state, and with the EKF) and a plan from two
+    random starts, of the example task with 20 intervals."""
     root = tmp_path_factory.mktemp("xarray")
     task = load_task(CONFIGS / "reach.yaml", None, [f"nodes={NODES}", "mpc.repeats=1"])
     run_plan(task, root / "plan")
@@ -47,8 +48,10 @@ def runs(tmp_path_factory) -> dict[str, Path]:
     store_noise_check(root / "checked", check_noise(root / "checked", samples=SAMPLES, seed=2))
     run_mpc(task, root / "mpc")
     run_plan(task.with_changes(planning={"starts": STARTS}), root / "starts")
+    run_mpc(task.with_changes(**{"mpc.estimator": "ekf"}), root / "ekf")
     return {"plan": root / "plan" / "result.h5", "checked": root / "checked" / "result.h5",
-            "mpc": root / "mpc" / "repeat-000" / "result.h5", "starts": root / "starts" / "result.h5"}
+            "mpc": root / "mpc" / "repeat-000" / "result.h5", "starts": root / "starts" / "result.h5",
+            "ekf": root / "ekf" / "repeat-000" / "result.h5"}
 
 
 def _plan_dims(time: str) -> tuple[dict, dict]:
@@ -76,6 +79,9 @@ def _expected_dims(kind: str, path: Path) -> dict[str, dict[str, int]]:
                 "/hand": {"time": executed, "axis": 2}}
     for name in plans:
         expected[f"/plans/{name}"], expected[f"/plans/{name}/hand"] = plan, plan_hand
+    if kind == "ekf":
+        expected["/estimate"] = {"time": executed, "state_variable": 4, "state_row": 4, "state_column": 4}
+        expected["/measurement"] = {"measurement": executed - 1, "sensed": 4}
     return expected
 
 
@@ -110,7 +116,7 @@ def _h5py_scales(path: Path, group_name: str) -> dict[str, tuple[np.ndarray, dic
     return scales
 
 
-@pytest.mark.parametrize("kind", ["plan", "checked", "mpc", "starts"])
+@pytest.mark.parametrize("kind", ["plan", "checked", "mpc", "starts", "ekf"])
 def test_every_group_opens_alone_with_a_coordinate_for_every_dimension(runs, kind):
     path = runs[kind]
     expected = _expected_dims(kind, path)
@@ -134,12 +140,14 @@ def test_every_group_opens_alone_with_a_coordinate_for_every_dimension(runs, kin
                 assert variable.attrs["units"] and variable.attrs["description"]
 
 
-@pytest.mark.parametrize("kind", ["plan", "checked", "mpc", "starts"])
+@pytest.mark.parametrize("kind", ["plan", "checked", "mpc", "starts", "ekf"])
 def test_the_whole_file_opens_as_a_datatree_with_the_values_h5py_reads(runs, kind):
     path = runs[kind]
     with xr.open_datatree(path, engine="h5netcdf") as tree, h5py.File(path) as result:
         for group, dims in _expected_dims(kind, path).items():
-            node = tree[group].to_dataset()  # with the coordinates it inherits (a child drops identical copies)
+            # with the coordinates it inherits (a child drops identical copies); the root's coordinate time would
+            # hide /measurement/time (when each measurement was taken), so that group is read without inheritance
+            node = tree[group].to_dataset(inherit=group != "/measurement")
             stored = {name: item for name, item in result[group].items() if isinstance(item, h5py.Dataset) and not item.is_scale}
             assert set(node.data_vars) == set(stored), group
             for name, dataset in stored.items():
@@ -158,6 +166,28 @@ def test_the_whole_file_opens_as_a_datatree_with_the_values_h5py_reads(runs, kin
                 plan = tree["plans"][name]
                 assert plan["plan_time"].values[0] == pytest.approx(result["plans"][name].attrs["start_time"])
                 np.testing.assert_array_equal(plan["hand"]["plan_time"].values, plan["plan_time"].values)
+
+
+def test_the_estimate_and_measurements_of_an_ekf_repeat_open_with_xarray(runs):
+    path = runs["ekf"]
+    with xr.open_datatree(path, engine="h5netcdf") as tree, h5py.File(path) as result:
+        executed, measurements = len(result["time"]), len(result["measurement/time"])
+        assert measurements == executed - 1  # one measurement at the end of each executed interval
+        estimate = tree["estimate"].to_dataset()  # the group's own copies of the executed time and the state labels
+        assert estimate["state"].dims == ("time", "state_variable")
+        assert estimate["covariance"].dims == ("time", "state_row", "state_column")
+        np.testing.assert_array_equal(estimate["state"].values, result["estimate/state"][:])
+        np.testing.assert_array_equal(estimate["covariance"].values, result["estimate/covariance"][:])
+        np.testing.assert_array_equal(estimate["time"].values, result["time"][:])
+        assert estimate["state_variable"].values.tolist() == STATES
+        assert estimate["state"].attrs["units"] == STATE_UNITS
+        with xr.open_dataset(path, engine="h5netcdf", group="measurement") as measurement:
+            assert dict(measurement.sizes) == {"measurement": measurements, "sensed": 4}
+            assert measurement["sensed"].values.tolist() == ["p_x", "p_y", "v_x", "v_y"]
+            np.testing.assert_array_equal(measurement["value"].values, result["measurement/value"][:])
+            delay = float(result["sensing"].attrs["delay_s"])
+            np.testing.assert_allclose(measurement["delivered"].values - measurement["time"].values, delay, atol=1e-12)
+            np.testing.assert_allclose(measurement["time"].values, result["time"][1:], rtol=1e-12)
 
 
 def _format_snippets() -> list[str]:

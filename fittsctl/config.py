@@ -316,7 +316,8 @@ class MpcSettings(_Settings):
     estimator: Literal["true-state", "ekf"] = "true-state"
     """What each replan starts from and the stop test reads: ``true-state``, the executed state itself (the
     paper's MPC); ``ekf``, an extended Kalman filter's estimate from the hand sensed with the task's
-    ``sensing`` noise and delay (MODEL.md, "MPC with sensory noise, delay and state estimation")."""
+    ``sensing`` noise and delay (MODEL.md, "MPC with sensory noise, delay and state estimation"). The filter's
+    model is the plan's: the implicit trapezoid, also when ``integrator: rk4`` executes the arm."""
 
     @model_validator(mode="after")
     def _estimate_needs_estimator(self) -> MpcSettings:
@@ -422,9 +423,9 @@ class TaskConfig(_Settings):
 
     @model_validator(mode="after")
     def _delay_within_replan_interval(self) -> TaskConfig:
-        """The estimator buffers the commands of at most one replan interval between taking a measurement and
-        receiving it: with a longer delay a replan would start before any measurement of the previous plan's
-        execution arrived (MODEL.md's delay of 0.05-0.12 s fits the paper's 0.1 s)."""
+        """A delay longer than the replan interval would start a replan before any measurement of the previous
+        plan's execution arrived, which this model of the loop does not cover (MODEL.md's delay of 0.05-0.12 s
+        fits the paper's 0.1 s)."""
         if self.mpc.estimator == "ekf" and self.sensing.delay_s > self.mpc.replan_interval + 1e-12:
             raise _KeyedError(
                 ("sensing", "delay_s"),

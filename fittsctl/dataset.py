@@ -89,7 +89,7 @@ SCALARS = {
     "end_error_m": ("m", "distance of the end point to the target centre: the true end point of an MPC repeat, a plan's "
                          "planned mean end point"),
     "end_nees": ("1", "normalized estimation error squared of the EKF at the end (chi-square, 4 dof, if consistent); "
-                      "NaN without an estimator"),
+                      "NaN without an estimator, or without sensory noise (the filter's covariance is then 0)"),
 }
 TRAJECTORIES = {
     "time": ("s", "time of each point", ()),

@@ -33,6 +33,7 @@ UPDATE_ITERATIONS = 5
 INNOVATION_FLOOR = 1e-30
 """Added to the diagonal of the innovation covariance H P H^T + R (m^2, (m/s)^2): negligible beside any real one."""
 MEAN_STEP_NEWTON_ITERATIONS = 3
+"""Newton steps of the filter's mean prediction through the trapezoid (from the explicit Euler point)."""
 TIME_TOLERANCE_S = 1e-9
 """A measurement whose delivery time is within this of the current time has been delivered."""
 
@@ -98,11 +99,10 @@ class ExtendedKalmanFilter:
 def _iterated_update(sensed: ca.Function, prior, covariance, measurement, noise_variance):
     """The iterated update in SX: :data:`UPDATE_ITERATIONS` Gauss-Newton steps on
     ``|x - prior|^2_P^-1 + |y - s(x)|^2_R^-1`` from the prior, then Joseph's covariance update at the last
-    iterate. Without sensory noise the steps converge quadratically (machine precision in three; a test checks
-    that ``s(x)`` equals the measurement to 1e-10), with it linearly: five leave the state within 3e-10 of the
-    converged update for priors of 0.1 rad/s std, far below the estimation error. The floor
-    :data:`INNOVATION_FLOOR` on the innovation covariance keeps the gain defined when the prior covariance and
-    the sensory noise are both zero (the gain is then zero)."""
+    iterate. With sensory noise the steps converge linearly: five leave the state within 3e-10 of the converged
+    update for priors of 0.1 rad/s std, far below the estimation error (no sensory noise at all is
+    :meth:`ExtendedKalmanFilter.update`'s exact inversion instead). The floor :data:`INNOVATION_FLOOR` on the
+    innovation covariance keeps the gain defined where the prior covariance and some sensory noise are both zero."""
     noise = ca.diag(noise_variance)
 
     def gain_at(jacobian):
@@ -176,7 +176,7 @@ class ReachEstimator:
         """Mean (4,) and covariance (4, 4) at the latest executed point, given the measurements delivered by ``now_s``."""
         delivered = [m for m in self._pending if m.delivered_s <= now_s + TIME_TOLERANCE_S]
         if delivered:
-            self._pending = self._pending[len(delivered):]
+            self._pending = [m for m in self._pending if m.delivered_s > now_s + TIME_TOLERANCE_S]
             node, state, covariance = self._filtered
             for measurement in delivered:
                 node, state, covariance = self._predicted(node, state, covariance, measurement.node)

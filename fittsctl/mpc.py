@@ -205,6 +205,7 @@ class _Reach:
         self.noises.append(noise)
 
     def estimation(self) -> EstimationRecord | None:
+        """The estimator's record of the reach so far; None for the true-state MPC."""
         if self.estimator is None:
             return None
         return EstimationRecord(
@@ -274,7 +275,7 @@ class MpcRepeat:
     """Wall time of this repeat, s (its folder's writing included when run by :func:`run_mpc`)."""
     true_end_inside: bool
     """The true end point is inside the target by the stop test's per-axis position criterion."""
-    end_error: float
+    end_error_m: float
     """Distance of the true end point to the target centre, m."""
     estimation: EstimationRecord | None = field(default=None, repr=False)
     """The estimator's record (``mpc.estimator: ekf``), else None."""
@@ -308,7 +309,7 @@ class MpcRepeat:
             activation=execution.activation, noise=execution.noise, hand=hand, plans=plans, replans=execution.replans,
             failed_replans=execution.failed_replans, duration=execution.duration, peak_speed=peak_speed,
             peak_speed_time_normalized=peak_time, wall_time_s=wall_time_s, true_end_inside=execution.true_end_inside,
-            end_error=execution.end_error_m, estimation=execution.estimation,
+            end_error_m=execution.end_error_m, estimation=execution.estimation,
         )
 
     @property
@@ -336,7 +337,7 @@ class MpcRepeat:
             "peak_speed_time_normalized": self.peak_speed_time_normalized,
             "estimator": "true-state" if self.estimation is None else "ekf",
             "true_end_inside": self.true_end_inside,
-            "end_error": self.end_error,
+            "end_error": self.end_error_m,
             "end_nees": self.end_nees,
         }
 
@@ -392,7 +393,7 @@ class MpcResult:
             "per_repeat": [repeat.summary() for repeat in self.repeats],
             "estimator": self.task.mpc.estimator,
             "true_success_fraction": sum(repeat.true_success for repeat in self.repeats) / len(self.repeats),
-            "end_error": summary_statistics([repeat.end_error for repeat in self.repeats if repeat.reached]),
+            "end_error": summary_statistics([repeat.end_error_m for repeat in self.repeats if repeat.reached]),
             "end_nees": summary_statistics([repeat.end_nees for repeat in self.repeats if repeat.end_nees is not None]),
         }
 

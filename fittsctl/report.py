@@ -41,12 +41,13 @@ from fittsctl.fitting import (
 )
 from fittsctl.feedback_report import FeedbackExperiment, render_feedback, run_feedback_experiment
 from fittsctl.planning_report import PlanningExperiment, render_planning, run_planning_experiment
-from fittsctl.sensing_report import SensingExperiment, render_sensing, run_sensing_experiment
-from fittsctl.mpc import run_mpc
+from fittsctl.sensing_report import SensingExperiment, render_sensing, run_sensing_experiment, sensing_conditions
+from fittsctl.mpc import check_mpc_task, run_mpc
 from fittsctl.errors import ConfigError
 from fittsctl.noise_check import MAX_SAMPLES, check_noise, store_noise_check
 from fittsctl.ocp import plan_parameters, problem_for
 from fittsctl.plan import run_plan
+from fittsctl.storage import repeat_folder_name
 from fittsctl.plotting import plot_runs, select_extremes
 from fittsctl.outputs import make_folder, write_text_atomic
 from fittsctl.sweep import run_sweep
@@ -118,7 +119,8 @@ def reproduce(
     open-loop and feedback plans (into ``out_dir/feedback``, with the example ``feedback_task_file``, by default
     ``task_file``, planned both ways), ``planning_file`` the multi-start sweep (into ``out_dir/planning``, with
     ``task_file`` planned from as many starts), ``sensing_file`` the sweep of MPC with sensing (into
-    ``out_dir/sensing``, once per delay and once with the true state, with the example ``sensing_task_file``);
+    ``out_dir/sensing``, once per delay and once with the true state, with the example ``sensing_task_file``,
+    which must use ``mpc.estimator: ekf``; by default ``task_file`` with it);
     None skips each. Every input (the sweeps, the tasks, ``workers``,
     ``samples``) is validated before the first solve."""
     if workers < 1:
@@ -141,9 +143,16 @@ def reproduce(
         planning = (planning_sweep, enumerate_trials(planning_sweep, planning_file))
     sensing = None
     if sensing_file is not None:
-        sensing_sweep = load_sweep_config(sensing_file)
-        enumerate_trials(sensing_sweep, sensing_file)
-        sensing = (sensing_sweep, sensing_file, load_task(sensing_task_file or task_file))
+        conditions = sensing_conditions(load_sweep_config(sensing_file), sensing_file)
+        if sensing_task_file is None:
+            sensing_task = load_task(task_file, overrides=["mpc.estimator=ekf"])
+        else:
+            sensing_task = load_task(sensing_task_file)
+            if sensing_task.mpc.estimator != "ekf":
+                raise ConfigError(str(sensing_task_file), f"{sensing_task.mpc.estimator}: the sensing section's example "
+                                  "reach needs mpc.estimator ekf (configs/reach-sensing.yaml)", key="mpc.estimator")
+        check_mpc_task(sensing_task, str(sensing_task_file or task_file))
+        sensing = (conditions, sensing_task)
     task = load_task(task_file)
     if report_path.is_dir():
         raise ConfigError("--report", f"{report_path} is a folder; give the Markdown file to write")
@@ -219,7 +228,7 @@ def reproduce(
             for condition in result.sensing.conditions:
                 for path in plot_runs([condition.sweep_dir], ["fitts"], figures_dir / "sensing" / condition.sweep_dir.name, "png", dpi):
                     result.figures[f"sensing-{condition.sweep_dir.name}-{path.stem}"] = path
-            example = result.sensing.example_dir / "repeat-000"
+            example = result.sensing.example_dir / repeat_folder_name(result.sensing.example["per_repeat"][0]["repeat"])
             for path in plot_runs([example], ["trajectory", "estimation"], figures_dir / "sensing-task", "png", dpi):
                 result.figures[f"sensing-task-{path.stem}"] = path
         stage.note = f"{len(result.figures)} figures"

@@ -27,11 +27,14 @@ DELAYS_S = (0.0, 0.05, 0.1)
 """The sensory delays of the section (s); humans: about 0.05-0.12 s (MODEL.md, "Sensing")."""
 NEES_DEGREES = 4
 NORMAL_QUANTILE_975 = 1.959963984540054
+CHI2_95_4DOF = 9.487729036781154
+"""The 95 % quantile of chi-square with 4 degrees of freedom (exact: the root of 1 - e^(-x/2) (1 + x/2) = 0.95)."""
 
 
 def chi_square_quantile(degrees: float, normal_quantile: float) -> float:
     """Wilson-Hilferty approximation of the chi-square quantile with ``degrees`` degrees of freedom at the
-    standard normal quantile ``normal_quantile`` (relative error under 1e-3 from 4 degrees on)."""
+    standard normal quantile ``normal_quantile`` (relative error under 1e-3 from 40 degrees on: the band of a
+    mean over 10 or more reaches; at 4 degrees it is 3e-3 to 7 % off, hence :data:`CHI2_95_4DOF`)."""
     scale = 2.0 / (9.0 * degrees)
     return degrees * (1.0 - scale + normal_quantile * math.sqrt(scale)) ** 3
 
@@ -87,33 +90,48 @@ class SensingExperiment:
     """The example reach's ``summary.json``."""
     sensing: dict = field(default_factory=dict)
     """The sweep's sensing settings (besides the delay)."""
+    replan_covariance: str = "initial"
+    """The sweep's ``mpc.replan_covariance``."""
     example_delay_s: float = math.nan
 
 
-def run_sensing_experiment(sweep: SweepConfig, sweep_file: Path, example: TaskConfig, out_dir: Path,
-                           workers: int) -> SensingExperiment:
-    """Run the sweep at each of :data:`DELAYS_S` with the EKF and once with the true state into
-    ``out_dir/<condition>``, and the example reach into ``out_dir/example``."""
-    conditions = [("true state (the paper's MPC)", "true-state", 0.0)]
-    conditions += [(f"EKF, delay {delay:g} s", "ekf", delay) for delay in DELAYS_S]
-    experiment = SensingExperiment([], out_dir / "example")
-    for label, estimator, delay in conditions:
+def sensing_conditions(sweep: SweepConfig, sweep_file: Path) -> list[tuple[SensingCondition, SweepConfig, list]]:
+    """The section's conditions: the sweep with the true state, then with the EKF at each of :data:`DELAYS_S`;
+    each with its sweep config and its validated trials (a bad condition raises before anything runs)."""
+    choices = [("true state (the paper's MPC)", "true-state", 0.0)]
+    choices += [(f"EKF, delay {delay:g} s", "ekf", delay) for delay in DELAYS_S]
+    conditions = []
+    for label, estimator, delay in choices:
         name = "true-state" if estimator == "true-state" else f"ekf-delay-{delay:g}"
+        update = {"estimator": estimator}
+        if estimator == "true-state" and sweep.mpc.replan_covariance == "estimate":
+            update["replan_covariance"] = "initial"
         changed = sweep.model_copy(update={
             "base": {**sweep.base, "sensing": {**sweep.base.get("sensing", {}), "delay_s": delay}},
-            "mpc": sweep.mpc.model_copy(update={"estimator": estimator}),
+            "mpc": sweep.mpc.model_copy(update=update),
         })
-        trials = enumerate_trials(changed, sweep_file)
-        condition = SensingCondition(label, estimator, delay, out_dir / name)
-        run_sweep(changed, trials, condition.sweep_dir, workers)
+        conditions.append((SensingCondition(label, estimator, delay, Path(name)), changed, enumerate_trials(changed, sweep_file)))
+    return conditions
+
+
+def run_sensing_experiment(conditions: list[tuple[SensingCondition, SweepConfig, list]], example: TaskConfig,
+                           out_dir: Path, workers: int) -> SensingExperiment:
+    """Run each of :func:`sensing_conditions` into ``out_dir/<condition>`` and the example reach into
+    ``out_dir/example``."""
+    experiment = SensingExperiment([], out_dir / "example")
+    for condition, sweep, trials in conditions:
+        condition.sweep_dir = out_dir / condition.sweep_dir
+        run_sweep(sweep, trials, condition.sweep_dir, workers)
         condition.tasks = [_task(trial.task, trial_folder(condition.sweep_dir, trial)) for trial in trials]
         records = read_records([condition.sweep_dir])
-        mode = fit_mode("mpc", "open-loop", estimator)
+        mode = fit_mode("mpc", "open-loop", condition.estimator)
         for success in ("stop", "true"):
             report = fit_records(records, FitOptions(modes=(mode,), mpc_success=success))
             condition.fits[success] = report.fits.get(mode) or report.errors.get(mode, "no fit")
         experiment.conditions.append(condition)
-    experiment.sensing = trials[0].task.sensing.model_dump(mode="json")
+    last_trials = conditions[-1][2]
+    experiment.sensing = last_trials[0].task.sensing.model_dump(mode="json")
+    experiment.replan_covariance = last_trials[0].task.mpc.replan_covariance
     experiment.example = run_mpc(example, experiment.example_dir, force=True).summary.to_json()
     experiment.example_delay_s = example.sensing.delay_s
     return experiment
@@ -124,7 +142,7 @@ def _task(task: TaskConfig, folder: Path) -> SensingTask:
     return SensingTask(
         radius_m=task.radius, distance_m=task.distance_m,
         reached=np.array([entry.reached for entry in repeats]),
-        true_inside=np.array([bool(entry.true_end_inside) for entry in repeats]),
+        true_inside=np.array([entry.true_end_inside is not False for entry in repeats]),
         durations=np.array([entry.duration if entry.reached else np.nan for entry in repeats]),
         end_errors=np.array([entry.end_error for entry in repeats], float),
         end_nees=np.array([np.nan if entry.end_nees is None else entry.end_nees for entry in repeats], float),
@@ -144,8 +162,8 @@ def render_sensing(experiment: SensingExperiment, figure_links: list[str]) -> li
         "\"MPC with sensory noise, delay and state estimation\"): every executed interval ends with one measurement "
         f"of the hand position and velocity (sensory noise densities {sensing['position_std']:g} m and "
         f"{sensing['velocity_std']:g} m/s, Van Wouwe et al. 2022), delivered after the delay to an extended Kalman "
-        "filter on the arm model; the stop test reads the estimate and every replan starts from it (with the task's "
-        "`P_0`). The true end point is scored apart: inside the target by the stop test's per-axis criterion, and "
+        "filter on the arm model; the stop test reads the estimate and every replan starts from it (with "
+        f"`mpc.replan_covariance: {experiment.replan_covariance}`). The true end point is scored apart: inside the target by the stop test's per-axis criterion, and "
         "its distance to the target centre. The true-state condition is the paper's MPC on the same motor noise "
         "samples (a trial's seeds do not depend on the sensing settings).",
         "",
@@ -195,11 +213,13 @@ def _radius_rows(conditions: list[SensingCondition]) -> list[str]:
 
 
 def _consistency_rows(conditions: list[SensingCondition]) -> list[str]:
-    threshold = chi_square_quantile(NEES_DEGREES, 1.6448536269514722)
     lines = [
         "The normalized estimation error squared at the end of each reach, `e^T Sigma^-1 e` with `e` the true minus "
         "the estimated state, is chi-square with 4 degrees of freedom for a consistent filter: its mean over R "
-        f"reaches lies in the 95 % band of chi-square(4R)/R, and about 5 % of the values exceed {threshold:.2f}.",
+        f"reaches lies in the 95 % band of chi-square(4R)/R, and about 5 % of the values exceed {CHI2_95_4DOF:.2f}. "
+        "Two things make the test approximate here: the arm starts exactly at the start state while the filter "
+        "starts with the task's `P_0` (too cautious at first), and the reach stops where the estimate passes the "
+        "stop test (a selection on the estimate).",
         "",
         "| condition | reaches | mean end NEES | 95 % band of the mean | above the 95 % quantile |",
         "| --- | ---: | ---: | --- | ---: |",
@@ -207,10 +227,13 @@ def _consistency_rows(conditions: list[SensingCondition]) -> list[str]:
     for condition in conditions:
         nees = condition.pooled("end_nees")
         nees = nees[np.isfinite(nees)]
+        if not nees.size:
+            lines.append(f"| {condition.label} | 0 | no finite end NEES (no sensory noise: the filter is certain) | | |")
+            continue
         low, high = mean_nees_band(nees.size)
         verdict = "inside" if low <= nees.mean() <= high else "outside"
         lines.append(f"| {condition.label} | {nees.size} | {nees.mean():.2f} | [{low:.2f}, {high:.2f}] ({verdict}) | "
-                     f"{np.mean(nees > threshold):.1%} |")
+                     f"{np.mean(nees > CHI2_95_4DOF):.1%} |")
     return lines
 
 

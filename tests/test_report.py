@@ -16,6 +16,7 @@ import yaml
 from fittsctl.errors import InputError
 from fittsctl.fitting import ACTIVE_USAGE, FitOptions, fit_records, read_records
 from fittsctl.report import reproduce
+from fittsctl.sensing_report import CHI2_95_4DOF, mean_nees_band
 from fittsctl.storage import read_run
 from tests.conftest import CONFIGS
 
@@ -47,6 +48,16 @@ def _reduced_sensing_sweep(folder: Path) -> Path:
     data["grid"] = {"target": [[0.0, 0.40], [0.0, 0.55]], "radius": [0.03]}
     data["mpc"]["repeats"] = 2
     path = folder / "fitts-sensing.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _sensing_sweep_with(folder: Path, mpc: dict) -> Path:
+    """The shipped sensing sweep with some of its ``mpc`` settings changed."""
+    data = yaml.safe_load((CONFIGS / "fitts-sensing.yaml").read_text())
+    data["model"] = str(CONFIGS / "model.yaml")
+    data["mpc"].update(mpc)
+    path = folder / "fitts-sensing-changed.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
 
@@ -241,6 +252,14 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep, planning_sweep):
     assert "In the width experiment b_W = " in width_part
 
 
+def test_the_nees_band_against_chi_square_tables():
+    # chi-square quantiles (0.025, 0.975) for 40 and 160 degrees of freedom: 24.433, 59.342; 126.870, 196.916
+    for repeats, (low, high) in ((10, (24.433, 59.342)), (40, (126.870, 196.916))):
+        band = mean_nees_band(repeats)
+        assert band[0] * repeats == pytest.approx(low, rel=2e-3) and band[1] * repeats == pytest.approx(high, rel=2e-3)
+    assert 1 - math.exp(-CHI2_95_4DOF / 2) * (1 + CHI2_95_4DOF / 2) == pytest.approx(0.95, abs=1e-12)
+
+
 def test_every_input_is_checked_before_the_first_stage(tmp_path: Path):
     report_folder = tmp_path / "docs"
     report_folder.mkdir()
@@ -253,6 +272,10 @@ def test_every_input_is_checked_before_the_first_stage(tmp_path: Path):
         ({"feedback_file": tmp_path / "no-feedback.yaml"}, "no-feedback.yaml: file not found"),
         ({"sensing_file": tmp_path / "no-sensing.yaml"}, "no-sensing.yaml: file not found"),
         ({"sensing_file": CONFIGS / "fitts-sensing.yaml", "sensing_task_file": tmp_path / "no-task.yaml"}, "no-task.yaml: file not found"),
+        ({"sensing_file": CONFIGS / "fitts-sensing.yaml", "sensing_task_file": CONFIGS / "reach.yaml"},
+         "reach.yaml: mpc.estimator: true-state: the sensing section's example reach needs mpc.estimator ekf"),
+        ({"sensing_file": _sensing_sweep_with(tmp_path, {"replan_interval": 0.05})},
+         r"sensing.delay_s: trial mpc-0000-\S+: 0.1: the sensory delay is longer than the replan interval"),
     ):
         call = {"sweep_file": CONFIGS / "fitts-quick.yaml", "task_file": CONFIGS / "reach.yaml", "out_dir": tmp_path / "runs",
                 "report_path": tmp_path / "R.md", "workers": 1, "samples": 100, "width_file": CONFIGS / "fitts-width.yaml",

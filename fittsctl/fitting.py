@@ -106,6 +106,42 @@ def fit_mode(run_mode: str, formulation: str, estimator: str = "true-state") -> 
     return run_mode
 
 
+TRIAL_KEYS = ("name", "start", "target", "radius", "mpc.seed", "mpc.first_repeat", "mpc.repeats", "planning.seed")
+"""Config keys that differ between the trials of one experiment by design (a sweep derives each trial's seeds)."""
+MAX_LISTED_SETTINGS = 3
+
+
+def task_settings(config: dict) -> dict:
+    """``config`` (a task's JSON dump) flattened to dotted keys, without :data:`TRIAL_KEYS`."""
+    flat: dict = {}
+
+    def walk(prefix: str, value) -> None:
+        if isinstance(value, dict):
+            for key, item in value.items():
+                walk(f"{prefix}.{key}" if prefix else key, item)
+        elif prefix not in TRIAL_KEYS:
+            flat[prefix] = value
+
+    walk("", config)
+    return flat
+
+
+def pooled_settings_warning(mode: str, records: list[TrialRecord]) -> str | None:
+    """A warning when the used trials of ``mode`` differ in a setting other than the task geometry (a sweep
+    over ``sensing.delay_s`` or ``motor_noise_std``, say): one fit then pools several conditions."""
+    differing = sorted({key for record in records for key in record.settings
+                        if len({json.dumps(other.settings.get(key), sort_keys=True) for other in records}) > 1})
+    if not differing:
+        return None
+    shown = "; ".join(
+        f"{key} = {', '.join(sorted({json.dumps(record.settings.get(key)) for record in records}))}"
+        for key in differing[:MAX_LISTED_SETTINGS]
+    )
+    more = f" and {len(differing) - MAX_LISTED_SETTINGS} more" if len(differing) > MAX_LISTED_SETTINGS else ""
+    return (f"{mode}: the fit pools trials that differ in {shown}{more}; fit each setting apart "
+            "(one run folder or sweep per setting)")
+
+
 class NotEnoughTrials(ValueError):
     """Too few usable trials (or IDs, distances, widths) for a fit: no line (fewer than two trials of two IDs;
     exit code 3 when it is a mode's Fitts fit) or no two-part model."""
@@ -155,6 +191,9 @@ class TrialRecord:
     repeat without the attribute); empty for a plan."""
     end_errors: list[float] = field(default_factory=list)
     """Per duration of an MPC task, the distance of the repeat's true end point to the target centre (m); empty for a plan."""
+    settings: dict = field(default_factory=dict)
+    """The task's resolved config as dotted keys, without the task geometry, names and per-trial seeds
+    (:data:`TRIAL_KEYS`): what a fit should hold fixed across its trials."""
 
     @property
     def distance(self) -> float:
@@ -574,6 +613,8 @@ def fit_records(records: list[TrialRecord], options: FitOptions) -> FitReport:
                 [row for record, row in zip(records, report.rows) if row["mode"] == mode and row["used"] and record.starts is not None]
             )
         used_records = [record for record, row in zip(records, report.rows) if row["mode"] == mode and row["used"]]
+        if (pooled := pooled_settings_warning(mode, used_records)) is not None:
+            report.warnings.append(pooled)
         delay, targets = peak_delay(used_records)
         spreads = [row["duration_std_s"] for row in used if row["repeats_used"] > 1]
         report.metrics[mode] = {
@@ -620,6 +661,8 @@ class _Run:
     starts: Starts | None
     true_end_inside: bool
     """An MPC repeat's root attribute ``true_end_inside`` (True without it, an older version, and for a plan)."""
+    settings: dict
+    """:func:`task_settings` of its config."""
     end_error: float
     """Distance of the executed end point to the target centre (m): the root attribute ``end_error`` if present."""
 
@@ -680,7 +723,7 @@ def _read_run(path: Path, models: ModelCache) -> _Run:
         duration=duration, peak_speed=peak_speed, peak_time=peak_time,
         end_point=end_point, position_usage=position_usage, velocity_usage=velocity_usage, end_covariance=end_covariance,
         check_end_points=check_end_points, starts=run.starts if run.mode == "plan" else None,
-        true_end_inside=true_end_inside, end_error=end_error,
+        true_end_inside=true_end_inside, end_error=end_error, settings=task_settings(run.config.model_dump(mode="json")),
     )
 
 
@@ -723,7 +766,7 @@ def read_records(paths: list[Path], modes: tuple[str, ...] = MODES, allow_duplic
                 end_points=[run.end_point for run in reached],
                 end_covariance=first.end_covariance if first.mode not in MPC_MODES else None,
                 check_end_points=first.check_end_points if first.mode not in MPC_MODES else None,
-                starts=first.starts,
+                starts=first.starts, settings=first.settings,
                 true_end_inside=[run.true_end_inside for run in reached] if first.mode in MPC_MODES else [],
                 end_errors=[run.end_error for run in reached] if first.mode in MPC_MODES else [],
             )

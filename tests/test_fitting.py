@@ -34,6 +34,8 @@ from fittsctl.fitting import (
     read_records,
     velocity_peak,
 )
+from fittsctl.config import load_task
+from fittsctl.plan import run_plan
 from fittsctl.storage import Starts
 from tests.conftest import CONFIGS, PLANNING_STARTS
 
@@ -197,8 +199,20 @@ def test_fit_over_run_folders_matches_an_independent_reading(quick_sweep):
     assert fit.b > 0  # farther and smaller targets take longer
 
 
+def test_a_fit_over_one_setting_warns_nothing_and_one_over_two_settings_names_the_setting(quick_sweep, tmp_path: Path):
+    records = read_records([quick_sweep.out])
+    plans = [record for record in records if record.mode == "plan"]
+    assert not [warning for warning in fit_records(plans, FitOptions()).warnings if "pools" in warning]
+    # the same sweep's plans beside one plan of another motor noise: two conditions in one fit
+    task = load_task(CONFIGS / "reach.yaml", overrides=["motor_noise_std=0.03", "target=[0.0, 0.5]"])
+    run_plan(task, tmp_path / "other-noise")
+    mixed = plans + read_records([tmp_path / "other-noise"])
+    warnings = [warning for warning in fit_records(mixed, FitOptions()).warnings if "pools" in warning]
+    assert warnings == ["plan: the fit pools trials that differ in motor_noise_std = 0.03, 0.036; fit each setting apart "
+                        "(one run folder or sweep per setting)"]
+
+
 def test_mpc_run_folder_repeats_form_one_task(tmp_path: Path):
-    from fittsctl.config import load_task
     from fittsctl.mpc import run_mpc
 
     run = run_mpc(load_task(CONFIGS / "reach.yaml", overrides=["mpc.repeats=3"]), tmp_path / "mpc")

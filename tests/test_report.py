@@ -21,55 +21,34 @@ from fittsctl.storage import read_run
 from tests.conftest import CONFIGS
 
 
-def _reduced_width_sweep(folder: Path) -> Path:
-    """The shipped width experiment cut to plans at two distances and three radii, one of them infeasible open loop."""
-    data = yaml.safe_load((CONFIGS / "fitts-width.yaml").read_text())
-    data.update(model=str(CONFIGS / "model.yaml"), modes=["plan"])
-    data["grid"] = {"target": [[0.0, 0.40], [0.0, 0.45]], "radius": [0.012, 0.03, 0.04]}
-    path = folder / "fitts-width.yaml"
+def _shipped(name: str, folder: Path, out_name: str | None = None, **changes) -> Path:
+    """The shipped config ``name`` with its model path made absolute and the top-level ``changes`` (a mapping
+    merges into the section of that name), written into ``folder``."""
+    data = yaml.safe_load((CONFIGS / name).read_text())
+    data["model"] = str(CONFIGS / "model.yaml")
+    for key, value in changes.items():
+        data[key] = {**data[key], **value} if isinstance(value, dict) and key != "grid" else value
+    path = folder / (out_name or name)
     path.write_text(yaml.safe_dump(data))
     return path
+
+
+def _reduced_width_sweep(folder: Path) -> Path:
+    """The shipped width experiment cut to plans at two distances and three radii, one of them infeasible open loop."""
+    return _shipped("fitts-width.yaml", folder, modes=["plan"],
+                    grid={"target": [[0.0, 0.40], [0.0, 0.45]], "radius": [0.012, 0.03, 0.04]})
 
 
 def _reduced_feedback_sweep(folder: Path) -> Path:
     """The shipped feedback sweep cut to one target and two radii, the smaller infeasible open loop."""
-    data = yaml.safe_load((CONFIGS / "fitts-feedback.yaml").read_text())
-    data["model"] = str(CONFIGS / "model.yaml")
-    data["grid"] = {"formulation": ["open-loop", "feedback"], "target": [[0.0, 0.45]], "radius": [0.005, 0.03]}
-    path = folder / "fitts-feedback.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
+    return _shipped("fitts-feedback.yaml", folder,
+                    grid={"formulation": ["open-loop", "feedback"], "target": [[0.0, 0.45]], "radius": [0.005, 0.03]})
 
 
 def _reduced_sensing_sweep(folder: Path) -> Path:
     """The shipped sensing sweep cut to two targets at one radius, two repeats each."""
-    data = yaml.safe_load((CONFIGS / "fitts-sensing.yaml").read_text())
-    data["model"] = str(CONFIGS / "model.yaml")
-    data["grid"] = {"target": [[0.0, 0.40], [0.0, 0.55]], "radius": [0.03]}
-    data["mpc"]["repeats"] = 2
-    path = folder / "fitts-sensing.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
-def _sensing_sweep_with(folder: Path, mpc: dict) -> Path:
-    """The shipped sensing sweep with some of its ``mpc`` settings changed."""
-    data = yaml.safe_load((CONFIGS / "fitts-sensing.yaml").read_text())
-    data["model"] = str(CONFIGS / "model.yaml")
-    data["mpc"].update(mpc)
-    path = folder / "fitts-sensing-changed.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
-def _reduced_sensing_task(folder: Path) -> Path:
-    """The shipped sensing reach with two repeats."""
-    data = yaml.safe_load((CONFIGS / "reach-sensing.yaml").read_text())
-    data["model"] = str(CONFIGS / "model.yaml")
-    data["mpc"]["repeats"] = 2
-    path = folder / "reach-sensing.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
+    return _shipped("fitts-sensing.yaml", folder, grid={"target": [[0.0, 0.40], [0.0, 0.55]], "radius": [0.03]},
+                    mpc={"repeats": 2})
 
 
 def _check_sensing_section(section: str, runs: Path) -> None:
@@ -183,7 +162,7 @@ def test_report_of_a_small_sweep(tmp_path: Path, quick_sweep, planning_sweep):
     result = reproduce(quick_sweep.sweep_file, CONFIGS / "reach.yaml", tmp_path / "runs", report_path, workers=1, samples=200,
                        width_file=width_file, feedback_file=_reduced_feedback_sweep(tmp_path),
                        planning_file=planning_sweep.sweep_file, sensing_file=_reduced_sensing_sweep(tmp_path),
-                       sensing_task_file=_reduced_sensing_task(tmp_path))
+                       sensing_task_file=_shipped("reach-sensing.yaml", tmp_path, mpc={"repeats": 2}))
     text = report_path.read_text()
 
     for name in ("fitts", "shannon", "seed"):
@@ -274,7 +253,7 @@ def test_every_input_is_checked_before_the_first_stage(tmp_path: Path):
         ({"sensing_file": CONFIGS / "fitts-sensing.yaml", "sensing_task_file": tmp_path / "no-task.yaml"}, "no-task.yaml: file not found"),
         ({"sensing_file": CONFIGS / "fitts-sensing.yaml", "sensing_task_file": CONFIGS / "reach.yaml"},
          "reach.yaml: mpc.estimator: true-state: the sensing section's example reach needs mpc.estimator ekf"),
-        ({"sensing_file": _sensing_sweep_with(tmp_path, {"replan_interval": 0.05})},
+        ({"sensing_file": _shipped("fitts-sensing.yaml", tmp_path, "changed.yaml", mpc={"replan_interval": 0.05})},
          r"sensing.delay_s: trial mpc-0000-\S+: 0.1: the sensory delay is longer than the replan interval"),
     ):
         call = {"sweep_file": CONFIGS / "fitts-quick.yaml", "task_file": CONFIGS / "reach.yaml", "out_dir": tmp_path / "runs",

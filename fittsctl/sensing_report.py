@@ -232,7 +232,7 @@ def _consistency_rows(conditions: list[SensingCondition]) -> list[str]:
             continue
         low, high = mean_nees_band(nees.size)
         verdict = "inside" if low <= nees.mean() <= high else "outside"
-        lines.append(f"| {condition.label} | {nees.size} | {nees.mean():.2f} | [{low:.2f}, {high:.2f}] ({verdict}) | "
+        lines.append(f"| {condition.label} | {nees.size} | {nees.mean():.3f} | [{low:.3f}, {high:.3f}] ({verdict}) | "
                      f"{np.mean(nees > CHI2_95_4DOF):.1%} |")
     return lines
 

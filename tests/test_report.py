@@ -67,7 +67,7 @@ def _check_sensing_section(section: str, runs: Path) -> None:
         assert f"| {label} | {reached:.1%} | {inside:.1%} | {error_mm:.1f} |" in section, label
         if name != "true-state":
             nees_means[label] = np.mean([entry["end_nees"] for entry in repeats])
-            assert f"| {label} | 4 | {nees_means[label]:.2f} | [" in section
+            assert f"| {label} | 4 | {nees_means[label]:.3f} | [" in section
     # the paper's MPC sees the state: the true end point is where the stop test found it
     assert "| true state (the paper's MPC) | 100.0% | 100.0% |" in section
     example = json.loads((runs / "sensing" / "example" / "summary.json").read_text())

@@ -129,14 +129,12 @@ def task_settings(config: dict) -> dict:
 def pooled_settings_warning(mode: str, records: list[TrialRecord]) -> str | None:
     """A warning when the used trials of ``mode`` differ in a setting other than the task geometry (a sweep
     over ``sensing.delay_s`` or ``motor_noise_std``, say): one fit then pools several conditions."""
-    differing = sorted({key for record in records for key in record.settings
-                        if len({json.dumps(other.settings.get(key), sort_keys=True) for other in records}) > 1})
+    keys = {key for record in records for key in record.settings}
+    values = {key: {json.dumps(record.settings.get(key), sort_keys=True) for record in records} for key in keys}
+    differing = sorted(key for key, seen in values.items() if len(seen) > 1)
     if not differing:
         return None
-    shown = "; ".join(
-        f"{key} = {', '.join(sorted({json.dumps(record.settings.get(key)) for record in records}))}"
-        for key in differing[:MAX_LISTED_SETTINGS]
-    )
+    shown = "; ".join(f"{key} = {', '.join(sorted(values[key]))}" for key in differing[:MAX_LISTED_SETTINGS])
     more = f" and {len(differing) - MAX_LISTED_SETTINGS} more" if len(differing) > MAX_LISTED_SETTINGS else ""
     return (f"{mode}: the fit pools trials that differ in {shown}{more}; fit each setting apart "
             "(one run folder or sweep per setting)")

@@ -183,12 +183,8 @@ def _estimation_values(run: RunData) -> dict:
     else:
         estimator = str(run.attrs.get("estimator", "true-state"))
         inside = bool(run.attrs.get("true_end_inside", run.attrs["reached"]))
-    if "end_error" in run.attrs:
-        end_error = float(run.attrs["end_error"])
-    else:
-        end_error = math.dist(run.trajectory.hand_position[-1], run.config.target)
     nees = run.estimation.end_nees(run.trajectory.state) if run.estimation is not None else math.nan
-    return {"estimator": estimator, "true_end_inside": inside, "end_error_m": end_error, "end_nees": nees}
+    return {"estimator": estimator, "true_end_inside": inside, "end_error_m": run.end_error_m, "end_nees": nees}
 
 
 def _read(result: Path, models: ModelCache, trial_id: str | None, path: str, grid: dict) -> _Row:

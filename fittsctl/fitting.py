@@ -707,7 +707,7 @@ def _read_run(path: Path, models: ModelCache) -> _Run:
         status, duration = str(run.attrs["status"]), float(run.attrs["duration"])
         true_end_inside = bool(run.attrs.get("true_end_inside", True))
         end_point = tuple(float(v) for v in run.trajectory.hand_position[-1])
-        end_error = float(run.attrs["end_error"]) if "end_error" in run.attrs else math.dist(end_point, run.config.target)
+        end_error = run.end_error_m
     except KeyError as error:
         raise RunFormatError(f"{path}: incomplete fittsctl result (no attribute {error})") from None
     except (ValueError, TypeError) as error:

@@ -13,6 +13,7 @@ import dataclasses
 import hashlib
 import io
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -652,6 +653,14 @@ class RunData:
     """The ``/starts`` group of multi-start planning (``planning.starts > 1``), else None."""
     estimation: EstimationRecord | None = None
     """``/estimate`` and ``/measurement`` of an MPC repeat with ``mpc.estimator: ekf``, else None."""
+
+    @property
+    def end_error_m(self) -> float:
+        """Distance of the end point to the target centre, m: the root attribute ``end_error`` (an MPC repeat's
+        true end point), else that of the final hand position (a plan's mean end point, an older repeat's)."""
+        if "end_error" in self.attrs:
+            return float(self.attrs["end_error"])
+        return math.dist(self.trajectory.hand_position[-1], self.config.target)
 
 
 @dataclass(frozen=True)

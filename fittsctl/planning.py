@@ -90,7 +90,7 @@ class MultiStartPlan:
     @property
     def optima(self) -> int:
         """How many distinct optima the converged starts reached."""
-        return int(self.optimum.max(initial=NO_START)) + 1
+        return optimum_count(self.optimum)
 
     @property
     def random(self) -> bool:
@@ -120,6 +120,11 @@ def distinct_optima(durations: np.ndarray, objectives: np.ndarray, success: np.n
     return labels
 
 
+def optimum_count(optimum: np.ndarray) -> int:
+    """How many distinct optima the labels of :func:`distinct_optima` name (0 where nothing converged)."""
+    return int(np.max(optimum, initial=NO_START)) + 1
+
+
 def start_statistics(duration: np.ndarray, objective: np.ndarray, success: np.ndarray, optimum: np.ndarray) -> dict[str, float]:
     """One task's planning-variability numbers from its starts (arrays over the S starts): ``starts``,
     ``converged_starts``, ``optima`` (distinct), ``starts_at_best_fraction`` (of all S starts at optimum 0),
@@ -129,7 +134,7 @@ def start_statistics(duration: np.ndarray, objective: np.ndarray, success: np.nd
     converged, costs = np.asarray(duration, float)[success], np.asarray(objective, float)[success]
     optimum = np.asarray(optimum)
     return {
-        "starts": len(optimum), "converged_starts": len(converged), "optima": int(optimum.max(initial=NO_START)) + 1,
+        "starts": len(optimum), "converged_starts": len(converged), "optima": optimum_count(optimum),
         "starts_at_best_fraction": float(np.mean(optimum == 0)),
         "duration_mean_over_starts_s": float(np.mean(converged)) if len(converged) else math.nan,
         "duration_std_over_starts_s": float(np.std(converged, ddof=1)) if len(converged) > 1 else math.nan,

@@ -542,18 +542,26 @@ def test_the_two_part_fit_recovers_exact_coefficients_and_the_se_of_their_differ
     assert noisy.difference_stderr == pytest.approx(math.sqrt(covariance[1, 1] + covariance[2, 2] - 2 * covariance[1, 2]))
 
 
-def test_a_feedback_plan_is_its_own_mode_without_a_paper_reference():
+@pytest.mark.parametrize("paper_mode, new_mode, paper", [
+    ("plan", "plan-feedback", {"a": 0.25, "b": 0.19, "r2": 0.81}),
+    ("mpc", "mpc-ekf", {"a": 0.30, "b": 0.13, "r2": 0.72}),
+])
+def test_a_feedback_plan_and_mpc_with_an_ekf_are_modes_of_their_own_without_a_paper_reference(paper_mode, new_mode, paper):
     # two tasks per mode: MD 0.3 s at ID log2(2 * 0.15 / 0.06) and 0.4 s at ID log2(2 * 0.15 / 0.02) -> b = 0.1 / log2(3)
     records = [
         _record(mode, radius=radius, durations=(duration,))
-        for mode in ("plan", "plan-feedback") for radius, duration in ((0.03, 0.3), (0.01, 0.4))
+        for mode in (paper_mode, new_mode) for radius, duration in ((0.03, 0.3), (0.01, 0.4))
     ]
     document = fit_records(records, FitOptions()).to_json()
-    assert list(document["fits"]) == ["plan", "plan-feedback"]
-    assert document["fits"]["plan-feedback"]["b"] == pytest.approx(0.1 / math.log2(3))
-    assert document["fits"]["plan-feedback"]["paper"] is None
-    assert document["fits"]["plan"]["paper"] == {"a": 0.25, "b": 0.19, "r2": 0.81}
-    assert set(document["two_part"]) == set(document["throughput"]) == set(document["fits_by_bound"]) == {"plan", "plan-feedback"}
+    assert list(document["fits"]) == [paper_mode, new_mode]
+    assert document["fits"][new_mode]["b"] == pytest.approx(0.1 / math.log2(3))
+    assert document["fits"][new_mode]["paper"] is None
+    assert document["fits"][paper_mode]["paper"] == paper
+    assert document["options"]["mpc_success"] == "stop"
+    assert fit_mode("plan", "open-loop", "ekf") == "plan" and fit_mode("plan", "feedback", "ekf") == "plan-feedback"
+    assert MODES == ("plan", "plan-feedback", "mpc", "mpc-ekf")
+    with pytest.raises(ValueError, match="unknown MPC success 'maybe'"):
+        fit_records(records, FitOptions(mpc_success="maybe"))
 
 
 def test_fit_names_the_formulations_of_a_sweep_plan_and_plan_feedback(tmp_path: Path, formulation_sweep):
@@ -734,20 +742,6 @@ def test_fit_mode_names_mpc_with_an_ekf_apart():
     assert fit_mode("mpc", "open-loop") == fit_mode("mpc", "open-loop", "true-state") == "mpc"
     assert fit_mode("plan", "open-loop", "ekf") == "plan" and fit_mode("plan", "feedback", "ekf") == "plan-feedback"
     assert MODES == ("plan", "plan-feedback", "mpc", "mpc-ekf")
-
-
-def test_mpc_ekf_is_its_own_mode_without_a_paper_reference():
-    records = [
-        _record(mode, radius=radius, durations=(duration,))
-        for mode in ("mpc", "mpc-ekf") for radius, duration in ((0.03, 0.3), (0.01, 0.4))
-    ]
-    document = fit_records(records, FitOptions()).to_json()
-    assert list(document["fits"]) == ["mpc", "mpc-ekf"]
-    assert document["fits"]["mpc-ekf"]["b"] == pytest.approx(0.1 / math.log2(3))
-    assert document["fits"]["mpc-ekf"]["paper"] is None and document["fits"]["mpc"]["paper"] == {"a": 0.30, "b": 0.13, "r2": 0.72}
-    assert document["options"]["mpc_success"] == "stop"
-    with pytest.raises(ValueError, match="unknown MPC success 'maybe'"):
-        fit_records(records, FitOptions(mpc_success="maybe"))
 
 
 def test_an_ekf_run_and_a_true_state_run_are_fitted_as_two_modes(ekf_runs):

@@ -25,10 +25,11 @@ run: setup
 test: setup
 	$(BIN)/python -m pytest
 
-# Each benchmark checks its targets and writes benchmarks/results/NAME.json; all seven run, then it fails if one failed.
+# Each benchmark checks its targets and writes benchmarks/results/NAME.json; all eight run, then it fails if one failed.
+# The compile benchmark runs first: it compiles the NLPs the others use (their build times are those of a warm cache).
 benchmark: setup
 	status=0; \
-	for name in plan mpc sweep check_noise feedback planning sensing; do $(BIN)/python benchmarks/$${name}_benchmark.py || status=1; done; \
+	for name in compile plan mpc sweep check_noise feedback planning sensing; do $(BIN)/python benchmarks/$${name}_benchmark.py || status=1; done; \
 	exit $$status
 
 # The README's config-key tables, from the field docstrings in fittsctl/config.py.

@@ -10,6 +10,7 @@ from __future__ import annotations
 import enum
 import functools
 import json
+import logging
 import os
 import sys
 from collections.abc import Callable, Iterator
@@ -90,6 +91,19 @@ def set_verbosity(quiet: bool, verbose: bool) -> None:
     if quiet and verbose:
         raise fail("-q/--quiet and -v/--verbose exclude each other")
     _verbosity = QUIET if quiet else VERBOSE if verbose else NORMAL
+    if not any(isinstance(handler, _SayHandler) for handler in _science_log.handlers):
+        _science_log.addHandler(_SayHandler())
+    _science_log.setLevel(logging.INFO)
+
+
+class _SayHandler(logging.Handler):
+    """The science modules' notices (logger ``fittsctl``: a compile, no C compiler) printed as :func:`say` does."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        say(record.getMessage(), NORMAL if record.levelno >= logging.INFO else VERBOSE)
+
+
+_science_log = logging.getLogger("fittsctl")
 
 
 def say(text: str, level: int = NORMAL) -> None:
@@ -782,3 +796,51 @@ def reproduce(
     for name, seconds, note in result.stage_times:
         say(f"{name}: {seconds:.1f} s ({note})")
     typer.echo(str(report))
+
+
+cache_app = typer.Typer(
+    help="Show or empty the cache of compiled NLP functions ($FITTSCTL_CACHE_DIR, else ~/.cache/fittsctl).\n\n"
+         "Example: fittsctl cache info",
+    no_args_is_help=True,
+)
+app.add_typer(cache_app, name="cache")
+
+
+@cache_app.command("info")
+@guarded
+def cache_info(json_output: JsonOption = False) -> None:
+    """Show the cache folder, the C compiler and its flags, and the compiled libraries with their sizes.
+
+    Example: fittsctl cache info
+    """
+    from fittsctl.compilation import cache_contents, compiler, compiler_flags
+
+    contents = cache_contents()
+    document = {
+        "folder": str(contents.folder),
+        "compiler": compiler(),
+        "flags": compiler_flags(),
+        "libraries": [{"name": library.name, "bytes": library.stat().st_size} for library in contents.libraries],
+        "total_bytes": contents.size_bytes,
+    }
+    if json_output:
+        typer.echo(json.dumps(document))
+        return
+    typer.echo(f"cache folder: {document['folder']}")
+    typer.echo(f"C compiler: {document['compiler'] or 'none found (the NLP runs in the virtual machine)'} {' '.join(document['flags'])}")
+    for library in document["libraries"]:
+        typer.echo(f"  {library['name']}  {library['bytes'] / 1e6:.1f} MB")
+    typer.echo(f"{len(document['libraries'])} libraries, {contents.size_bytes / 1e6:.1f} MB")
+
+
+@cache_app.command("clear")
+@guarded
+def cache_clear() -> None:
+    """Remove the compiled libraries (they are compiled again when next needed).
+
+    Example: fittsctl cache clear
+    """
+    from fittsctl.compilation import cache_folder, clear_cache
+
+    removed = clear_cache()
+    typer.echo(f"removed {removed} libraries from {cache_folder()}")

@@ -217,6 +217,10 @@ class SolverSettings(_Settings):
     the seed's guess it finds much slower, costlier optima (docs/REPRODUCTION.md)."""
     ipopt: dict[str, Union[int, float, str]] = {}
     """Further IPOPT options, passed as they are (e.g. ``mu_strategy: adaptive``)."""
+    compile: Literal["auto", "always", "never"] = "auto"
+    """Evaluate the NLP's Jacobian and Hessian by per-interval functions compiled to C (cached on disk, see
+    ``fittsctl cache info``): ``auto`` when a C compiler is found (else CasADi's virtual machine, said once),
+    ``always`` (no compiler is an error), ``never`` (the virtual machine). The optimum is the same."""
 
     @field_validator("ipopt")
     @classmethod

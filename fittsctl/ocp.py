@@ -12,7 +12,7 @@ import dataclasses
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 
 import casadi as ca
@@ -22,6 +22,7 @@ from fittsctl.config import InitialGuess, PlanningSettings, SolverSettings, Task
 from fittsctl.errors import ConfigError
 from fittsctl.formulations import FORMULATIONS, OpenLoopFormulation
 from fittsctl.model import ArmModel
+from fittsctl.structure import derivative_functions
 from fittsctl.transcription import (
     FirstGuess,
     Formulation,
@@ -54,11 +55,21 @@ class ReachingProblem:
         self.model, self.intervals, self.settings, self.formulation = model, intervals, solver, formulation
         self.transcription = TrapezoidalTranscription(model, intervals, self.formulation)
         self.n_variables, self.n_constraints = self.transcription.n_variables, self.transcription.n_constraints
-        self._solvers = {(): self._ipopt("reaching_plan", ipopt_options(solver, formulation))}
+        self.evaluation = derivative_functions(self.transcription, solver)
+        """How the NLP's derivatives are evaluated (compiled or the virtual machine), with their build times."""
+        self._solvers = {(): self._ipopt("reaching_plan", self._options(ipopt_options(solver, formulation)))}
         self.warm_build_time_s = 0.0
         self.build_time_s = time.perf_counter() - started
 
     # --- IPOPT ---------------------------------------------------------------------------------
+
+    def _options(self, options: dict) -> dict:
+        """``options`` with the compiled derivative functions, if any. The oracle then evaluates only the cost,
+        the constraints and the cost gradient, where common-subexpression elimination over the flat NLP costs
+        half a second of build and saves nothing measurable."""
+        if not self.evaluation.compiled:
+            return options
+        return {**options, **self.evaluation.functions, "oracle_options": {"cse": False}}
 
     def _ipopt(self, name: str, options: dict) -> ca.Function:
         return _ipopt_function(name, self.transcription.nlp, options, self.settings)
@@ -68,7 +79,7 @@ class ReachingProblem:
         key = tuple(sorted(overlay.items()))
         if key not in self._solvers:
             started = time.perf_counter()
-            options = ipopt_options(self.settings, self.formulation)
+            options = self._options(ipopt_options(self.settings, self.formulation))
             options["ipopt"] = {**options["ipopt"], **overlay}
             cold = self._solvers[()]
             # reuse the derivative functions generated for the cold solver instead of generating them again
@@ -141,6 +152,7 @@ class ReachingProblem:
             return_status=str(stats["return_status"]),
             iterations=int(stats.get("iter_count", 0)),
             solve_time_s=solve_time_s,
+            evaluation_time_s=sum(seconds for name, seconds in stats.items() if name.startswith("t_wall_nlp_")),
             warm_start=WarmStart(decision, np.array(result["lam_x"]).ravel(), constraint_multipliers),
             formulation_values={name: values[name] for name in nlp.formulation_blocks},
             terminal_multipliers=nlp.terminal_multipliers(constraint_multipliers),
@@ -293,17 +305,36 @@ def check_solver_settings(settings: SolverSettings) -> None:
 _problems: dict[str, ReachingProblem] = {}
 
 
+def _problem_key(task: TaskConfig) -> str:
+    return "|".join((task.model.model_dump_json(), str(task.intervals), FORMULATIONS[task.formulation].task_key(task),
+                     task.solver.model_dump_json()))
+
+
 def problem_for(task: TaskConfig) -> ReachingProblem:
     """The problem for this task's arm, intervals, formulation and solver settings, built once per process."""
     formulation_type = FORMULATIONS[task.formulation]
-    key = "|".join(
-        (task.model.model_dump_json(), str(task.intervals), formulation_type.task_key(task), task.solver.model_dump_json())
-    )
+    key = _problem_key(task)
     if key not in _problems:
         check_solver_settings(task.solver)
         model = ArmModel.build(task.model)
         _problems[key] = ReachingProblem(model, task.intervals, task.solver, formulation_type.for_task(model, task))
     return _problems[key]
+
+
+def compile_ahead(tasks: Iterable[TaskConfig]) -> None:
+    """Compile into the cache, once each, the NLPs that ``tasks`` need (a feedback plan's open-loop guess
+    included), so that worker processes started next load them rather than each compiling the same code.
+    Nothing for ``solver.compile: never``; without a compiler, ``auto`` says so once here."""
+    distinct = {_problem_key(task): task for task in tasks if task.solver.compile != "never"}
+    needed = dict(distinct)
+    for task in distinct.values():
+        if task.formulation != OpenLoopFormulation.name:
+            open_loop = task.with_changes(formulation=OpenLoopFormulation.name)
+            needed.setdefault(_problem_key(open_loop), open_loop)
+    for task in needed.values():
+        model = ArmModel.build(task.model)
+        formulation = FORMULATIONS[task.formulation].for_task(model, task)
+        derivative_functions(TrapezoidalTranscription(model, task.intervals, formulation), task.solver)
 
 
 def plan_parameters(task: TaskConfig) -> PlanParameters:

@@ -30,6 +30,7 @@ from fittsctl.execution import EstimationRecord, Execution
 from fittsctl.kinematics import HAND_AXES, N_HAND_AXES, N_MUSCLES, N_STATES, STATE_NAMES, STATE_UNITS
 from fittsctl.model import HandTrajectory
 from fittsctl.ocp import ReachingProblem, plan_parameters
+from fittsctl.structure import Evaluation
 from fittsctl.planning import MultiStartPlan
 from fittsctl.provenance import provenance
 from fittsctl.outputs import (
@@ -248,11 +249,13 @@ def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: Plan
             "success": solution.success,
             "iterations": solution.iterations,
             "solve_time_s": solution.solve_time_s,
+            "evaluation_time_s": solution.evaluation_time_s,
             "build_time_s": problem.build_time_s,
             "objective": solution.objective,
             "linear_solver": problem.settings.linear_solver,
             "hessian": problem.settings.hessian,
             "formulation": problem.formulation.name,
+            **evaluation_attributes(problem.evaluation),
         }
     )
     if solution.first_guess is not None:
@@ -268,6 +271,18 @@ def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: Plan
             if constraint in solution.terminal_multipliers
         }
     )
+
+
+def evaluation_attributes(evaluation: Evaluation) -> dict:
+    """The ``/solver`` attributes saying how the NLP's derivatives were evaluated (FORMAT.md)."""
+    return {
+        "evaluation": "compiled" if evaluation.compiled else "virtual machine",
+        "evaluation_reason": evaluation.reason,
+        "compiled_library": evaluation.library,
+        "compiled_cached": evaluation.cached,
+        "compile_time_s": evaluation.compile_time_s,
+        "compile_load_time_s": evaluation.load_time_s,
+    }
 
 
 def write_feedback_group(group: h5py.Group, feedback: FeedbackLaw, time_name: str = "time") -> None:

@@ -28,7 +28,7 @@ from fittsctl.metrics import ID_FORMULAS, index_of_difficulty
 from fittsctl.config import SweepConfig, load_sweep_config
 from fittsctl.errors import ConfigError, InputError, OutputError, RunFormatError
 from fittsctl.mpc import run_mpc
-from fittsctl.ocp import check_solver_settings
+from fittsctl.ocp import check_solver_settings, compile_ahead
 from fittsctl.outputs import (
     MANIFEST_FILE,
     is_temporary,
@@ -283,6 +283,7 @@ def run_sweep(
                 if not report(run_trial(trial, out_dir, redo_before)):
                     break
         else:
+            compile_ahead(trial.task for trial in pending)  # once here, not once per worker
             calls = [(trial, out_dir, redo_before) for trial in pending]
             WorkerPool(min(workers, len(pending))).run(run_trial, calls, report)
     finally:

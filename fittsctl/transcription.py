@@ -11,6 +11,10 @@ The layout is fixed, so that a solution fits as the warm start of the next solve
 decision ``[x, u, the formulation's variables, T]``; constraints ``[dynamics, the formulation's path
 constraints, start at rest, end at rest, target, the formulation's terminal constraints]``. Each
 parameter is declared once, by name, with the function that reads its value from :class:`PlanParameters`.
+
+Constraints and effort terms that repeat along the movement are declared ``per`` interval or point (one
+equal chunk each, in order): :attr:`TrapezoidalTranscription.stages` lists them, so that
+:mod:`fittsctl.structure` can evaluate their derivatives one interval (or point) at a time.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import casadi as ca
 import numpy as np
@@ -40,6 +45,8 @@ ACTIVATION_MAX = 1.0
 DURATION_BOUNDS_S = (0.01, 10.0)
 MIN_REPLAN_GUESS_S = 0.05
 EFFORT_SCALE = 1e3
+Per = Literal["interval", "point"]
+"""What one chunk of a repeated constraint or effort term belongs to: an interval (N chunks) or a point (N + 1)."""
 
 
 @dataclass(frozen=True)
@@ -130,6 +137,9 @@ class PlanSolution:
     iterations: int
     solve_time_s: float
     warm_start: WarmStart = field(repr=False)
+    evaluation_time_s: float = 0.0
+    """Of ``solve_time_s``, the wall time in the NLP's functions (cost, constraints and their derivatives); the
+    rest is IPOPT itself and its linear solver."""
     formulation_values: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     """The formulation's own variables by block name, physical values shaped as
     :meth:`TrapezoidalTranscription.unpack` gives them (e.g. ``covariance`` (N, 10))."""
@@ -214,6 +224,18 @@ class _ConstraintBlock:
     expression: ca.SX
     lower: np.ndarray
     upper: np.ndarray
+    per: Per | None = None
+
+
+@dataclass(frozen=True)
+class Stage:
+    """The constraint rows and effort terms that repeat once per interval (or point), chunk by chunk."""
+
+    per: Per
+    rows: np.ndarray
+    """(chunks, rows per chunk): the constraint rows (indices into ``g``) of each chunk."""
+    objective: ca.SX | None
+    """(chunks, 1): each chunk's share of the cost ``f``, or ``None``."""
 
 
 @dataclass(frozen=True)
@@ -295,24 +317,32 @@ class TrapezoidalTranscription:
             return symbol
         return ca.diag(ca.DM(row_scale)) @ symbol
 
-    def path_constraint(self, name: str, expression: ca.SX, lower=0.0, upper=0.0) -> None:
-        """Constraints along the movement (placed after the dynamics defects)."""
-        self._path_constraints.append(self._constraint(name, expression, lower, upper))
+    def path_constraint(self, name: str, expression: ca.SX, lower=0.0, upper=0.0, per: Per | None = None) -> None:
+        """Constraints along the movement (placed after the dynamics defects). With ``per``, ``expression``
+        is the vertcat of one equal chunk per interval or point, in order."""
+        self._path_constraints.append(self._constraint(name, expression, lower, upper, per))
 
     def terminal_constraint(self, name: str, expression: ca.SX, lower=0.0, upper=0.0) -> None:
         """Constraints on the end of the movement (placed after the target)."""
         self._terminal_constraints.append(self._constraint(name, expression, lower, upper))
 
-    def add_effort(self, expression: ca.SX) -> None:
-        """A further effort term, added to ``1e3 sum|u_i|^2 / 2 dt`` before the weight ``k_u`` is applied
-        (so it must carry its own factors, e.g. :data:`EFFORT_SCALE` / 2 * dt)."""
-        self._effort_terms.append(expression)
+    def add_effort(self, terms: ca.SX, per: Per | None = None) -> None:
+        """Further effort, added to ``1e3 sum|u_i|^2 / 2 dt`` before the weight ``k_u`` is applied (so it
+        must carry its own factors, e.g. :data:`EFFORT_SCALE` / 2 * dt): the sum of ``terms``, with ``per``
+        one term per interval or point, in order."""
+        if per is not None and terms.numel() != self._chunks(per):
+            raise ValueError(f"effort per {per} needs {self._chunks(per)} terms, got {terms.numel()}")
+        self._effort_terms.append((ca.vec(terms), per))
 
-    @staticmethod
-    def _constraint(name: str, expression: ca.SX, lower, upper) -> _ConstraintBlock:
+    def _chunks(self, per: Per) -> int:
+        return self.intervals if per == "interval" else self.points
+
+    def _constraint(self, name: str, expression: ca.SX, lower, upper, per: Per | None = None) -> _ConstraintBlock:
         size = expression.numel()
+        if per is not None and size % self._chunks(per):
+            raise ValueError(f"constraint {name!r} per {per}: {size} rows are not {self._chunks(per)} equal chunks")
         return _ConstraintBlock(name, expression, np.broadcast_to(lower, size).astype(float),
-                                np.broadcast_to(upper, size).astype(float))
+                                np.broadcast_to(upper, size).astype(float), per)
 
     # --- assembly ---------------------------------------------------------------------------
 
@@ -323,7 +353,7 @@ class TrapezoidalTranscription:
             for i in range(intervals)
         ))
         constraints = [
-            self._constraint("dynamics", dynamics, 0.0, 0.0),
+            self._constraint("dynamics", dynamics, 0.0, 0.0, per="interval"),
             *self._path_constraints,
             self._constraint("start_rest", self.rates[0][N_JOINTS:], 0.0, 0.0),
             self._constraint("end_rest", self.rates[intervals], 0.0, 0.0),
@@ -354,15 +384,35 @@ class TrapezoidalTranscription:
         self._ubx = np.concatenate([block.upper for block in self._variables])
         self.n_variables, self.n_constraints = self._lbx.size, self._lbg.size
 
-        effort = EFFORT_SCALE * ca.sumsqr(self.activations) / 2 * self.dt
-        for term in self._effort_terms:
-            effort = effort + term
+        effort_terms = [(EFFORT_SCALE / 2 * self.dt * ca.sum1(self.activations**2).T, "point"), *self._effort_terms]
+        self.stages = self._stages(constraints, k_u, effort_terms)
+        """The repeated rows and effort terms, by what a chunk belongs to (see :class:`Stage`)."""
+        self.objective_remainder = k_u * sum((ca.sum1(terms) for terms, per in effort_terms if per is None), ca.SX(0)) \
+            + k_t * self.duration
+        """The cost outside the stages: ``f`` = this + the stages' objectives."""
+        staged_cost = sum((ca.sum1(stage.objective) for stage in self.stages if stage.objective is not None), ca.SX(0))
         self.nlp = {
             "x": ca.vertcat(*(ca.vec(block.symbol) for block in self._variables)),
             "p": ca.vertcat(*(parameter.symbol for parameter in self._parameters)),
-            "f": k_u * effort + k_t * self.duration,
+            "f": staged_cost + self.objective_remainder,
             "g": ca.vertcat(*(block.expression for block in constraints)),
         }
+
+    def _stages(self, constraints: list[_ConstraintBlock], k_u: ca.SX, effort_terms: list[tuple[ca.SX, Per | None]]) -> tuple[Stage, ...]:
+        stages = []
+        for per in ("interval", "point"):
+            chunks = self._chunks(per)
+            rows = [np.arange(self.constraint_slices[block.name].start, self.constraint_slices[block.name].stop).reshape(chunks, -1)
+                    for block in constraints if block.per == per]
+            efforts = [terms for terms, term_per in effort_terms if term_per == per]
+            if not rows and not efforts:
+                continue
+            stages.append(Stage(
+                per,
+                np.hstack(rows) if rows else np.zeros((chunks, 0), dtype=int),
+                k_u * sum(efforts[1:], efforts[0]) if efforts else None,
+            ))
+        return tuple(stages)
 
     # --- translation between plan quantities and the NLP ---------------------------------------
 

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +18,17 @@ from fittsctl.model import ArmModel
 from fittsctl.ocp import ReachingProblem, problem_for
 from fittsctl.sweep import SweepRun, run_sweep
 from fittsctl.trials import Trial, enumerate_trials
+
+# The NLP's derivatives run compiled as users get them (solver.compile: auto), but at -O0, which compiles
+# in seconds rather than half a minute, into this session's own cache (a cold cache, as on CI).
+os.environ.setdefault("FITTSCTL_CFLAGS", "-O0")
+SESSION_CACHE = Path(tempfile.mkdtemp(prefix="fittsctl-test-cache-"))
+os.environ["FITTSCTL_CACHE_DIR"] = str(SESSION_CACHE)
+
+
+def pytest_unconfigure(config) -> None:
+    shutil.rmtree(SESSION_CACHE, ignore_errors=True)
+
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"

@@ -185,16 +185,16 @@ class FeedbackFormulation(Formulation):
             dg_dz, spread = interval_terms(a_start, c_start, a_end, c_end, covariances[i], nlp.dt, noise_variance)
             defect = dg_dz @ covariances[i + 1] @ dg_dz.T - spread
             defects.append(upper(inverse_scale @ defect @ inverse_scale))
-        nlp.path_constraint("covariance", ca.vertcat(*defects))
+        nlp.path_constraint("covariance", ca.vertcat(*defects), per="interval")
 
         command_variance = ca.horzcat(*(terms[2] for terms in closed_loop))  # (6, K)
         spread_of_command = margin * (ca.sqrt(command_variance + MARGIN_SMOOTHING**2) - MARGIN_SMOOTHING)
-        room = ca.vertcat(
-            ca.vec(nlp.activations - spread_of_command - ACTIVATION_MIN),
-            ca.vec(ACTIVATION_MAX - nlp.activations - spread_of_command),
-        )
-        nlp.path_constraint("excitation_margin", room, 0.0, np.inf)
-        nlp.add_effort(EFFORT_SCALE / 2 * nlp.dt * ca.sum1(ca.sum2(command_variance)))
+        room = ca.vec(ca.vertcat(  # per point: the 6 lower, then the 6 upper margins
+            nlp.activations - spread_of_command - ACTIVATION_MIN,
+            ACTIVATION_MAX - nlp.activations - spread_of_command,
+        ))
+        nlp.path_constraint("excitation_margin", room, 0.0, np.inf, per="point")
+        nlp.add_effort(EFFORT_SCALE / 2 * nlp.dt * ca.sum1(command_variance), per="point")
         bound_end_point(nlp, noise, covariances[nlp.intervals])
 
     # --- guesses and solutions -------------------------------------------------------------------

@@ -64,7 +64,7 @@ class OpenLoopFormulation(Formulation):
                 *jacobians[i], *jacobians[i + 1], covariances[i], covariances[i + 1], nlp.dt, noise.motor_noise_std
             )
             defects.append(upper(inverse_scale @ defect @ inverse_scale))
-        nlp.path_constraint("covariance", ca.vertcat(*defects))
+        nlp.path_constraint("covariance", ca.vertcat(*defects), per="interval")
         bound_end_point(nlp, noise, covariances[nlp.intervals])
 
     def guess(self, nlp: TrapezoidalTranscription, trajectory: TrajectoryGuess, parameters: PlanParameters) -> dict[str, np.ndarray]:

@@ -2,8 +2,8 @@
 
 In one run, on the paper's 32 benchmark tasks (those of plan_benchmark.py), each solved by both paths in turn:
 - open-loop plans: median solve time of each path, the same optima (T to 1e-6 relative, iterations within 2);
-- the first compile (the library removed from the cache first) and the cached start-up (the problem built again:
-  finding the stage templates, generating and hashing their code, loading the library);
+- the first compile (the library removed from the cache first) and the cached start-up (the whole problem built
+  again from the cache: the transcription, the stage templates, the hash, loading the library, IPOPT);
 - warm-started MPC replans (one reach per task, the same seed on both paths);
 - feedback plans, solved as `fittsctl plan` solves them (from the open-loop optimum);
 - the paper's sweep (configs/fitts.yaml, plan and mpc modes) end to end on 2 workers, warm cache.
@@ -68,16 +68,16 @@ def build(task: TaskConfig, setting: str) -> tuple[ReachingProblem, float]:
 
 def first_compile(task: TaskConfig) -> tuple[ReachingProblem, float, float]:
     """The compiled problem of ``task`` built from a cache without its library, then again from the cache:
-    the first build's compile time, and the second's whole build time and compiled start-up."""
+    the first build's compile time and the second's whole build time (the cached start-up)."""
     problem, _ = build(task, "always")
     (cache_folder() / problem.evaluation.library).unlink()
     first, _ = build(task, "always")
     assert not first.evaluation.cached
     cached, build_s = build(task, "always")
-    startup = cached.evaluation.structure_time_s + cached.evaluation.compile_time_s + cached.evaluation.load_time_s
+    compiled_part = cached.evaluation.structure_time_s + cached.evaluation.compile_time_s + cached.evaluation.load_time_s
     print(f"{task.formulation}: first compile {first.evaluation.compile_time_s:.1f} s ({first.evaluation.library}); "
-          f"cached: build {build_s:.2f} s of which compiled start-up {startup:.2f} s")
-    return cached, first.evaluation.compile_time_s, startup
+          f"cached: build {build_s:.2f} s (of which the templates, hash and load {compiled_part:.2f} s)")
+    return cached, first.evaluation.compile_time_s, build_s
 
 
 def breakdown(label: str, solutions: list) -> tuple[float, float]:

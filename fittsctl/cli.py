@@ -827,7 +827,8 @@ def cache_info(json_output: JsonOption = False) -> None:
         typer.echo(json.dumps(document))
         return
     typer.echo(f"cache folder: {document['folder']}")
-    typer.echo(f"C compiler: {document['compiler'] or 'none found (the NLP runs in the virtual machine)'} {' '.join(document['flags'])}")
+    found = " ".join(document["compiler"] + document["flags"]) if document["compiler"] else "none found (the NLP runs in the virtual machine)"
+    typer.echo(f"C compiler: {found}")
     for library in document["libraries"]:
         typer.echo(f"  {library['name']}  {library['bytes'] / 1e6:.1f} MB")
     typer.echo(f"{len(document['libraries'])} libraries, {contents.size_bytes / 1e6:.1f} MB")

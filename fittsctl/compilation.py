@@ -6,9 +6,10 @@ generated (building and generating the plan's derivative functions takes about a
 this project's NLPs it compiles 6x faster than ``-O2`` (35 s against 204 s for the feedback plan) and the
 functions run as fast (4.0 ms against 4.5 ms for its Hessian); ``-O0`` compiles in seconds and runs about
 half as fast, which is what the test suite uses. The cache folder is ``$FITTSCTL_CACHE_DIR``, else
-``~/.cache/fittsctl``. A library is compiled into a temporary file in the cache folder and renamed into
-place, so that sweep workers and SLURM array tasks sharing the folder (NFS included) never load a
-half-written one; processes that miss at the same time each compile, and the last rename wins.
+``~/.cache/fittsctl``. A library is compiled into a temporary folder inside the cache folder and
+published by a hard link, so that sweep workers and SLURM array tasks sharing the folder (NFS included)
+never load a half-written one and a loaded one is never replaced; processes that miss at the same time
+each compile, and the first to publish wins.
 """
 
 from __future__ import annotations
@@ -16,9 +17,11 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import platform
 import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -33,6 +36,9 @@ COMPILER_ENV = "CC"
 FLAGS_ENV = "FITTSCTL_CFLAGS"
 DEFAULT_FLAGS = "-O1"
 LIBRARY_SUFFIX = ".so"
+NO_COMPILER = f"no C compiler found (set ${COMPILER_ENV} or install gcc)"
+STALE_COMPILE_S = 3600.0
+"""A compile folder this old (s) was left by a crash: no compile takes an hour."""
 
 logger = logging.getLogger("fittsctl")
 
@@ -49,7 +55,7 @@ class CompiledLibrary:
     """The library's file name in the cache folder."""
     compiled: bool
     """True if this process compiled it, False if it was found in the cache."""
-    generate_time_s: float
+    hash_time_s: float
     """Time to hash the key, s."""
     compile_time_s: float
     """On a miss, the time to build the functions, generate their C code and compile it, s (0 when found)."""
@@ -64,11 +70,13 @@ def cache_folder() -> Path:
 
 
 @cache
-def compiler() -> str | None:
-    """The C compiler: ``$CC``, else ``gcc``, else ``cc``, found on the PATH; ``None`` without one."""
-    for candidate in (os.environ.get(COMPILER_ENV), "gcc", "cc"):
-        if candidate and (found := shutil.which(candidate)):
-            return found
+def compiler() -> list[str] | None:
+    """The C compiler command: ``$CC`` (it may carry arguments, e.g. ``ccache gcc``), else ``gcc``, else ``cc``,
+    found on the PATH; ``None`` without one."""
+    configured = shlex.split(os.environ.get(COMPILER_ENV) or "")
+    for command in ([configured] if configured else []) + [["gcc"], ["cc"]]:
+        if found := shutil.which(command[0]):
+            return [found, *command[1:]]
     return None
 
 
@@ -78,62 +86,92 @@ def compiler_flags() -> list[str]:
 
 
 @cache
-def _compiler_identity(command: str) -> str:
-    try:
-        return subprocess.run([command, "--version"], capture_output=True, text=True, timeout=30).stdout.split("\n")[0]
-    except (OSError, subprocess.SubprocessError):
-        return command
+def _compiler_identity(command: tuple[str, ...]) -> str:
+    """The compiler's version and target (``--version``, ``-dumpmachine``) and this machine's platform: two
+    nodes that share a cache folder but not an architecture never share a library."""
+    lines = [" ".join(command), platform.machine(), sys.platform]
+    for option in ("--version", "-dumpmachine"):
+        try:
+            result = subprocess.run([*command, option], capture_output=True, text=True, timeout=30)
+            lines.append((result.stdout or result.stderr).strip().split("\n")[0])
+        except (OSError, subprocess.SubprocessError):
+            lines.append("")
+    return "\n".join(lines)
 
 
 def compile_functions(name: str, key: str, names: list[str], build: Callable[[], list[ca.Function]]) -> tuple[dict[str, ca.Function], CompiledLibrary]:
     """The functions ``names`` from the cached library of ``key``, built by ``build`` and compiled first on a
     miss. ``key`` must determine the generated code (e.g. the serialized functions it is derived from); it is
-    hashed with the compiler, its flags and CasADi's version into the library's name. Raises
-    :class:`CompileError` when there is no C compiler or it fails."""
+    hashed with this module's source (how code is generated and compiled), the compiler, its target, its flags
+    and CasADi's version into the library's name. A library that does not load (truncated by a crash, removed
+    meanwhile) is compiled again, once. Raises :class:`CompileError` when there is no C compiler or it fails."""
     command = compiler()
     if command is None:
-        raise CompileError(f"no C compiler found (set ${COMPILER_ENV} or install gcc)")
+        raise CompileError(NO_COMPILER)
     started = time.perf_counter()
     flags = compiler_flags()
-    digest = hashlib.sha256("\n".join((key, _compiler_identity(command), *flags, ca.__version__)).encode()).hexdigest()
+    identity = (key, Path(__file__).read_text(), _compiler_identity(tuple(command)), *flags, ca.__version__)
+    digest = hashlib.sha256("\n".join(identity).encode()).hexdigest()
     folder = cache_folder()
     library = folder / f"{name}-{digest[:24]}{LIBRARY_SUFFIX}"
-    generate_time_s = time.perf_counter() - started
+    hash_time_s = time.perf_counter() - started
 
-    compile_time_s = 0.0
-    compiled = not library.exists()
-    if compiled:
-        logger.info(f"compiling {name}'s derivatives to C (once, about half a minute; cached in {folder})")
+    compile_time_s, compiled = 0.0, False
+    for attempt in range(2):
+        if attempt or not library.exists():
+            logger.info(f"compiling {name}'s derivatives to C (once, about half a minute; cached in {folder})")
+            started = time.perf_counter()
+            _compile([*command, *flags], _generated_code(name, names, build), library, replace=attempt > 0)
+            compile_time_s, compiled = compile_time_s + time.perf_counter() - started, True
         started = time.perf_counter()
-        generator = ca.CodeGenerator(name.replace("-", "_"), {"with_header": False})
-        functions = build()
-        if sorted(function.name() for function in functions) != sorted(names):
-            raise ValueError(f"built {[function.name() for function in functions]}, expected {names}")
-        for function in functions:
-            generator.add(function)
-        _compile([command, *flags], generator.dump(), library)
-        compile_time_s = time.perf_counter() - started
-    started = time.perf_counter()
-    loaded = {function_name: ca.external(function_name, str(library)) for function_name in names}
-    record = CompiledLibrary(library.name, compiled, generate_time_s, compile_time_s, time.perf_counter() - started)
+        try:
+            loaded = {function_name: ca.external(function_name, str(library)) for function_name in names}
+            break
+        except RuntimeError as error:
+            if attempt:
+                raise CompileError(f"cannot load the compiled {library.name}: {str(error).strip().splitlines()[-1]}") from None
+    record = CompiledLibrary(library.name, compiled, hash_time_s, compile_time_s, time.perf_counter() - started)
     return loaded, record
 
 
-def _compile(command: list[str], code: str, library: Path) -> None:
-    """Compile ``code`` into ``library``, atomically: a temporary source and library in the same folder,
-    then a rename."""
+def _generated_code(name: str, names: list[str], build: Callable[[], list[ca.Function]]) -> str:
+    generator = ca.CodeGenerator(name.replace("-", "_"), {"with_header": False})
+    functions = build()
+    if sorted(function.name() for function in functions) != sorted(names):
+        raise ValueError(f"built {[function.name() for function in functions]}, expected {names}")
+    for function in functions:
+        generator.add(function)
+    return generator.dump()
+
+
+def _compile(command: list[str], code: str, library: Path, replace: bool = False) -> None:
+    """Compile ``code`` into ``library`` in a temporary folder beside it, then publish it by a hard link, which
+    never replaces a library that another process (another node, over NFS) may have loaded: if one appeared
+    meanwhile, it is the same code and is kept. ``replace``: the library there is broken, replace it."""
     try:
         library.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=library.parent, prefix=".compiling-") as scratch:
             source, built = Path(scratch) / "code.c", Path(scratch) / library.name
             source.write_text(code)
-            result = subprocess.run(
-                [*command, "-shared", "-fPIC", str(source), "-o", str(built)],
-                capture_output=True, text=True,
-            )
+            try:
+                result = subprocess.run([*command, "-shared", "-fPIC", str(source), "-o", str(built)],
+                                        capture_output=True, text=True)
+            except OSError as error:
+                raise CompileError(f"cannot run the C compiler {command[0]}: {error.strerror or error}") from None
             if result.returncode != 0:
-                raise CompileError(f"{Path(command[0]).name} failed: {result.stderr.strip().splitlines()[-1] if result.stderr.strip() else result.returncode}")
-            os.replace(built, library)
+                errors = [line for line in result.stderr.splitlines() if "error" in line] or result.stderr.strip().splitlines()
+                raise CompileError(f"{Path(command[0]).name} failed on the generated code: {errors[0] if errors else result.returncode}")
+            with open(built, "rb") as handle:
+                os.fsync(handle.fileno())
+            if replace:
+                os.replace(built, library)
+                return
+            try:
+                os.link(built, library)
+            except FileExistsError:
+                pass
+            except OSError:  # a file system without hard links
+                os.replace(built, library)
     except OSError as error:
         raise CompileError(f"cannot write the compile cache {library.parent}: {error.strerror or error}") from None
 
@@ -158,13 +196,16 @@ def cache_contents() -> CacheContents:
 
 
 def clear_cache() -> int:
-    """Remove the cached libraries and any leftover compile folders; returns how many libraries were removed."""
+    """Remove the cached libraries, and compile folders left by a crash (older than :data:`STALE_COMPILE_S`; a
+    younger one may be a compile under way); returns how many libraries were removed. A process that has
+    loaded a library keeps it; on NFS, clear a shared cache only when no sweep is running."""
     contents = cache_contents()
     for library in contents.libraries:
         library.unlink(missing_ok=True)
     if contents.folder.is_dir():
         for leftover in contents.folder.glob(".compiling-*"):
-            shutil.rmtree(leftover, ignore_errors=True)
+            if time.time() - leftover.stat().st_mtime > STALE_COMPILE_S:
+                shutil.rmtree(leftover, ignore_errors=True)
     return len(contents.libraries)
 
 

@@ -220,7 +220,8 @@ class SolverSettings(_Settings):
     compile: Literal["auto", "always", "never"] = "auto"
     """Evaluate the NLP's Jacobian and Hessian by per-interval functions compiled to C (cached on disk, see
     ``fittsctl cache info``): ``auto`` when a C compiler is found (else CasADi's virtual machine, said once),
-    ``always`` (no compiler is an error), ``never`` (the virtual machine). The optimum is the same."""
+    ``always`` (no compiler is an error), ``never`` (the virtual machine). The optimum is the same. With
+    fewer than 3 intervals nothing repeats, and the virtual machine runs."""
 
     @field_validator("ipopt")
     @classmethod

@@ -18,6 +18,7 @@ from contextlib import contextmanager
 import casadi as ca
 import numpy as np
 
+from fittsctl.compilation import NO_COMPILER, compiler
 from fittsctl.config import InitialGuess, PlanningSettings, SolverSettings, TaskConfig
 from fittsctl.errors import ConfigError
 from fittsctl.formulations import FORMULATIONS, OpenLoopFormulation
@@ -288,10 +289,13 @@ _checked_settings: set[str] = set()
 
 def check_solver_settings(settings: SolverSettings) -> None:
     """Raise :class:`ConfigError` if IPOPT refuses ``settings`` (an unknown option, a missing linear solver),
-    found by building and solving a one-variable NLP with them: milliseconds, before any folder is touched."""
+    found by building and solving a one-variable NLP with them: milliseconds, before any folder is touched;
+    or if ``solver.compile: always`` finds no C compiler."""
     key = settings.model_dump_json()
     if key in _checked_settings:
         return
+    if settings.compile == "always" and compiler() is None:
+        raise ConfigError("solver", f"always, but {NO_COMPILER}", key="compile")
     x = ca.SX.sym("x")
     options = ipopt_options(settings)
     options["ipopt"] = {**options["ipopt"], "print_level": 0}

@@ -16,15 +16,14 @@ are what :mod:`fittsctl.compilation` compiles to C.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-import time
-
-from fittsctl.compilation import CompileError, compile_functions, compiler, note_once
+from fittsctl.compilation import NO_COMPILER, CompileError, compile_functions, compiler, note_once
 from fittsctl.config import SolverSettings
 from fittsctl.errors import ConfigError
 from fittsctl.transcription import TrapezoidalTranscription
@@ -124,11 +123,6 @@ class StructuredDerivatives:
                 remaining_cost = remaining_cost + sum((stage.objective[j] for j in irregular), ca.SX(0))
         self.remainder_rows = np.flatnonzero(remaining_rows)
         self._remainder_cost = remaining_cost
-
-    @property
-    def mapped_chunks(self) -> int:
-        """How many chunks the templates evaluate: 0 means the structure gains nothing here."""
-        return sum(template.chunks for template in self.templates)
 
     # --- finding the templates ---------------------------------------------------------------
 
@@ -320,7 +314,8 @@ class Evaluation:
     structure_time_s: float = 0.0
     """Time to find the stage templates and assemble the NLP's derivative functions from them, s."""
     compile_time_s: float = 0.0
-    """On a cache miss, time to build the templates' derivative functions, generate their C code and compile it, s."""
+    """Time to hash what the library is generated from and, on a cache miss, to build the templates' derivative
+    functions, generate their C code and compile it, s."""
     load_time_s: float = 0.0
     """Time to load the compiled functions, s."""
     functions: dict = field(default_factory=dict, repr=False)
@@ -333,11 +328,10 @@ def derivative_functions(transcription: TrapezoidalTranscription, settings: Solv
     if settings.compile == "never":
         return Evaluation(False, "solver.compile never")
     if compiler() is None:
-        message = "no C compiler found (set $CC or install gcc)"
         if settings.compile == "always":
-            raise ConfigError("solver", f"always, but {message}", key="compile")
-        note_once(f"fittsctl: {message}: the NLP runs in CasADi's virtual machine (slower, same results)")
-        return Evaluation(False, message)
+            raise ConfigError("solver", f"always, but {NO_COMPILER}", key="compile")
+        note_once(f"fittsctl: {NO_COMPILER}: the NLP runs in CasADi's virtual machine (slower, same results)")
+        return Evaluation(False, NO_COMPILER)
     started = time.perf_counter()
     structure = StructuredDerivatives(transcription, exact_hessian=settings.hessian == "exact")
     names = structure.mapped_names()
@@ -356,5 +350,5 @@ def derivative_functions(transcription: TrapezoidalTranscription, settings: Solv
     functions = structure.nlp_functions(loaded)
     return Evaluation(
         True, "", library.file_name, not library.compiled, structure_time_s + time.perf_counter() - started,
-        library.generate_time_s + library.compile_time_s, library.load_time_s, functions,
+        library.hash_time_s + library.compile_time_s, library.load_time_s, functions,
     )

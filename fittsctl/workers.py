@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import logging
 import os
 import signal
 import threading
@@ -27,8 +28,10 @@ _PR_SET_PDEATHSIG = 1
 
 
 def _end_with_parent(parent_pid: int) -> None:
-    """Worker initializer: ignore Ctrl-C, and die with the parent process."""
+    """Worker initializer: ignore Ctrl-C, die with the parent process, and leave the science modules' notices
+    (a compile, no C compiler) to the parent, which compiled before starting the workers and said so once."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    logging.getLogger("fittsctl").setLevel(logging.ERROR)
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)

@@ -21,7 +21,7 @@ from fittsctl.trials import Trial, enumerate_trials
 
 # The NLP's derivatives run compiled as users get them (solver.compile: auto), but at -O0, which compiles
 # in seconds rather than half a minute, into this session's own cache (a cold cache, as on CI).
-os.environ.setdefault("FITTSCTL_CFLAGS", "-O0")
+os.environ["FITTSCTL_CFLAGS"] = "-O0"
 SESSION_CACHE = Path(tempfile.mkdtemp(prefix="fittsctl-test-cache-"))
 os.environ["FITTSCTL_CACHE_DIR"] = str(SESSION_CACHE)
 

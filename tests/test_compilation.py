@@ -49,19 +49,50 @@ def test_a_compiled_function_is_cached_and_equals_the_virtual_machine(cache):
         np.testing.assert_array_equal(np.array(function(point)), np.array(cubic()(point)))
 
 
-def _compile_in_a_process(folder: str) -> str:
+def _compile_in_a_process(folder: str, barrier) -> str:
     import os
 
     os.environ[compilation.CACHE_ENV] = folder
-    loaded, record = compilation.compile_functions("cubic", cubic().serialize(), ["cubic"], lambda: [cubic()])
-    return f"{record.file_name} {float(loaded['cubic'](np.ones(3))[1]):.12f}"
+
+    def build():
+        if barrier is not None:
+            barrier.wait(timeout=60)  # all three have missed the cache: they compile at the same time
+        return [cubic()]
+
+    loaded, record = compilation.compile_functions("cubic", cubic().serialize(), ["cubic"], build)
+    return f"{record.file_name} {record.compiled} {float(loaded['cubic'](np.ones(3))[1]):.12f}"
 
 
 def test_processes_that_compile_at_once_share_one_sound_library(cache):
-    with multiprocessing.get_context("spawn").Pool(3) as pool:
-        outcomes = pool.map(_compile_in_a_process, [str(cache)] * 3)
-    assert len(set(outcomes)) == 1 and outcomes[0].endswith(f"{np.sin(1.0):.12f}")
+    context = multiprocessing.get_context("spawn")
+    with context.Manager() as manager, context.Pool(3) as pool:
+        barrier = manager.Barrier(3)
+        outcomes = pool.starmap(_compile_in_a_process, [(str(cache), barrier)] * 3)
+    assert len(set(outcomes)) == 1 and outcomes[0].endswith(f"True {np.sin(1.0):.12f}")
     assert [path.name for path in cache.iterdir()] == [outcomes[0].split()[0]]
+
+
+def _compile_again(folder: str) -> str:
+    return _compile_in_a_process(folder, None)
+
+
+def test_a_library_that_does_not_load_is_compiled_again(cache):
+    _, first = compile_cubic()
+    library = cache / first.file_name
+    library.unlink()  # a new file, not the one this process has loaded
+    library.write_bytes(b"truncated by a crash")
+    with multiprocessing.get_context("spawn").Pool(1) as pool:  # a fresh process, which has loaded nothing
+        outcome = pool.apply(_compile_again, (str(cache),))
+    assert outcome == f"{first.file_name} True {np.sin(1.0):.12f}"
+
+
+def test_the_jacobian_alone_is_compiled_with_the_limited_memory_hessian(arm, reach_task, cache):
+    from fittsctl.structure import derivative_functions
+    from fittsctl.transcription import TrapezoidalTranscription
+
+    transcription = TrapezoidalTranscription(arm, 6, FORMULATIONS["open-loop"].for_task(arm, reach_task))
+    evaluation = derivative_functions(transcription, reach_task.solver.model_copy(update={"hessian": "limited-memory"}))
+    assert evaluation.compiled and set(evaluation.functions) == {"jac_g"}
 
 
 def test_compiler_failure_is_a_compile_error(cache, monkeypatch):

@@ -37,7 +37,7 @@ def assert_same_derivatives(transcription: TrapezoidalTranscription, structure: 
         expected, structured = ca.DM(expected), ca.DM(structured)
         scale = float(ca.mmax(ca.fabs(expected)))
         np.testing.assert_allclose(np.array(ca.densify(structured)), np.array(ca.densify(expected)), rtol=0, atol=1e-12 * scale)
-        # the same nonzeros, none spurious: every structural entry of one is one of the other
+        # no spurious nonzeros: every structural entry of the structured matrix is one of CasADi's
         assert set(zip(*structured.sparsity().get_triplet())) <= set(zip(*expected.sparsity().get_triplet()))
 
 
@@ -80,3 +80,15 @@ def test_a_movement_too_short_to_repeat_leaves_its_constraints_flat(arm, reach_t
     assert [template.per for template in structure.templates] == ["point"]
     assert structure.remainder_rows.size == transcription.n_constraints
     assert_same_derivatives(transcription, structure, seed=3)
+
+
+def test_with_the_limited_memory_hessian_only_the_jacobian_is_structured(arm, reach_task):
+    transcription = TrapezoidalTranscription(arm, INTERVALS, OpenLoopFormulation.for_task(arm, reach_task))
+    structure = StructuredDerivatives(transcription, exact_hessian=False)
+    functions = structure.nlp_functions()
+    assert set(functions) == {"jac_g"} and structure.mapped_names() == ["interval_jacobian_map"]
+    jacobian, _ = flat_derivatives(transcription.nlp)
+    rng = np.random.default_rng(4)
+    x, p = rng.uniform(0.2, 1.2, transcription.n_variables), rng.uniform(0.2, 1.2, transcription.nlp["p"].numel())
+    np.testing.assert_allclose(np.array(ca.densify(functions["jac_g"](x, p)[1])), np.array(ca.densify(jacobian(x, p)[1])),
+                               rtol=1e-12, atol=1e-12)

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from fittsctl.errors import ConfigError
+
 CACHE_ENV = "FITTSCTL_CACHE_DIR"
 COMPILER_ENV = "CC"
 FLAGS_ENV = "FITTSCTL_CFLAGS"
@@ -132,6 +134,23 @@ def compile_functions(name: str, key: str, names: list[str], build: Callable[[],
                 raise CompileError(f"cannot load the compiled {library.name}: {str(error).strip().splitlines()[-1]}") from None
     record = CompiledLibrary(library.name, compiled, hash_time_s, compile_time_s, time.perf_counter() - started)
     return loaded, record
+
+
+def compile_for_setting(setting: str, name: str, key: str, names: list[str],
+                        build: Callable[[], list[ca.Function]]) -> tuple[dict[str, ca.Function] | None, CompiledLibrary | None, str]:
+    """:func:`compile_functions` under a ``solver.compile`` setting: ``(functions, library, "")``, or ``(None,
+    None, why)`` for the virtual machine: ``never``; ``auto`` without a C compiler or when it fails (said once
+    per process); ``always`` raises :class:`ConfigError` instead."""
+    if setting == "never":
+        return None, None, "solver.compile never"
+    try:
+        loaded, library = compile_functions(name, key, names, build)
+    except CompileError as error:
+        if setting == "always":
+            raise ConfigError("solver", f"always, but {error}", key="compile") from None
+        note_once(f"fittsctl: {error}: the NLP runs in CasADi's virtual machine (slower, same results)")
+        return None, None, str(error)
+    return loaded, library, ""
 
 
 def _generated_code(name: str, names: list[str], build: Callable[[], list[ca.Function]]) -> str:

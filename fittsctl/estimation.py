@@ -70,6 +70,8 @@ class ExtendedKalmanFilter:
             value, jacobian = self._sensed(inverted)
             inverted = inverted + ca.solve(jacobian, measurement - value)
         self._invert = ca.Function("invert_sensed", [x, measurement], [inverted], ["x", "y"], ["x_sensed"])
+        self._predict_through: dict[int, ca.Function] = {}
+        """:attr:`_predict` accumulated over n intervals, by n, built on first use."""
 
     def sensed(self, state: np.ndarray) -> np.ndarray:
         """``s(x) = [p; v]`` (4,): hand position (m) and velocity (m/s)."""
@@ -80,6 +82,20 @@ class ExtendedKalmanFilter:
         """Mean (4,) and covariance (4, 4) one interval of ``dt`` s on, under the commands ``activation`` -> ``next_activation``."""
         next_state, next_covariance = self._predict(state, covariance, activation, next_activation, dt, self.motor_noise_std)
         return np.array(next_state).ravel(), np.array(next_covariance)
+
+    def predict_through(self, state: np.ndarray, covariance: np.ndarray, intervals: list[tuple[np.ndarray, np.ndarray, float]]
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict` over consecutive ``intervals`` (commands at both ends, length s), in one call: a delayed
+        measurement is followed by a prediction through every interval executed since (about 13 per executed
+        interval at a 0.05 s delay), where the per-call overhead of Python would exceed the prediction's own."""
+        if len(intervals) == 1:
+            return self.predict(state, covariance, *intervals[0])
+        if len(intervals) not in self._predict_through:
+            self._predict_through[len(intervals)] = self._predict.mapaccum(f"ekf_predict_{len(intervals)}", len(intervals), 2, {})
+        activation, next_activation, dt = (np.array(column, dtype=float) for column in zip(*intervals))
+        states, covariances = self._predict_through[len(intervals)](
+            state, covariance, activation.T, next_activation.T, dt[None, :], self.motor_noise_std)
+        return np.array(states)[:, -1], np.array(covariances)[:, -N_STATES:]
 
     def update(self, state: np.ndarray, covariance: np.ndarray, measurement: np.ndarray,
                noise_variance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -186,6 +202,6 @@ class ReachEstimator:
         return self._current[1], self._current[2]
 
     def _predicted(self, node: int, state: np.ndarray, covariance: np.ndarray, to_node: int):
-        for activation, next_activation, dt in self._intervals[node:to_node]:
-            state, covariance = self.filter.predict(state, covariance, activation, next_activation, dt)
+        if to_node > node:
+            state, covariance = self.filter.predict_through(state, covariance, self._intervals[node:to_node])
         return to_node, state, covariance

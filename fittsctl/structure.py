@@ -23,9 +23,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from fittsctl.compilation import NO_COMPILER, CompileError, compile_functions, compiler, note_once
+from fittsctl.compilation import compile_for_setting
 from fittsctl.config import SolverSettings
-from fittsctl.errors import ConfigError
 from fittsctl.transcription import TrapezoidalTranscription
 
 CHECK_TOLERANCE = 1e-9
@@ -327,11 +326,6 @@ def derivative_functions(transcription: TrapezoidalTranscription, settings: Solv
     is found (``auto``) or required (``always``), else CasADi's own on the flat NLP (empty functions)."""
     if settings.compile == "never":
         return Evaluation(False, "solver.compile never")
-    if compiler() is None:
-        if settings.compile == "always":
-            raise ConfigError("solver", f"always, but {NO_COMPILER}", key="compile")
-        note_once(f"fittsctl: {NO_COMPILER}: the NLP runs in CasADi's virtual machine (slower, same results)")
-        return Evaluation(False, NO_COMPILER)
     started = time.perf_counter()
     structure = StructuredDerivatives(transcription, exact_hessian=settings.hessian == "exact")
     names = structure.mapped_names()
@@ -339,13 +333,9 @@ def derivative_functions(transcription: TrapezoidalTranscription, settings: Solv
     if not names:
         return Evaluation(False, "no repeated stage to compile", structure_time_s=structure_time_s)
     name = f"plan-{transcription.formulation.name}-n{transcription.intervals}"
-    try:
-        loaded, library = compile_functions(name, structure.key(), names, structure.mapped_functions)
-    except CompileError as error:
-        if settings.compile == "always":
-            raise ConfigError("solver", f"always, but {error}", key="compile") from None
-        note_once(f"fittsctl: {error}: the NLP runs in CasADi's virtual machine (slower, same results)")
-        return Evaluation(False, str(error), structure_time_s=structure_time_s)
+    loaded, library, reason = compile_for_setting(settings.compile, name, structure.key(), names, structure.mapped_functions)
+    if loaded is None:
+        return Evaluation(False, reason, structure_time_s=structure_time_s)
     started = time.perf_counter()
     functions = structure.nlp_functions(loaded)
     return Evaluation(

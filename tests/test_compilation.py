@@ -103,7 +103,7 @@ def test_compiler_failure_is_a_compile_error(cache, monkeypatch):
 
 
 def test_without_a_compiler_auto_runs_the_virtual_machine_and_always_is_refused(arm, reach_task, monkeypatch):
-    monkeypatch.setattr(structure, "compiler", lambda: None)
+    monkeypatch.setattr(compilation, "compiler", lambda: None)
     formulation = FORMULATIONS["open-loop"].for_task(arm, reach_task)
     auto = ReachingProblem(arm, 6, reach_task.solver, formulation)
     assert not auto.evaluation.compiled and "no C compiler" in auto.evaluation.reason

@@ -1,15 +1,16 @@
 """CasADi functions compiled to C once and cached on disk, shared by every process that needs them.
 
-A set of functions is compiled into ``<cache>/<name>-<hash>.so``, the hash of a key that determines their
-code (what they are generated from), the compiler, its flags and CasADi's version; on a hit nothing is
-generated (building and generating the plan's derivative functions takes about a second). The flags are ``$FITTSCTL_CFLAGS``, by default ``-O1``: on
-this project's NLPs it compiles 6x faster than ``-O2`` (35 s against 204 s for the feedback plan) and the
-functions run as fast (4.0 ms against 4.5 ms for its Hessian); ``-O0`` compiles in seconds and runs about
-half as fast, which is what the test suite uses. The cache folder is ``$FITTSCTL_CACHE_DIR``, else
-``~/.cache/fittsctl``. A library is compiled into a temporary folder inside the cache folder and
-published by a hard link, so that sweep workers and SLURM array tasks sharing the folder (NFS included)
-never load a half-written one and a loaded one is never replaced; processes that miss at the same time
-each compile, and the first to publish wins.
+A set of functions is compiled into ``<cache>/<name>-<hash>.so``. The hash is of a key that determines
+their code (what they are generated from), this module's source, the compiler, its target, its flags and
+CasADi's version; on a hit nothing is generated (building and generating the plan's derivative functions
+takes about a second). The flags are ``$FITTSCTL_CFLAGS``, by default ``-O1``: on this project's NLPs it
+compiles 6x faster than ``-O2`` (35 s against 204 s for the feedback plan) and the functions run as fast
+(4.0 ms against 4.5 ms for its Hessian); ``-O0`` compiles in seconds and runs about half as fast, which is
+what the test suite uses. The cache folder is ``$FITTSCTL_CACHE_DIR``, else ``~/.cache/fittsctl``. A
+library is compiled in a temporary folder inside the cache folder and published by a hard link, so that
+sweep workers and SLURM array tasks sharing the folder (NFS included) never load a half-written one and a
+loaded one is never replaced; processes that miss at the same time each compile, and the first to publish
+wins.
 """
 
 from __future__ import annotations

@@ -36,7 +36,7 @@ benchmark: setup
 docs: setup
 	$(BIN)/python -m fittsctl.config_reference
 
-# The full reproduction report (the paper's sweep, the width, feedback, planning and sensing experiments; about 60 minutes on 2 cores): starts
+# The full reproduction report (the paper's sweep, the width, feedback, planning and sensing experiments; about 35 minutes on 2 cores): starts
 # from an empty runs/reproduce/ so that the stage times in docs/REPRODUCTION.md are those of a whole run. Not part of CI.
 reproduce: setup
 	rm -rf runs/reproduce

@@ -147,11 +147,22 @@ def compile_for_setting(setting: str, name: str, key: str, names: list[str],
     try:
         loaded, library = compile_functions(name, key, names, build)
     except CompileError as error:
-        if setting == "always":
-            raise ConfigError("solver", f"always, but {error}", key="compile") from None
-        note_once(f"fittsctl: {error}: the NLP runs in CasADi's virtual machine (slower, same results)")
-        return None, None, str(error)
+        return None, None, _without_compilation(setting, error)
     return loaded, library, ""
+
+
+def compiler_missing(setting: str) -> str | None:
+    """``None`` when a C compiler is found; else why the virtual machine runs (``auto``, said once per process),
+    or :class:`ConfigError` (``always``)."""
+    return None if compiler() is not None else _without_compilation(setting, CompileError(NO_COMPILER))
+
+
+def _without_compilation(setting: str, error: CompileError) -> str:
+    """The one rule for a compile that cannot happen: ``always`` refuses it, ``auto`` says so once."""
+    if setting == "always":
+        raise ConfigError("solver", f"always, but {error}", key="compile") from None
+    note_once(f"fittsctl: {error}: the NLP runs in CasADi's virtual machine (slower, same results)")
+    return str(error)
 
 
 def _generated_code(name: str, names: list[str], build: Callable[[], list[ca.Function]]) -> str:

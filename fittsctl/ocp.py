@@ -18,7 +18,7 @@ from contextlib import contextmanager
 import casadi as ca
 import numpy as np
 
-from fittsctl.compilation import NO_COMPILER, compiler
+from fittsctl.compilation import compiler_missing
 from fittsctl.config import InitialGuess, PlanningSettings, SolverSettings, TaskConfig
 from fittsctl.errors import ConfigError
 from fittsctl.formulations import FORMULATIONS, OpenLoopFormulation
@@ -294,8 +294,8 @@ def check_solver_settings(settings: SolverSettings) -> None:
     key = settings.model_dump_json()
     if key in _checked_settings:
         return
-    if settings.compile == "always" and compiler() is None:
-        raise ConfigError("solver", f"always, but {NO_COMPILER}", key="compile")
+    if settings.compile == "always":
+        compiler_missing(settings.compile)
     x = ca.SX.sym("x")
     options = ipopt_options(settings)
     options["ipopt"] = {**options["ipopt"], "print_level": 0}

@@ -23,8 +23,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from fittsctl import compilation
-from fittsctl.compilation import compile_for_setting
+from fittsctl.compilation import compile_for_setting, compiler_missing
 from fittsctl.config import SolverSettings
 from fittsctl.transcription import TrapezoidalTranscription
 
@@ -327,8 +326,8 @@ def derivative_functions(transcription: TrapezoidalTranscription, settings: Solv
     is found (``auto``) or required (``always``), else CasADi's own on the flat NLP (empty functions)."""
     if settings.compile == "never":
         return Evaluation(False, "solver.compile never")
-    if compilation.compiler() is None:  # said (auto) or refused (always) before anything is built
-        return Evaluation(False, compile_for_setting(settings.compile, "", "", [], list)[2])
+    if (missing := compiler_missing(settings.compile)) is not None:  # before anything is built
+        return Evaluation(False, missing)
     started = time.perf_counter()
     structure = StructuredDerivatives(transcription, exact_hessian=settings.hessian == "exact")
     names = structure.mapped_names()

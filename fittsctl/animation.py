@@ -27,9 +27,9 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Ellipse
 from PIL import Image  # Pillow: a dependency of matplotlib
 
-from fittsctl.errors import ConfigError, InputError, OutputError
+from fittsctl.errors import ConfigError, InputError, OutputError, RunFormatError
 from fittsctl.kinematics import forward_kinematics
-from fittsctl.outputs import atomic_path
+from fittsctl.outputs import atomic_path, check_not_input
 from fittsctl.plot_style import (
     LEGEND_HANDLERS,
     ROLE_COLOURS,
@@ -38,7 +38,7 @@ from fittsctl.plot_style import (
     shades,
 )
 from fittsctl.plotting import run_task_label
-from fittsctl.storage import REPEAT_PREFIX, RunData, Trajectory, find_results, read_run
+from fittsctl.storage import REPEAT_PREFIX, SUMMARY_FILE, MpcSummary, RunData, Trajectory, find_results, read_run
 
 SUFFIXES = (".gif", ".mp4")
 DEFAULT_NAME = "animation.gif"
@@ -239,6 +239,10 @@ def read_movements(run_path: Path) -> tuple[list[Movement], RunData]:
     """The movements of ``run_path``: one plan, one MPC repeat, or every repeat of one MPC run folder; and the
     first run (for the arm and the task)."""
     results = find_results([run_path])
+    if run_path.is_dir() and any(result.parent.parent == run_path and result.parent.name.startswith(REPEAT_PREFIX) for result in results):
+        if not (run_path / SUMMARY_FILE).is_file():
+            raise RunFormatError(f"{run_path}: an incomplete MPC run (repeat folders but no {SUMMARY_FILE})")
+        MpcSummary.read(run_path)  # an MPC run folder is read as show reads it: a summary that is not one is refused
     if len(results) > 1:
         folders = {result.parent.parent for result in results}
         if len(folders) > 1 or not all(result.parent.name.startswith(REPEAT_PREFIX) for result in results):
@@ -256,6 +260,7 @@ def animate_run(run_path: Path, out: Path | None = None, speed: float = DEFAULT_
     folder = run_path if run_path.is_dir() else run_path.parent
     out = out if out is not None else folder / DEFAULT_NAME
     check_options(out, speed, fps)
+    check_not_input(out, [run_path], "--out")
     started = clock.perf_counter()
     movements, first = read_movements(run_path)
     skeleton = first.config.model.skeleton
@@ -280,7 +285,7 @@ def animate_run(run_path: Path, out: Path | None = None, speed: float = DEFAULT_
         background = canvas.copy_from_bbox(figure.bbox)
         writer = _GifWriter(fps, durations) if gif else _Mp4Writer(fps)
         try:
-            with atomic_path(out) as temporary, writer.saving(figure, str(temporary), DPI):
+            with atomic_path(out, streams=True) as temporary, writer.saving(figure, str(temporary), DPI):
                 for at in times:
                     update(float(at))
                     canvas.restore_region(background)

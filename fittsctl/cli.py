@@ -1,7 +1,7 @@
 """The ``fittsctl`` command line: thin Typer wrappers over the importable stage functions.
 
 Exit codes: 0 success, 2 bad input (one line on stderr naming file, key and value), 3 a solver or
-trial failure (the run folder is still written). ``--json`` puts exactly one JSON document on
+trial failure (the run folder is still written), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM). ``--json`` puts exactly one JSON document on
 stdout; everything else, IPOPT's own output included, goes to stderr.
 """
 
@@ -30,8 +30,9 @@ from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 from fittsctl import __version__
 from fittsctl.config import DEPRECATED_NAMES, load_sweep_config, load_task
 from fittsctl.errors import ConfigError, InputError
+from fittsctl.workers import Terminated, sigterm_received, stop_on_sigterm, was_terminated
 
-EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED = 2, 3, 130
+EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_TERMINATED = 2, 3, 130, Terminated.exit_code
 
 VALUE_NAMES = {Path: "PATH", int: "INTEGER", float: "NUMBER", str: "TEXT"}
 """How ``--help`` names a value by its type (a choice lists the choices)."""
@@ -125,7 +126,9 @@ stderr = Console(stderr=True, highlight=False, soft_wrap=True, markup=False)
 
 def run() -> None:
     """The console entry point: :data:`app`, with a usage error (an unknown option, a value that is not
-    one of the choices, a missing argument) as one line and exit 2 like every other bad input."""
+    one of the choices, a missing argument) as one line and exit 2 like every other bad input, and SIGTERM
+    (SLURM at a time limit or preemption, ``kill``) handled as Ctrl-C is, with exit 143."""
+    stop_on_sigterm()
     try:
         code = app(prog_name="fittsctl", standalone_mode=False)
     except getattr(_click.exceptions, "NoArgsIsHelpError", ()) as error:  # plain `fittsctl`: the help
@@ -136,8 +139,14 @@ def run() -> None:
         message = error.format_message().replace("Value error, ", "")
         stderr.print(f"fittsctl: error: {' '.join(message.split())}{command}")
         sys.exit(EXIT_BAD_INPUT)
-    except typer.Abort:
+    except typer.Abort:  # Ctrl-C or SIGTERM outside a command's own handling
+        if sigterm_received():
+            stderr.print("fittsctl: error: terminated")
+            sys.exit(EXIT_TERMINATED)
         sys.exit(EXIT_INTERRUPTED)
+    if sigterm_received() and code != EXIT_TERMINATED:  # outside a command's own handling, or swallowed inside CasADi
+        stderr.print("fittsctl: error: terminated")
+        sys.exit(EXIT_TERMINATED)
     sys.exit(code if isinstance(code, int) else 0)
 
 
@@ -195,7 +204,8 @@ def say(text: str, level: int = NORMAL) -> None:
 def guarded(command: Callable) -> Callable:
     """Whatever a command's own handling lets through ends as one line and exit 2, never a traceback: bad
     input, an operating-system error (a name too long, a folder where a file should be), a name that is
-    not UTF-8, a hand-edited file nested too deep to read."""
+    not UTF-8, a hand-edited file nested too deep to read; Ctrl-C ends as one line and exit 130, SIGTERM
+    (:class:`fittsctl.workers.Terminated`) as one line and exit 143."""
 
     @functools.wraps(command)
     def run(*args, **kwargs):
@@ -211,7 +221,9 @@ def guarded(command: Callable) -> Callable:
             raise fail("a file or folder name, or a text, is not valid UTF-8") from None
         except RecursionError:
             raise fail("an input is nested too deeply to read") from None
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as error:
+            if was_terminated(error):
+                raise fail("terminated (SIGTERM): what was complete is kept", EXIT_TERMINATED) from None
             raise fail("interrupted: what was complete is kept", EXIT_INTERRUPTED) from None
 
     return run
@@ -382,7 +394,8 @@ def mpc(
     overrides += [f"mpc.seed={seed}"] if seed is not None else []
     overrides += [f"mpc.repeats={repeats}"] if repeats is not None else []
     config = load_task(task, model, overrides)
-    check_mpc_task(config, str(task))
+    set_formulation = any(text.partition("=")[0].strip() == "formulation" for text in overrides)
+    check_mpc_task(config, "--set" if set_formulation else str(task))
     out_dir = out or default_out(task)
     if not json_output:
         sensing = config.sensing
@@ -432,7 +445,10 @@ def sweep(
         ),
     ] = None,
     list_trials: Annotated[bool, typer.Option("--list", help="Print the (shard's) trial ids and exit.")] = False,
-    force: Annotated[bool, typer.Option("--force", help="Redo the shard's trials, complete or not.")] = False,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Redo the shard's trials, complete or not, taking over a folder of a different sweep; refused while another process runs in the folder."),
+    ] = False,
     set_: SetOption = None,
     json_output: JsonOption = False,
     quiet: QuietOption = False,
@@ -441,7 +457,9 @@ def sweep(
     """Run a grid of tasks (plan and/or mpc) as resumable, shardable, parallel run folders.
 
     On a terminal a live bar shows the progress; in a log file (SLURM) plain lines do: when each worker has
-    built its problem, then every 30 s or 10 % of the shard's trials, and at the end.
+    built its problem, then every 30 s or 10 % of the shard's trials, and at the end. Ctrl-C (exit 130) and
+    SIGTERM (exit 143: SLURM's time limit or preemption) stop the workers and write index.csv; the same
+    command resumes.
 
     Example: fittsctl sweep configs/fitts.yaml --out runs/fitts --workers 2
     """
@@ -466,8 +484,9 @@ def sweep(
         view = SweepProgressView(label, worker_count, stderr, quiet=quiet or json_output, verbose=verbose)
         with view, stdout_to_stderr(json_output):
             run = run_sweep(config, trials, out_dir, worker_count, chosen_shard, force, view.update)
-    except KeyboardInterrupt:
-        raise fail("interrupted: complete trials are kept; run the same command again to resume", EXIT_INTERRUPTED) from None
+    except KeyboardInterrupt as error:
+        stopped, code = ("terminated (SIGTERM)", EXIT_TERMINATED) if was_terminated(error) else ("interrupted", EXIT_INTERRUPTED)
+        raise fail(f"{stopped}: complete trials are kept; run the same command again to resume", code) from None
     summary = run.summary()
     if json_output:
         typer.echo(json.dumps(summary))
@@ -541,9 +560,10 @@ def fit(
         ),
     ] = "stop",
     json_output: JsonOption = False,
-    out: Annotated[Optional[Path], typer.Option("--out", help="Write the JSON report to this file.")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Write the JSON report to this file (- for standard output).")] = None,
     csv_path: Annotated[
-        Optional[Path], typer.Option("--csv", help="Write the per-trial table (trial_id, units in the column names) to this CSV file.")
+        Optional[Path],
+        typer.Option("--csv", help="Write the per-trial table (trial_id, units in the column names) to this CSV file (- for standard output)."),
     ] = None,
     allow_duplicates: AllowDuplicatesOption = False,
     quiet: QuietOption = False,
@@ -556,7 +576,7 @@ def fit(
     Example: fittsctl fit runs/fitts --id-formula shannon --csv runs/fitts/fit-trials.csv
     """
     from fittsctl.fitting import MODES, FitOptions, fit_records, r2_text, read_records
-    from fittsctl.outputs import csv_text, write_text_atomic
+    from fittsctl.outputs import check_not_input, csv_text, is_standard_output, write_text_atomic
 
     planning_labels = {
         "starts_at_best_fraction": "starts at best optimum", "optima": "distinct optima",
@@ -565,10 +585,17 @@ def fit(
     set_verbosity(quiet, verbose)
     id_formula = choice_value("--id-formula", id_formula, get_args(IdFormulaChoice))
     modes = MODES if mode == "all" else (mode,)
+    options = FitOptions(id_formula, min_id, max_duration, modes, planning, mpc_success)
+    to_stdout = [name for name, path in (("--out", out), ("--csv", csv_path)) if path is not None and is_standard_output(path)]
+    if len(to_stdout) + json_output > 1:
+        raise fail(f"{' and '.join(to_stdout + ['--json'] * json_output)} would each write to standard output; choose one")
+    for option, path in (("--out", out), ("--csv", csv_path)):
+        if path is not None:
+            check_not_input(path, paths, option)
     records = read_records(paths, modes, allow_duplicates=allow_duplicates)
     if not records:
         raise fail(f"no {' or '.join(modes)} runs found under {', '.join(map(str, paths))}")
-    report = fit_records(records, FitOptions(id_formula, min_id, max_duration, modes, planning, mpc_success))
+    report = fit_records(records, options)
     document = report.to_json()
 
     table = Table(
@@ -658,9 +685,9 @@ def fit(
 
     text = json.dumps(document, indent=2) + "\n"
     if out is not None:
-        write_text_atomic(out, text)
+        write_text_atomic(out, text, streams=True)
     if csv_path is not None:
-        write_text_atomic(csv_path, csv_text(list(report.rows[0]), report.rows))
+        write_text_atomic(csv_path, csv_text(list(report.rows[0]), report.rows), streams=True)
     if json_output:
         typer.echo(json.dumps(document))
     if report.errors:
@@ -797,18 +824,23 @@ def export(
         ExportFormatChoice,
         typer.Option("--to", help="netcdf: the whole tidy dataset (h5netcdf); csv: its per-run scalars, one row per run.", show_default=False),
     ],
-    file: Annotated[Path, typer.Argument(help="The file to write (atomically; replaced if it exists).", show_default=False)],
+    file: Annotated[
+        Path, typer.Argument(help="The file to write (atomically; replaced if it exists), or - for standard output.", show_default=False)
+    ],
 ) -> None:
     """Write a sweep's tidy dataset (one row per plan or MPC repeat) to a netCDF or CSV file; prints the file.
 
     Example: fittsctl export runs/fitts --to netcdf runs/fitts/fitts.nc
     """
     from fittsctl.dataset import export_sweep
+    from fittsctl.outputs import is_standard_output
 
     dataset = export_sweep(sweep_folder, to, file)
     absent = len(json.loads(dataset.attrs["absent_trials"]))
-    say(f"{dataset.sizes['trial']} rows written to {file} ({dataset.attrs['trials_in_sweep']} trials in the sweep, {absent} absent)")
-    typer.echo(str(file))
+    where = "standard output" if is_standard_output(file) else file
+    say(f"{dataset.sizes['trial']} rows written to {where} ({dataset.attrs['trials_in_sweep']} trials in the sweep, {absent} absent)")
+    if not is_standard_output(file):
+        typer.echo(str(file))
 
 
 @app.command("check-noise")
@@ -989,11 +1021,16 @@ def cache_info(json_output: JsonOption = False) -> None:
 @cache_app.command("clear")
 @guarded
 def cache_clear() -> None:
-    """Remove the compiled libraries (they are compiled again when next needed).
+    """Remove the compiled libraries fittsctl recorded as its own (they are compiled again when next needed);
+    any other file in the cache folder stays, and is listed.
 
     Example: fittsctl cache clear
     """
-    from fittsctl.compilation import cache_folder, clear_cache
+    from fittsctl.compilation import clear_cache
 
-    removed = clear_cache()
-    typer.echo(f"removed {removed} libraries from {cache_folder()}")
+    cleared = clear_cache()
+    typer.echo(f"removed {cleared.removed} libraries from {cleared.folder}")
+    if cleared.left:
+        names = [name if name.isprintable() else ascii(name) for name in cleared.left]
+        shown = ", ".join(names[:5]) + (" ..." if len(names) > 5 else "")
+        typer.echo(f"left {len(names)} file{'s' if len(names) != 1 else ''} fittsctl did not write: {shown}")

@@ -17,7 +17,7 @@ import typer
 from typer import _click
 from typer.core import TyperArgument, TyperGroup, TyperOption
 
-from fittsctl.cli import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED, app, value_name
+from fittsctl.cli import EXIT_BAD_INPUT, EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_TERMINATED, app, value_name
 from fittsctl.config_reference import page_main
 
 CLI_PAGE = Path(__file__).resolve().parents[1] / "docs" / "CLI.md"
@@ -35,7 +35,8 @@ command does, in words: [USAGE.md](USAGE.md); every config key, which `--set KEY
 Exit codes: **0** success; **{EXIT_BAD_INPUT}** bad input (one line on stderr naming the file, line, key and
 value, no traceback; also an unknown option or a value that is not one of an option's choices);
 **{EXIT_FAILURE}** a solver failure or a failed trial (what ran is still written); **{EXIT_INTERRUPTED}**
-interrupted (Ctrl-C). `--json` prints exactly one JSON document on stdout; messages go to stderr.
+interrupted (Ctrl-C); **{EXIT_TERMINATED}** terminated (SIGTERM: SLURM's time limit or preemption, `kill`),
+handled as Ctrl-C is. `--json` prints exactly one JSON document on stdout; messages go to stderr.
 """
 
 

@@ -3,18 +3,32 @@
 A set of functions is compiled into ``<cache>/<name>-<hash>.so``. The hash is of a key that determines
 their code (what they are generated from), this module's source, the compiler, its target, its flags and
 CasADi's version; on a hit nothing is generated (building and generating the plan's derivative functions
-takes about a second). The flags are ``$FITTSCTL_CFLAGS``, by default ``-O1``: on this project's NLPs it
-compiles 6x faster than ``-O2`` (35 s against 204 s for the feedback plan) and the functions run as fast
-(4.0 ms against 4.5 ms for its Hessian); ``-O0`` compiles in seconds and runs about half as fast, which is
-what the test suite uses. The cache folder is ``$FITTSCTL_CACHE_DIR``, else ``~/.cache/fittsctl``. A
-library is compiled in a temporary folder inside the cache folder and published by a hard link, so that
-sweep workers and SLURM array tasks sharing the folder (NFS included) never load a half-written one and a
-loaded one is never replaced; processes that miss at the same time each compile, and the first to publish
-wins. A compile folder records its owner (host, process, deadline); the next compile of the same library
-removes one whose owner on this host is gone (a crash, a kill), and waits for one whose owner is alive
-rather than compiling the same code twice. Beside each library a JSON record (written atomically) says what
-it is for (formulation, N, model, Hessian, flags, created, size) and holds its sha256, checked before the
-library is loaded (a few ms): a library that does not match is compiled again.
+takes about a second). The cache folder is ``$FITTSCTL_CACHE_DIR`` (a folder or a symbolic link to one),
+else ``~/.cache/fittsctl``. The compiler is ``$CC``, trusted input (a command, run as given), else ``gcc``
+or ``cc``. The flags are ``$FITTSCTL_CFLAGS``, by default ``-O1``: on this project's NLPs it compiles 6x
+faster than ``-O2`` (35 s against 204 s for the feedback plan) and the functions run as fast (4.0 ms against
+4.5 ms for its Hessian); ``-O0`` compiles in seconds and runs about half as fast, which is what the test
+suite uses. Only optimization and target flags are taken (:data:`ALLOWED_FLAGS`); any other, or a value
+that does not split, is :class:`ConfigError` (exit 2), under ``solver.compile: auto`` too.
+
+A library is compiled in a temporary folder inside the cache folder (the compiler's temporary files there
+too) and published by a hard link, so that sweep workers and SLURM array tasks sharing the folder (NFS
+included) never load a half-written one and a loaded one is never replaced; processes that miss at the same
+time each compile, and the first to publish wins. Beside each library a JSON record (written atomically
+after it) says what it is for (formulation, N, model, Hessian, flags, created) and holds the key's digest
+and the size and sha256 of the file built, hashed before it is linked into place. A library is loaded only
+once verified against its record (:func:`verify_library`: a regular file, not a symbolic link, whose record
+names it and this key, of the recorded size and sha256; 0.7 ms per MB, 2 ms for the feedback plan's). One
+without a record, or that does not match it, is compiled again with a warning; so is a file found at the
+library's name when publishing, unless it verifies against its own record (another process published first).
+A full disk or quota says ``no space left in the cache folder DIR``.
+
+A compile folder records its owner (host, process and its start time, deadline); the next compile of the same
+library removes one whose owner on this host is gone (a crash, a kill, its process id reused), and waits for
+one whose owner is alive rather than compiling the same code twice. The compiler runs in a process group of
+its own, killed whole when the compile ends early, and dies with the process that started it, even one
+killed outright (Linux: the parent-death signal). ``fittsctl cache clear`` (:func:`clear_cache`) removes only
+what fittsctl recorded as its own and names what it left.
 
 When to compile is one rule, :func:`compile_choice`, from the number of solves a run expects of the NLP:
 under ``solver.compile: auto`` a run that expects fewer solves than compiling repays (a single plan) solves
@@ -23,14 +37,17 @@ library compiles in the background for later runs: a detached, low-priority proc
 (``python -m fittsctl.compilation FOLDER``, in a session of its own: the run ending, Ctrl-C or a closed
 terminal leave it running) that publishes as a foreground compile does and ends itself and its compiler
 after :data:`BACKGROUND_LIMIT_S` at the latest, or on SIGTERM, removing its folder. Killed outright, it
-leaves its folder, never a library; the next compile of the same library (or ``fittsctl cache clear``)
-removes the folder. ``$FITTSCTL_BACKGROUND_COMPILE=0``: never in the background, compile first instead.
-A run that expects more solves (a sweep, many MPC reaches, many random starts) compiles first, saying
-every :data:`NOTICE_EVERY_S` seconds how long it has taken.
+leaves its folder, never a library, and its compiler dies with it; the next compile of the same library (or
+``fittsctl cache clear``) removes the folder. ``$FITTSCTL_BACKGROUND_COMPILE=0``: never in the background,
+compile first instead. A run that expects more solves (a sweep, many MPC reaches, many random starts)
+compiles first, saying every :data:`NOTICE_EVERY_S` seconds how long it has taken.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import errno
 import hashlib
 import json
 import logging
@@ -41,6 +58,7 @@ import shlex
 import shutil
 import signal
 import socket
+import stat
 import subprocess
 import sys
 import tempfile
@@ -61,6 +79,13 @@ FLAGS_ENV = "FITTSCTL_CFLAGS"
 BACKGROUND_ENV = "FITTSCTL_BACKGROUND_COMPILE"
 """``0``: never compile in the background; a run that would compiles first instead."""
 DEFAULT_FLAGS = "-O1"
+ALLOWED_FLAGS = re.compile(r"-O[0-3sg]|-Ofast|-m(?:arch|tune|cpu)=[A-Za-z0-9_.+-]+|-ffast-math|-fno-math-errno|-funroll-loops"
+                           r"|-fomit-frame-pointer|-g0")
+"""The flags ``$FITTSCTL_CFLAGS`` may hold: optimization and target only. Others could make the compiler write or
+load files elsewhere (``-o``, ``-Wl,...``, ``-fplugin=``, ``-fprofile-generate=``) or build code other than the
+library's name promises."""
+ALLOWED_FLAGS_TEXT = ("-O0 -O1 -O2 -O3 -Os -Og -Ofast, -march=X -mtune=X -mcpu=X (X letters, digits, _.+-), -ffast-math "
+                      "-fno-math-errno -funroll-loops -fomit-frame-pointer -g0")
 LIBRARY_SUFFIX = ".so"
 RECORD_SUFFIX = ".json"
 FAILED_SUFFIX = ".failed"
@@ -68,9 +93,18 @@ FAILED_SUFFIX = ".failed"
 FAILED_RETRY_S = 3600.0
 """A failed background compile is not started again for this long (or until ``fittsctl cache clear``)."""
 OWN_FILE = re.compile(r"^.+-[0-9a-f]{24}(\.so|\.json|\.failed)$")
-"""The names of the files fittsctl writes into the cache folder (a library, its record, a failed compile's
-note): ``cache clear`` removes these and nothing else."""
-"""A library's record ``<name>-<hash>.json`` beside it: what it is for, its size and sha256."""
+"""The names of the files fittsctl writes into the cache folder: a library, its record ``<name>-<hash>.json``
+(what it is for, its key, size and sha256) and a failed compile's note. A name alone proves nothing: ``cache
+clear`` removes a library only if its record names it, and only a record or note of fittsctl's format."""
+RECORD_LIMIT_BYTES = 1 << 20
+"""A record or note larger than this is not one fittsctl wrote (they are a few hundred bytes)."""
+RECORD_WAIT_S = 5.0
+"""A library found without its record while a compile of it is under way is given this long (s) for the record:
+its publisher writes it just after linking the library."""
+RECORD_POLL_S = 0.05
+SPACE_ERRNOS = {errno.ENOSPC, errno.EDQUOT}
+SPACE_MESSAGES = {"No space left on device": "", "Disk quota exceeded": " (disk quota exceeded)"}
+"""What a compiler says on a full disk or quota, and what fittsctl adds to its one line."""
 NO_COMPILER = f"no C compiler found (set ${COMPILER_ENV} or install gcc)"
 STALE_COMPILE_S = 3600.0
 """A compile folder this old (s) whose owner cannot be checked (another host, an older fittsctl) was left by a
@@ -95,6 +129,10 @@ logger = logging.getLogger("fittsctl")
 
 class CompileError(RuntimeError):
     """The C compiler failed on generated code (an installation problem, not the user's input)."""
+
+
+class UnverifiedLibrary(CompileError):
+    """A file at a library's name that is not the library fittsctl compiled there: never loaded."""
 
 
 @dataclass(frozen=True)
@@ -146,7 +184,8 @@ def cache_folder() -> Path:
 @cache
 def compiler() -> list[str] | None:
     """The C compiler command: ``$CC`` (it may carry arguments, e.g. ``ccache gcc``), else ``gcc``, else ``cc``,
-    found on the PATH; ``None`` without one."""
+    found on the PATH; ``None`` without one. ``$CC`` is trusted input, as for ``make``: it is a command, run as
+    given, so whoever sets it chooses what runs (unlike ``$FITTSCTL_CFLAGS``, see :func:`compiler_flags`)."""
     configured = shlex.split(os.environ.get(COMPILER_ENV) or "")
     for command in ([configured] if configured else []) + [["gcc"], ["cc"]]:
         if found := shutil.which(command[0]):
@@ -155,8 +194,20 @@ def compiler() -> list[str] | None:
 
 
 def compiler_flags() -> list[str]:
-    """The optimization flags: ``$FITTSCTL_CFLAGS``, else :data:`DEFAULT_FLAGS`."""
-    return shlex.split(os.environ.get(FLAGS_ENV) or DEFAULT_FLAGS)
+    """The optimization and target flags: ``$FITTSCTL_CFLAGS`` (split as a shell would), else
+    :data:`DEFAULT_FLAGS` when unset or blank. A value that does not split, or a flag outside
+    :data:`ALLOWED_FLAGS`, is :class:`ConfigError`: bad input, never a reason to run the virtual machine."""
+    text = os.environ.get(FLAGS_ENV, "")
+    if not text.strip():
+        return [DEFAULT_FLAGS]
+    try:
+        flags = shlex.split(text)
+    except ValueError as error:
+        raise ConfigError(FLAGS_ENV, f"{text!r} does not split into flags ({str(error).lower()})") from None
+    for flag in flags:
+        if not ALLOWED_FLAGS.fullmatch(flag):
+            raise ConfigError(FLAGS_ENV, f"{flag!r} is not allowed; allowed: {ALLOWED_FLAGS_TEXT}")
+    return flags
 
 
 @cache
@@ -179,9 +230,11 @@ def compile_functions(name: str, key: str, names: list[str], build: Callable[[],
     miss. ``key`` must determine the generated code (e.g. the serialized functions it is derived from); it is
     hashed with this module's source (how code is generated and compiled), the compiler, its target, its flags
     and CasADi's version into the library's name. ``about`` (JSON-able: what the library is for) goes into its
-    record. A compile of the same library under way in a live process on this host is waited for rather than
-    repeated. A library that does not load or does not match its recorded sha256 (truncated by a crash,
-    removed meanwhile) is compiled again, once.
+    record, with the key's full digest. A compile of the same library under way in a live process on this host
+    is waited for rather than repeated. A library is loaded only once verified against its record
+    (:func:`verify_library`): one without a record, or that does not match it (a foreign file at its name, one
+    truncated by a crash, another key's library copied there), or that does not load, is compiled again (once),
+    with a warning that names it and says why.
 
     ``in_background``: on a miss (or a broken library), nothing is loaded (``None``): the code is generated
     here and compiled by a detached process (:func:`start_background_compile`), unless one is under way
@@ -192,11 +245,8 @@ def compile_functions(name: str, key: str, names: list[str], build: Callable[[],
         raise CompileError(NO_COMPILER)
     started = time.perf_counter()
     flags = compiler_flags()
-    identity = (key, Path(__file__).read_text(), _compiler_identity(tuple(command)), *flags, ca.__version__)
-    digest = hashlib.sha256("\n".join(identity).encode()).hexdigest()
-    folder = cache_folder()
-    library = folder / f"{name}-{digest[:24]}{LIBRARY_SUFFIX}"
-    about = {**(about or {}), "name": name, "functions": list(names), "flags": flags}
+    library, digest = library_location(name, key)
+    about = {**(about or {}), "name": name, "functions": list(names), "flags": flags, "key_sha256": digest}
     hash_time_s = time.perf_counter() - started
 
     def in_the_background() -> tuple[None, CompiledLibrary]:
@@ -211,36 +261,50 @@ def compile_functions(name: str, key: str, names: list[str], build: Callable[[],
         return None, CompiledLibrary(library.name, False, hash_time_s, 0.0, 0.0, background)
 
     compile_time_s, compiled = 0.0, False
-    if not library.exists():
+    if not os.path.lexists(library):
         if in_background:
             return in_the_background()
         owner = compile_under_way(library)
         started = time.perf_counter()
         if owner:
             _wait_for_compile(owner, library, name)
-        if not library.exists():
+        if not os.path.lexists(library):
             _compile_with_notices(name, [*command, *flags], names, build, library, about, replace=False)
             compiled = True
         compile_time_s = time.perf_counter() - started
     for attempt in range(2):
         if attempt:
+            compile_under_way(library)  # compile folders of this library left by a crash go
             started = time.perf_counter()
             _compile_with_notices(name, [*command, *flags], names, build, library, about, replace=True)
             compile_time_s, compiled = compile_time_s + time.perf_counter() - started, True
         started = time.perf_counter()
         try:
-            verify_library(library)
+            verify_library(library, digest)
             loaded = {function_name: ca.external(function_name, str(library)) for function_name in names}
             break
         except (RuntimeError, CompileError) as error:
+            lines = str(error).strip().splitlines()
+            said = str(error) if isinstance(error, UnverifiedLibrary) else f"{library.name}: {lines[-1] if lines else 'no reason given'}"
             if attempt:
-                raise CompileError(f"cannot load the compiled {library.name}: {str(error).strip().splitlines()[-1]}") from None
+                raise CompileError(f"cannot load the compiled {said}") from None
+            logger.warning(f"fittsctl: not loading the cached {said}; compiling it again"
+                           f"{' in the background' if in_background else ''}")
             if in_background:  # compiled again in the background too (a process that loaded it keeps its copy)
-                library.unlink(missing_ok=True)
-                library_record_path(library).unlink(missing_ok=True)
+                for path in (library, library_record_path(library)):
+                    _remove(path)
                 return in_the_background()
     record = CompiledLibrary(library.name, compiled, hash_time_s, compile_time_s, time.perf_counter() - started)
     return loaded, record
+
+
+def library_location(name: str, key: str) -> tuple[Path, str]:
+    """Where the library of ``name`` and ``key`` is cached under the current compiler and flags, and the full
+    digest it is named by (:func:`compile_functions`)."""
+    command, flags = compiler() or [], compiler_flags()
+    identity = (key, Path(__file__).read_text(), _compiler_identity(tuple(command)), *flags, ca.__version__)
+    digest = hashlib.sha256("\n".join(identity).encode()).hexdigest()
+    return cache_folder() / f"{name}-{digest[:24]}{LIBRARY_SUFFIX}", digest
 
 
 def compile_for_setting(setting: str, name: str, key: str, names: list[str], build: Callable[[], list[ca.Function]],
@@ -250,7 +314,8 @@ def compile_for_setting(setting: str, name: str, key: str, names: list[str], bui
     (:func:`compile_choice`; by default it compiles first): ``(functions, library, "")``, or ``(None, library,
     why)`` for the virtual machine: ``never`` (library None); a one-off run while the library compiles in the
     background (``library.background`` says how); ``auto`` without a C compiler or when it fails (said once
-    per process; library None); ``always`` raises :class:`ConfigError` instead."""
+    per process; library None); ``always`` raises :class:`ConfigError` instead. A bad ``$FITTSCTL_CFLAGS`` is
+    :class:`ConfigError` under ``auto`` and ``always`` alike (:func:`compiler_flags`)."""
     choice = compile_choice(setting, expected_solves, break_even_solves)
     if choice == NOT_COMPILED:
         return None, None, "solver.compile never"
@@ -273,7 +338,9 @@ def compile_for_setting(setting: str, name: str, key: str, names: list[str], bui
 
 def compiler_missing(setting: str) -> str | None:
     """``None`` when a C compiler is found; else why the virtual machine runs (``auto``, said once per process),
-    or :class:`ConfigError` (``always``)."""
+    or :class:`ConfigError` (``always``). ``$FITTSCTL_CFLAGS`` is checked first (:func:`compiler_flags`), before
+    anything is built: a bad value is :class:`ConfigError` under ``auto`` too."""
+    compiler_flags()
     return None if compiler() is not None else _without_compilation(setting, CompileError(NO_COMPILER))
 
 
@@ -322,26 +389,83 @@ def _compile(command: list[str], code: str, library: Path, replace: bool = False
             (Path(scratch) / "code.c").write_text(code)
             _build_and_publish(command, Path(scratch), library, replace, about or {}, notice)
     except OSError as error:
-        raise CompileError(f"cannot write the compile cache {library.parent}: {error.strerror or error}") from None
+        raise _write_error(library.parent, error) from None
+
+
+def _write_error(folder: Path, error: OSError) -> CompileError:
+    """A failure to write the cache folder, as one line: a full disk or quota says so plainly."""
+    if error.errno in SPACE_ERRNOS:
+        return CompileError(_no_space(folder, " (disk quota exceeded)" if error.errno == errno.EDQUOT else ""))
+    return CompileError(f"cannot write the compile cache {folder}: {error.strerror or error}")
+
+
+def _no_space(folder: Path, detail: str = "") -> str:
+    return f"no space left in the cache folder {folder}{detail}"
 
 
 def _build_and_publish(command: list[str], scratch: Path, library: Path, replace: bool, about: dict,
                        notice: Callable[[], None] | None = None, timeout_s: float | None = None) -> None:
-    """Run the compiler on ``scratch/code.c`` and publish the result as ``library`` (:func:`_publish`)."""
+    """Run the compiler on ``scratch/code.c`` and publish the result as ``library`` (:func:`_publish`). A full
+    disk or quota, said by the compiler (its linker) or met when publishing, is said as such."""
     source, built = scratch / "code.c", scratch / library.name
-    returncode, errors = _run_compiler([*command, "-shared", "-fPIC", str(source), "-o", str(built)], notice, timeout_s)
+    returncode, errors = _run_compiler([*command, "-shared", "-fPIC", str(source), "-o", str(built)], scratch, notice, timeout_s)
     if returncode != 0:
+        for text, detail in SPACE_MESSAGES.items():
+            if text in errors:
+                raise CompileError(_no_space(library.parent, detail))
         lines = [line for line in errors.splitlines() if "error" in line] or errors.strip().splitlines()
         raise CompileError(f"{Path(command[0]).name} failed on the generated code: {lines[0] if lines else returncode}")
-    _publish(built, library, replace, {**about, "command": command}, scratch)
-
-
-def _run_compiler(argv: list[str], notice: Callable[[], None] | None, timeout_s: float | None) -> tuple[int, str]:
-    """The compiler's return code and stderr; ``notice()`` every :data:`NOTICE_EVERY_S` seconds while it runs.
-    The compiler is killed if this raises (Ctrl-C, a signal) or runs past ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s if timeout_s is not None else None
     try:
-        process = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _publish(built, library, replace, {**about, "command": command}, scratch)
+    except OSError as error:
+        raise _write_error(library.parent, error) from None
+
+
+_PR_SET_PDEATHSIG = 1
+_GROUP_DIES_TOGETHER = 'trap "kill -9 0" TERM; "$@" & wait $!'
+"""Run by ``sh`` around the compiler: on SIGTERM (its parent-death signal) kill the whole process group, i.e.
+the compiler and its own children (``cc1``, ``as``, ``ld``), which outlive a killed ``gcc`` otherwise."""
+
+
+@cache
+def _prctl() -> Callable | None:
+    """libc's ``prctl`` (Linux), loaded before any fork; None elsewhere."""
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+def _die_with_parent(parent_pid: int, death_signal: int) -> Callable[[], None]:
+    """A ``preexec_fn``: the child leads a process group of its own and gets ``death_signal`` when this process
+    dies (Linux; elsewhere only the group, which this process kills when it ends the compile)."""
+    prctl = _prctl()
+
+    def run() -> None:
+        os.setpgid(0, 0)
+        if prctl is not None:
+            prctl(_PR_SET_PDEATHSIG, death_signal)
+            if os.getppid() != parent_pid:  # this process died before the signal was armed
+                os._exit(1)
+
+    return run
+
+
+def _run_compiler(argv: list[str], scratch: Path, notice: Callable[[], None] | None,
+                  timeout_s: float | None) -> tuple[int, str]:
+    """The compiler's return code and stderr; ``notice()`` every :data:`NOTICE_EVERY_S` seconds while it runs.
+    The compiler runs in a process group of its own, with its temporary files in ``scratch`` (``$TMPDIR``), and
+    the whole group is killed if this raises (Ctrl-C, a signal), runs past ``timeout_s``, or this process is
+    killed outright (SIGKILL, the OOM killer: :data:`_GROUP_DIES_TOGETHER` under the parent-death signal)."""
+    deadline = time.monotonic() + timeout_s if timeout_s is not None else None
+    if shutil.which(argv[0]) is None:
+        raise CompileError(f"cannot run the C compiler {argv[0]}: not an executable file")
+    shell = shutil.which("sh")
+    wrapped, death_signal = ([shell, "-c", _GROUP_DIES_TOGETHER, "sh", *argv], signal.SIGTERM) if shell else (argv, signal.SIGKILL)
+    try:
+        process = subprocess.Popen(wrapped, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                   text=True, errors="replace", env={**os.environ, "TMPDIR": str(scratch)},
+                                   preexec_fn=_die_with_parent(os.getpid(), int(death_signal)))
     except OSError as error:
         raise CompileError(f"cannot run the C compiler {argv[0]}: {error.strerror or error}") from None
     try:
@@ -356,41 +480,60 @@ def _run_compiler(argv: list[str], notice: Callable[[], None] | None, timeout_s:
                 if notice is not None:
                     notice()
     except BaseException:
-        process.kill()
+        try:
+            os.killpg(process.pid, signal.SIGKILL)
+        except OSError:
+            process.kill()
         process.wait()
         raise
 
 
 def _publish(built: Path, library: Path, replace: bool, about: dict, scratch: Path) -> None:
     """Publish ``built`` as ``library`` by a hard link, which never replaces a library that another process
-    (another node, over NFS) may have loaded: if one appeared meanwhile, it is the same code and is kept
-    (``replace``: the library there is broken, replace it). Then write the library's record, with the sha256
-    of the file published, atomically (a temporary file in ``scratch``, renamed)."""
+    (another node, over NFS) may have loaded, then write its record atomically (a temporary file in ``scratch``,
+    renamed) with the sha256 and size of ``built``, hashed before it is linked. A file at ``library`` already
+    (another process published the same key first) is kept if it verifies against its own record
+    (:func:`verify_library`), else replaced, with a warning; ``replace``: the library there is broken, replace
+    it. Without its record a library is never loaded, so if the record cannot be written ours is removed."""
     with open(built, "rb") as handle:
         os.fsync(handle.fileno())
-    if replace:
-        os.replace(built, library)
-    else:
+        status = os.fstat(handle.fileno())
+        sha256 = hashlib.file_digest(handle, "sha256").hexdigest()
+    if not replace:
         try:
             os.link(built, library)
         except FileExistsError:
-            pass
+            why = _unverified(library, about.get("key_sha256"), scratch)
+            if why is None:
+                return
+            logger.warning(f"fittsctl: replacing the cached {library.name}: {why}")
+            replace = True
         except OSError:  # a file system without hard links
-            os.replace(built, library)
+            replace = True
+    if replace:
+        os.replace(built, library)
     record = {
         **about,
         "library": library.name,
-        "sha256": _file_sha256(library),
-        "bytes": library.stat().st_size,
+        "sha256": sha256,
+        "bytes": status.st_size,
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "casadi": ca.__version__,
         "fittsctl": _version(),
     }
     written = scratch / "record.json"
-    written.write_text(json.dumps(record, indent=1))
-    with open(written, "rb") as handle:
-        os.fsync(handle.fileno())
-    os.replace(written, library_record_path(library))
+    try:
+        written.write_text(json.dumps(record, indent=1))
+        with open(written, "rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(written, library_record_path(library))
+    except OSError:
+        try:
+            if os.path.samestat(os.lstat(library), status):
+                os.unlink(library)
+        except OSError:
+            pass
+        raise
     library.with_suffix(FAILED_SUFFIX).unlink(missing_ok=True)
 
 
@@ -399,32 +542,102 @@ def library_record_path(library: Path) -> Path:
     return library.with_suffix(RECORD_SUFFIX)
 
 
-def library_record(library: Path) -> dict | None:
-    """What ``library``'s record says (:func:`_publish`), or None: no record (compiled by an older fittsctl) or
-    one that cannot be read."""
+def _read_regular(path: Path) -> bytes | None:
+    """The bytes of ``path`` if it is a regular file (a symbolic link is not followed, a FIFO or device not
+    opened for reading) of at most :data:`RECORD_LIMIT_BYTES`; else None."""
     try:
-        record = json.loads(library_record_path(library).read_text())
-    except (OSError, ValueError):
+        descriptor = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    except OSError:
         return None
-    return record if isinstance(record, dict) else None
+    with os.fdopen(descriptor, "rb") as handle:
+        status = os.fstat(descriptor)
+        if not stat.S_ISREG(status.st_mode) or status.st_size > RECORD_LIMIT_BYTES:
+            return None
+        try:
+            return handle.read(RECORD_LIMIT_BYTES + 1)
+        except OSError:
+            return None
 
 
-def verify_library(library: Path) -> None:
-    """Raise :class:`CompileError` if ``library`` does not match the sha256 its record holds (a library
-    without a record, from an older fittsctl, is not checked). Hashing a library takes a few ms."""
-    record = library_record(library)
-    if record is None or "sha256" not in record:
-        return
-    if _file_sha256(library) != record["sha256"]:
-        raise CompileError(f"{library.name} does not match the sha256 recorded when it was compiled")
+def _read_json(path: Path) -> dict | None:
+    """The JSON object in the regular file ``path`` (:func:`_read_regular`), or None."""
+    data = _read_regular(path)
+    try:
+        document = json.loads(data) if data is not None else None
+    except ValueError:
+        return None
+    return document if isinstance(document, dict) else None
 
 
-def _file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+def library_record(library: Path) -> dict | None:
+    """What ``library``'s record says (:func:`_publish`), or None: no record, one that is not a regular file or
+    cannot be read, or one that names another library."""
+    record = _read_json(library_record_path(library))
+    return record if record is not None and record.get("library") == library.name else None
+
+
+def verify_library(library: Path, key_sha256: str | None = None) -> None:
+    """Raise :class:`UnverifiedLibrary` unless ``library`` is the library fittsctl compiled there: a regular file
+    (not a symbolic link, not a device) whose record names it, was written for ``key_sha256`` (the key's full
+    digest, when given), and holds its size and sha256. A library without a record is not verified. Hashing
+    costs 0.7 ms per MB (2 ms for the feedback plan's); a record not there yet while a compile of the library
+    is under way is waited for (:data:`RECORD_WAIT_S`)."""
+    why = _unverified(library, key_sha256)
+    if why is not None:
+        raise UnverifiedLibrary(f"{library.name}: {why}")
+
+
+def _unverified(library: Path, key_sha256: str | None, own_scratch: Path | None = None) -> str | None:
+    """Why ``library`` is not verified (:func:`verify_library`), or None. ``own_scratch``: the caller's own
+    compile folder, which is no sign of another publisher at work."""
+    try:
+        status = os.lstat(library)
+    except OSError as error:
+        return f"cannot be read ({error.strerror or error})"
+    if stat.S_ISLNK(status.st_mode):
+        return "a symbolic link, not a library fittsctl compiled"
+    if not stat.S_ISREG(status.st_mode):
+        return "not a regular file"
+    record_path = library_record_path(library)
+    raw = _read_json(record_path)
+    waited_until = time.monotonic() + RECORD_WAIT_S
+    while raw is None and time.monotonic() < waited_until and _publisher_at_work(library, own_scratch):
+        time.sleep(RECORD_POLL_S)
+        raw = _read_json(record_path)
+    if raw is None:
+        return "no record of it beside it (fittsctl did not compile it, or its record is gone)"
+    if raw.get("library") != library.name:
+        return f"its record names another library ({raw.get('library')!r})"
+    if key_sha256 is not None and raw.get("key_sha256") != key_sha256:
+        return "its record was written for another key"
+    if raw.get("bytes") != status.st_size:
+        return f"{status.st_size} bytes where its record says {raw.get('bytes')} (truncated, or another file)"
+    try:
+        descriptor = os.open(library, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+    except OSError as error:
+        return f"cannot be read ({error.strerror or error})"
+    with os.fdopen(descriptor, "rb") as handle:
+        if not os.path.samestat(os.fstat(descriptor), status):
+            return "replaced while it was checked"
+        sha256 = hashlib.file_digest(handle, "sha256").hexdigest()
+    if sha256 != raw.get("sha256"):
+        return "does not match the sha256 recorded when it was compiled"
+    return None
+
+
+def _publisher_at_work(library: Path, own_scratch: Path | None) -> bool:
+    """Whether a compile folder of ``library`` other than ``own_scratch`` exists: its publisher may be between
+    linking the library and writing its record."""
+    own = own_scratch.name if own_scratch is not None else None
+    return any(scratch.name != own for scratch in library.parent.glob(f"{COMPILING_PREFIX}{library.stem}-*"))
+
+
+def _remove(path: Path) -> None:
+    """Remove the file (or symbolic link) ``path`` if it can be; publishing replaces it otherwise."""
+    try:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 def _version() -> str:
@@ -447,10 +660,12 @@ def duration_text(seconds: float) -> str:
 
 
 def _write_owner(scratch: Path, pid: int, deadline: float) -> None:
-    """Record the compile folder's owner: this host, process ``pid``, and the time (epoch s) after which the
-    folder is stale whatever the process (guarding against a reused process id)."""
+    """Record the compile folder's owner: this host, process ``pid``, when it started (:func:`_process_start`:
+    a later process given the same id is not the owner), and the time (epoch s) after which the folder is stale
+    whatever the process."""
     written = scratch / f"{OWNER_FILE}.{pid}"
-    written.write_text(json.dumps({"host": socket.gethostname(), "pid": pid, "deadline": deadline}))
+    owner = {"host": socket.gethostname(), "pid": pid, "started": _process_start(pid), "deadline": deadline}
+    written.write_text(json.dumps(owner))
     os.replace(written, scratch / OWNER_FILE)
 
 
@@ -460,6 +675,14 @@ def _owner(scratch: Path) -> dict | None:
     except (OSError, ValueError):
         return None
     return owner if isinstance(owner, dict) and {"host", "pid", "deadline"} <= owner.keys() else None
+
+
+def _process_start(pid: int) -> str | None:
+    """When process ``pid`` started, in clock ticks since boot (Linux, ``/proc``), or None where unknown."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
 
 
 def _alive(pid: int) -> bool:
@@ -483,7 +706,9 @@ def _live_owner(scratch: Path) -> int | None:
     but its owner cannot be checked (another host, an older fittsctl, a folder just made), None if stale."""
     owner = _owner(scratch)
     if owner is not None and owner["host"] == socket.gethostname():
-        return int(owner["pid"]) if time.time() < float(owner["deadline"]) and _alive(int(owner["pid"])) else None
+        pid, started = int(owner["pid"]), owner.get("started")
+        same = started is None or _process_start(pid) in (None, started)  # not a later process with its id
+        return pid if time.time() < float(owner["deadline"]) and _alive(pid) and same else None
     try:
         young = time.time() - scratch.stat().st_mtime <= STALE_COMPILE_S
     except OSError:
@@ -511,7 +736,7 @@ def _wait_for_compile(owner: int, library: Path, name: str) -> None:
     started = time.monotonic()
     next_notice = started + NOTICE_EVERY_S
     logger.info(f"waiting for the compile of {name}'s derivatives under way in process {owner} (once; cached in {folder})")
-    while not library.exists() and compile_under_way(library) is not None:
+    while not os.path.lexists(library) and compile_under_way(library) is not None:
         time.sleep(WAIT_POLL_S)
         if time.monotonic() >= next_notice:
             next_notice += NOTICE_EVERY_S
@@ -528,7 +753,7 @@ def start_background_compile(command: list[str], code: str, library: Path, about
         library.parent.mkdir(parents=True, exist_ok=True)
         scratch = Path(tempfile.mkdtemp(dir=library.parent, prefix=f"{COMPILING_PREFIX}{library.stem}-"))
     except OSError as error:
-        return f"not started: cannot write the compile cache {library.parent}: {error.strerror or error}"
+        return f"not started: {_write_error(library.parent, error)}"
     deadline = time.time() + BACKGROUND_LIMIT_S
     try:
         (scratch / "code.c").write_text(code)
@@ -542,7 +767,8 @@ def start_background_compile(command: list[str], code: str, library: Path, about
         )
     except OSError as error:
         shutil.rmtree(scratch, ignore_errors=True)
-        return f"not started: {error.strerror or error}"
+        why = _write_error(library.parent, error) if error.errno in SPACE_ERRNOS else error.strerror or error
+        return f"not started: {why}"
     _background.append(process)
     try:  # until this is written the folder's owner is unknown: neither waited for nor removed for an hour
         _write_owner(scratch, process.pid, deadline)
@@ -595,12 +821,21 @@ def _compile_in_background(scratch: Path) -> int:
 def recent_failure(library: Path) -> tuple[str, float] | None:
     """``(why, when)`` of a background compile of ``library`` that failed less than :data:`FAILED_RETRY_S`
     ago (:func:`_compile_in_background` notes it beside the library), else None."""
-    try:
-        note = json.loads(library.with_suffix(FAILED_SUFFIX).read_text())
-        when = float(note["time"])
-    except (OSError, ValueError, KeyError, TypeError):
+    note = _failure_note(library.with_suffix(FAILED_SUFFIX))
+    if note is None:
         return None
+    when = float(note["time"])
     return (str(note.get("error", "")), when) if time.time() - when < FAILED_RETRY_S else None
+
+
+def _failure_note(path: Path) -> dict | None:
+    """The failure note at ``path`` if it is one in fittsctl's format (``error``, ``time``), else None."""
+    note = _read_json(path) or {}
+    try:
+        float(note["time"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return note if isinstance(note.get("error"), str) else None
 
 
 @dataclass(frozen=True)
@@ -609,21 +844,32 @@ class CacheContents:
 
     folder: Path
     libraries: tuple[Path, ...]
+    """The regular files named as fittsctl names its libraries (symbolic links are not followed)."""
 
     @property
     def size_bytes(self) -> int:
-        return sum(library.stat().st_size for library in self.libraries if library.exists())
+        return sum(_size(library) for library in self.libraries)
+
+
+def _size(path: Path) -> int:
+    try:
+        return os.lstat(path).st_size
+    except OSError:
+        return 0
 
 
 def cache_contents() -> CacheContents:
     """The libraries in the cache folder (none if it does not exist)."""
     folder = cache_folder()
-    libraries = tuple(sorted(path for path in folder.glob(f"*{LIBRARY_SUFFIX}") if OWN_FILE.match(path.name))) if folder.is_dir() else ()
+    libraries = tuple(sorted(
+        Path(entry.path) for entry in os.scandir(folder)
+        if entry.name.endswith(LIBRARY_SUFFIX) and OWN_FILE.match(entry.name) and entry.is_file(follow_symlinks=False)
+    )) if folder.is_dir() else ()
     return CacheContents(folder, libraries)
 
 
-UNKNOWN_LIBRARY = "unknown (compiled by an older fittsctl)"
-"""What ``fittsctl cache info`` says of a library without a record."""
+UNKNOWN_LIBRARY = "unknown (no record of it: never loaded, and left by cache clear)"
+"""What ``fittsctl cache info`` says of a library without a record naming it."""
 
 
 def library_info(library: Path) -> dict:
@@ -631,7 +877,7 @@ def library_info(library: Path) -> dict:
     for (``formulation``, ``intervals`` N, ``model`` description and ``model_sha256`` (12 hex digits of its
     parameters), ``hessian``, ``flags``, ``created`` (UTC), ``sha256``), and ``about``: those in one line, or
     :data:`UNKNOWN_LIBRARY` for a library without a record."""
-    info = {"name": library.name, "bytes": library.stat().st_size}
+    info = {"name": library.name, "bytes": _size(library)}
     record = library_record(library)
     if record is None:
         return {**info, "about": UNKNOWN_LIBRARY}
@@ -655,23 +901,62 @@ def library_info(library: Path) -> dict:
     return {**info, "about": ", ".join(parts) or UNKNOWN_LIBRARY}
 
 
-def clear_cache() -> int:
-    """Remove the cached libraries, their records and failure notes (the names fittsctl gives them,
-    :data:`OWN_FILE`: any other file in the folder stays), and compile folders left by a crash (whose owner on
-    this host is gone, or older than :data:`STALE_COMPILE_S` when the owner cannot be checked; a live one is a
-    compile under way); returns how many libraries were removed. A process that has loaded a library keeps it;
-    on NFS, clear a shared cache only when no sweep is running."""
-    contents = cache_contents()
-    for library in contents.libraries:
-        library.unlink(missing_ok=True)
-    if contents.folder.is_dir():
-        for own in contents.folder.iterdir():
-            if OWN_FILE.match(own.name) and own.is_file() and not own.is_symlink():
-                own.unlink(missing_ok=True)
-        for leftover in contents.folder.glob(f"{COMPILING_PREFIX}*"):
-            if _live_owner(leftover) is None:
-                shutil.rmtree(leftover, ignore_errors=True)
-    return len(contents.libraries)
+@dataclass(frozen=True)
+class ClearedCache:
+    """What ``fittsctl cache clear`` did."""
+
+    folder: Path
+    removed: int
+    """How many libraries were removed."""
+    left: tuple[str, ...]
+    """The names of the entries left in the folder that fittsctl did not write (compiles under way aside)."""
+
+
+def clear_cache() -> ClearedCache:
+    """Remove what fittsctl wrote into the cache folder and nothing else: each library it recorded as its own (a
+    regular file named as :data:`OWN_FILE`, whose record beside it, a regular file too, names it), records and
+    failure notes in fittsctl's format, and compile folders left by a crash (whose owner on this host is gone,
+    or older than :data:`STALE_COMPILE_S` when the owner cannot be checked; a live one is a compile under way).
+    A symbolic link is never followed; a library without a record, and any other entry, stays and is listed in
+    ``left``. A process that has loaded a library keeps it; on NFS, clear a shared cache only when no sweep is
+    running. The folder may be a symbolic link to one."""
+    folder = cache_folder()
+    if not folder.is_dir():
+        return ClearedCache(folder, 0, ())
+    entries = sorted(os.scandir(folder), key=lambda entry: entry.name)
+    removed, left = 0, []
+    for entry in entries:  # the libraries first: a record names its library until that is gone
+        if entry.name.endswith(LIBRARY_SUFFIX) and OWN_FILE.match(entry.name) and entry.is_file(follow_symlinks=False) \
+                and library_record(Path(entry.path)) is not None and _unlinked(entry.path):
+            removed += 1
+    for entry in entries:
+        path = Path(entry.path)
+        if entry.name.startswith(COMPILING_PREFIX) and entry.is_dir(follow_symlinks=False):
+            if _live_owner(path) is None:
+                shutil.rmtree(path, ignore_errors=True)
+        elif not os.path.lexists(path):
+            continue  # a library removed above, or something another process removed
+        elif OWN_FILE.match(entry.name) and entry.is_file(follow_symlinks=False) and _own_note(path) and _unlinked(path):
+            continue
+        else:
+            left.append(entry.name)
+    return ClearedCache(folder, removed, tuple(left))
+
+
+def _own_note(path: Path) -> bool:
+    """Whether ``path`` is a record (it names the library of its name) or a failure note in fittsctl's format."""
+    if path.suffix == RECORD_SUFFIX:
+        return library_record(path.with_suffix(LIBRARY_SUFFIX)) is not None
+    return path.suffix == FAILED_SUFFIX and _failure_note(path) is not None
+
+
+def _unlinked(path: str | Path) -> bool:
+    """Remove ``path``; False if it was gone already."""
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        return False
+    return True
 
 
 def note_once(message: str) -> None:

@@ -21,18 +21,29 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from fittsctl.errors import ConfigError
 from fittsctl.kinematics import N_MUSCLES, UnreachableError, forward_kinematics, in_joint_range, inverse_kinematics
 
-PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+def _not_boolean(value: Any) -> Any:
+    """YAML reads ``true``, ``yes`` and ``on`` as booleans, which pydantic would take as the numbers 1 and 0
+    (``--set radius=true`` would mean r = 1 m): a number field refuses them."""
+    if isinstance(value, bool):
+        raise ValueError(f"{str(value).lower()} is a boolean; give a number")
+    return value
+
+
+NOT_BOOLEAN = BeforeValidator(_not_boolean)
+PositiveFloat = Annotated[float, NOT_BOOLEAN, Field(gt=0, allow_inf_nan=False)]
+NonNegativeFloat = Annotated[float, NOT_BOOLEAN, Field(ge=0, allow_inf_nan=False)]
+FiniteFloat = Annotated[float, NOT_BOOLEAN, Field(allow_inf_nan=False)]
 Point = tuple[FiniteFloat, FiniteFloat]
 
 MAX_HDF5_INT = 2**63 - 1
 """Largest integer an HDF5 int64 attribute holds: every integer MPC setting and seed is stored as one."""
+IPOPT_OPTION_NAME = re.compile(r"[a-z][a-z0-9]*(_[a-z0-9]+)*")
+"""The form of IPOPT's option names (``mu_strategy``, ``bound_push``)."""
 IPOPT_FILE_OPTIONS = {"output_file", "option_file_name"}
 """IPOPT options that make IPOPT read or write a file of its own choosing."""
 MAX_IPOPT_INT = 2**31 - 1
@@ -190,7 +201,7 @@ class InitialGuess(_Settings):
     ``interpolate`` in fewer iterations."""
     duration_s: PositiveFloat = 0.3
     """Movement duration T of the first guess (s); the paper's MATLAB code used 0.8."""
-    activation: Annotated[float, Field(ge=0.001, le=1.0)] = 0.01
+    activation: Annotated[float, NOT_BOOLEAN, Field(ge=0.001, le=1.0)] = 0.01
     """Constant activation of every muscle in the first guess."""
 
 
@@ -198,7 +209,7 @@ LinearSolver = Literal["mumps", "ma27", "ma57", "ma77", "ma86", "ma97", "pardiso
 
 
 class SolverSettings(_Settings):
-    max_iter: Annotated[int, Field(gt=0, le=MAX_IPOPT_INT)] = 3000
+    max_iter: Annotated[int, NOT_BOOLEAN, Field(gt=0, le=MAX_IPOPT_INT)] = 3000
     """IPOPT iteration limit; reaching it is a recorded failure (exit code 3)."""
     tol: PositiveFloat = 1e-3
     """IPOPT overall convergence tolerance (the paper's)."""
@@ -206,7 +217,7 @@ class SolverSettings(_Settings):
     """IPOPT dual infeasibility tolerance (the paper's)."""
     constr_viol_tol: PositiveFloat = 1e-7
     """IPOPT constraint violation tolerance on the dynamics and covariance defects (the paper's)."""
-    print_level: Annotated[int, Field(ge=0, le=12)] = 0
+    print_level: Annotated[int, NOT_BOOLEAN, Field(ge=0, le=12)] = 0
     """IPOPT output verbosity, 0..12 (0 silent, 5 the usual iteration table); printed on stderr."""
     linear_solver: LinearSolver = "mumps"
     """IPOPT's linear solver; CasADi bundles MUMPS, the HSL solvers need a separate licence."""
@@ -220,7 +231,8 @@ class SolverSettings(_Settings):
     conditioning, and so which local optimum IPOPT reaches from a poor guess: with 10 times these and
     the guess of the paper's MATLAB code it finds much slower, costlier optima (docs/REPRODUCTION.md)."""
     ipopt: dict[str, Union[int, float, str]] = {}
-    """Further IPOPT options, passed as they are (e.g. ``mu_strategy: adaptive``)."""
+    """Further IPOPT options, passed as they are (e.g. ``mu_strategy: adaptive``); a name IPOPT does not know is
+    refused before anything runs, and a yes/no option takes the string ``"yes"`` or ``"no"``."""
     compile: Literal["auto", "always", "never"] = "auto"
     """Evaluate the NLP's Jacobian and Hessian by per-interval functions compiled to C (cached on disk, see
     ``fittsctl cache info``): ``auto`` loads a cached library, else compiles first when the run's expected
@@ -229,6 +241,20 @@ class SolverSettings(_Settings):
     compiler: the virtual machine, said once); ``always`` compiles first (no compiler is an error);
     ``never`` (the virtual machine). The optimum is the same. With fewer than 3 intervals nothing repeats,
     and the virtual machine runs."""
+
+    @field_validator("ipopt", mode="before")
+    @classmethod
+    def _ipopt_names_and_values(cls, options: Any) -> Any:
+        """An option name IPOPT could have (lowercase words and digits joined by ``_``; CasADi ignores some
+        other names without a word, ``../x`` among them) with a number or a string, never a boolean (IPOPT's
+        yes/no options take the strings ``"yes"`` and ``"no"``)."""
+        for name, value in options.items() if isinstance(options, dict) else ():
+            if not isinstance(name, str) or not IPOPT_OPTION_NAME.fullmatch(name):
+                raise _KeyedError(("solver", "ipopt", str(name)), f"{_shown(name)} is not an IPOPT option name (lowercase words joined by _)")
+            if isinstance(value, bool):
+                raise _KeyedError(("solver", "ipopt", name), f"{str(value).lower()} is a boolean; IPOPT takes a number or a string "
+                                                             "(yes/no options: write \"yes\" or \"no\" in quotes)")
+        return options
 
     @field_validator("ipopt")
     @classmethod
@@ -266,22 +292,22 @@ class FeedbackSettings(_Settings):
 
 
 class PlanningSettings(_Settings):
-    starts: Annotated[int, Field(ge=1, le=10000)] = 1
+    starts: Annotated[int, NOT_BOOLEAN, Field(ge=1, le=10000)] = 1
     """S, the number of first guesses the plan is solved from. 1: the task's ``initial_guess`` (no
     randomness); S > 1: S random first guesses, each solved on the same NLP and recorded under ``/starts``
     (docs/MODEL.md, "Planning variability")."""
-    seed: Annotated[int, Field(ge=0, le=MAX_HDF5_INT)] = 0
+    seed: Annotated[int, NOT_BOOLEAN, Field(ge=0, le=MAX_HDF5_INT)] = 0
     """Seed of the first guesses: start k draws from ``numpy.random.default_rng([seed, k])``. In a sweep
     each trial's seed is derived from this one and its index, as the MPC noise seed is."""
     duration_range_s: tuple[PositiveFloat, PositiveFloat] = (0.1, 1.5)
     """[T_lo, T_hi] (s): a random first guess's duration is uniform on this range."""
-    activation_max: Annotated[float, Field(ge=0.001, le=1.0)] = 0.3
+    activation_max: Annotated[float, NOT_BOOLEAN, Field(ge=0.001, le=1.0)] = 0.3
     """u_hi: a random first guess's activation, per point and muscle, is uniform on [0.001, u_hi]."""
     path_perturbation_rad: NonNegativeFloat = 0.2
     """a (rad): a random first guess's joint path is the smooth start-to-target path plus, per joint,
     sum_{k=1..3} (c_k / k) sin(pi s) sin(k pi s) with c_k uniform on [-a, a] (s the normalized time; the
     path still starts and ends at rest)."""
-    max_iter: Annotated[int, Field(gt=0, le=MAX_IPOPT_INT)] = 150
+    max_iter: Annotated[int, NOT_BOOLEAN, Field(gt=0, le=MAX_IPOPT_INT)] = 150
     """IPOPT iteration limit of a solve from a random first guess (the planner's budget); a start that
     reaches it is a failed start. Of the 2560 random starts of configs/fitts-planning.yaml 90.8 % converge
     within 150 iterations (median 27); on 740 of them a budget of 300 let 97 % converge, at 1.2 times the
@@ -308,14 +334,14 @@ class PlanningSettings(_Settings):
 class MpcSettings(_Settings):
     replan_interval: PositiveFloat = 0.1
     """t_iter (s): each plan executes min(ceil(t_iter / dt), N) of its intervals before the next replan."""
-    max_replans: Annotated[int, Field(ge=0, le=MAX_HDF5_INT)] = 50
+    max_replans: Annotated[int, NOT_BOOLEAN, Field(ge=0, le=MAX_HDF5_INT)] = 50
     """Replans allowed after the first plan; a reach still outside the target then is ``reached = false``."""
-    repeats: Annotated[int, Field(ge=1, le=MAX_HDF5_INT)] = 1
+    repeats: Annotated[int, NOT_BOOLEAN, Field(ge=1, le=MAX_HDF5_INT)] = 1
     """Independent noisy executions of the task (3 in the paper and in ``configs/reach.yaml``), one run folder each."""
-    first_repeat: Annotated[int, Field(ge=0, le=MAX_HDF5_INT)] = 0
+    first_repeat: Annotated[int, NOT_BOOLEAN, Field(ge=0, le=MAX_HDF5_INT)] = 0
     """Index of the first repeat: repeat k draws its noise from ``numpy.random.default_rng([mpc.seed, k])``. A repeat's own
     ``config.yaml`` sets it, so that it reproduces that repeat alone."""
-    seed: Annotated[int, Field(ge=0, le=MAX_HDF5_INT)] = 0
+    seed: Annotated[int, NOT_BOOLEAN, Field(ge=0, le=MAX_HDF5_INT)] = 0
     """Seed of the motor noise, and with ``estimator: ekf`` of the sensory noise (a stream of its own, so that
     sensing leaves the motor noise samples unchanged)."""
     integrator: Literal["trapezoid", "rk4"] = "trapezoid"
@@ -384,7 +410,8 @@ class TaskConfig(_Settings):
     target: Point
     """Target centre ``[x, y]`` (m), in the shoulder frame."""
     radius: PositiveFloat
-    """Target radius (m): the end-point position's per-axis 95 % bound, std <= radius / 2."""
+    """Target radius (m): the end-point position's per-axis 95 % bound, std <= radius / 2. Less than the distance
+    from the start hand position to the target (a hand that starts inside the target has no reach)."""
     velocity_accuracy: PositiveFloat = 0.2
     """End-point velocity 95 % bound (m/s): per-axis std <= velocity_accuracy / 2."""
     motor_noise_std: NonNegativeFloat = 0.036
@@ -410,7 +437,7 @@ class TaskConfig(_Settings):
     """Where the covariance propagation takes df/dx and df/dw: ``zero``, at w = 0 (the paper's equations,
     docs/MODEL.md); ``paper-code``, at w = sigma_m^2 / dt in every muscle (the paper's MATLAB code's), to
     measure that choice (``seed``, its old name, is still read)."""
-    nodes: Annotated[int, Field(ge=2, le=1000)] = 40
+    nodes: Annotated[int, NOT_BOOLEAN, Field(ge=2, le=1000)] = 40
     """Number N of collocation intervals (a plan has N + 1 points)."""
     k_u: NonNegativeFloat = 1.0
     """Weight of the activation effort term k_u * 1e3 * sum(|u|^2) / 2 * dt."""
@@ -478,6 +505,12 @@ class TaskConfig(_Settings):
         else:
             self._check_reach(("start", "hand"), self.start.hand, "")
         self._check_reach(("target",), self.target, "out of the arm's reach: ")
+        if self.distance_m <= self.radius:
+            raise _KeyedError(
+                ("target",), f"{list(self.target)} is {self.distance_m * 1e3:.3g} mm from the start hand position, within the radius "
+                f"({self.radius * 1e3:.3g} mm): the hand starts inside the target, so there is no reach (ID <= 0); "
+                "the distance must exceed the radius",
+            )
         return self
 
     def _check_reach(self, key: tuple[str, ...], hand_position_m: Point, prefix: str) -> None:
@@ -541,7 +574,8 @@ class SweepConfig(_Settings):
     """MPC settings of the mpc trials; each trial's noise seed is derived from ``mpc.seed`` and its index."""
     grid: dict[str, list[Any]]
     """Task keys (dotted for nested ones, e.g. ``solver.max_iter``) with lists of values; the trials are their
-    Cartesian product, for each mode."""
+    Cartesian product, for each mode. Each value once: two that are one value once read (``1``, ``1.0`` and
+    ``"1"``; numbers equal to 12 significant digits) are refused."""
 
     @field_validator("name")
     @classmethod
@@ -804,6 +838,9 @@ def parse_override(text: str) -> tuple[tuple[str, ...], Any]:
     if not sep or not key.strip():
         raise ConfigError("--set", f"{text!r} is not KEY=VALUE")
     parts = tuple(key.strip().split("."))
+    if not all(part.strip() for part in parts):
+        raise ConfigError("--set", f"{key.strip()!r}: a key has an empty part (two dots, or a dot at an end); to give a "
+                                   "key with dots in it, set the mapping above it, e.g. --set 'solver.ipopt={\"name\": 1}'")
     try:
         parsed, _ = _parse_yaml(value)
     except yaml.YAMLError as error:

@@ -270,8 +270,9 @@ A file's kind is told by its top-level keys (a sweep has `modes`, `base`, `grid`
 `target`, `radius`...); given to a command that reads another kind, it is refused with the command that
 takes it. Every key is checked when the file is read, against the tables below: a key that is not there is
 an error naming the closest one (`task.yaml:4: raduis: unknown key (did you mean radius?)`), before any
-other, and so is a value of the wrong type or out of range. Each error is one line naming the file, line,
-key and value, with exit code 2.
+other, and so is a value of the wrong type or out of range. A number is never a boolean: YAML reads `true`,
+`yes` and `on` as booleans, and `radius: yes` is refused rather than read as 1 m. Each error is one line
+naming the file, line, key and value, with exit code 2.
 
 Any key can be overridden on the command line by its dotted name, the value read as YAML:
 `--set radius=0.02 --set solver.max_iter=500 --set target=[0.1,0.5] --set model.skeleton.m2=1.1`; in a

@@ -26,7 +26,7 @@ from fittsctl.errors import ConfigError, RunFormatError
 from fittsctl.fitting import ID_FORMULAS, MODES, ModelCache, end_point_bounds, fit_mode, index_of_difficulty
 from fittsctl.kinematics import HAND_AXES, STATE_NAMES, STATE_UNITS
 from fittsctl.metrics import id_column, velocity_peak
-from fittsctl.outputs import atomic_path, csv_number, write_text_atomic
+from fittsctl.outputs import atomic_path, check_not_input, csv_number, write_text_atomic
 from fittsctl.planning import start_statistics
 from fittsctl.storage import (
     RESULT_FILE,
@@ -355,15 +355,16 @@ def to_csv_text(dataset: xr.Dataset) -> str:
 
 def export_sweep(sweep_path: str | Path, file_format: str, destination: str | Path) -> xr.Dataset:
     """Write the tidy dataset of a sweep to ``destination`` atomically (a temporary file in the same
-    folder, then renamed): ``netcdf`` the whole dataset (h5netcdf), ``csv`` the per-run table.
-    Returns the dataset written."""
+    folder, then renamed; ``-`` or a FIFO as a stream): ``netcdf`` the whole dataset (h5netcdf), ``csv`` the
+    per-run table. A destination that would replace the sweep's own files is refused. Returns the dataset written."""
     if file_format not in EXPORT_FORMATS:
         raise ConfigError("--to", f"{file_format!r} is not one of {', '.join(EXPORT_FORMATS)}")
-    dataset = load_sweep(sweep_path)
     destination = Path(destination)
+    check_not_input(destination, [Path(sweep_path)], "FILE")
+    dataset = load_sweep(sweep_path)
     if file_format == "csv":
-        write_text_atomic(destination, to_csv_text(dataset))
+        write_text_atomic(destination, to_csv_text(dataset), streams=True)
     else:
-        with atomic_path(destination) as temporary:
+        with atomic_path(destination, streams=True) as temporary:
             dataset.to_netcdf(temporary, engine="h5netcdf")
     return dataset

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from fittsctl.config import renamed_choice
-from fittsctl.errors import RunFormatError
+from fittsctl.errors import ConfigError, RunFormatError
 from fittsctl.kinematics import HAND_AXES
 from fittsctl.metrics import (
     ID_FORMULAS,
@@ -473,6 +473,14 @@ class FitOptions:
     """One of :data:`PLANNING_DURATIONS`: which duration of a plan with ``/starts`` is its MD."""
     mpc_success: str = "stop"
     """One of :data:`MPC_SUCCESS`: which repeats of an MPC task are used."""
+
+    def __post_init__(self) -> None:
+        """A bound that cannot select anything (NaN, an ID of +inf, a duration of at most 0 s) is bad input,
+        named by its CLI option, rather than a fit of no trials."""
+        if math.isnan(self.min_id) or self.min_id == math.inf:
+            raise ConfigError("--min-id", f"{self.min_id}: give an ID in bits (-inf keeps every trial)")
+        if self.max_duration is not None and not (math.isfinite(self.max_duration) and self.max_duration > 0):
+            raise ConfigError("--max-duration", f"{self.max_duration}: give a duration in seconds, more than 0")
 
 
 @dataclass

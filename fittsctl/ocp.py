@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from fittsctl.compilation import COMPILE_FIRST, compile_choice, compiler_missing
+from fittsctl.compilation import COMPILE_FIRST, compile_choice, compiler_flags, compiler_missing
 from fittsctl.config import InitialGuess, PlanningSettings, SolverSettings, TaskConfig
 from fittsctl.errors import ConfigError
 from fittsctl.formulations import FORMULATIONS, OpenLoopFormulation
@@ -350,7 +350,10 @@ _checked_settings: set[str] = set()
 def check_solver_settings(settings: SolverSettings) -> None:
     """Raise :class:`ConfigError` if IPOPT refuses ``settings`` (an unknown option, a missing linear solver),
     found by building and solving a one-variable NLP with them: milliseconds, before any folder is touched;
-    or if ``solver.compile: always`` finds no C compiler."""
+    if ``$FITTSCTL_CFLAGS`` is not allowed (unless ``solver.compile: never``); or if ``solver.compile: always``
+    finds no C compiler."""
+    if settings.compile != "never":
+        compiler_flags()  # a bad $FITTSCTL_CFLAGS is bad input before any folder is made, whatever was checked before
     key = settings.model_dump_json()
     if key in _checked_settings:
         return

@@ -8,17 +8,26 @@
 - Every folder fittsctl writes into holds a manifest (:data:`MANIFEST_FILE`) that lists the entries
   it wrote there. ``--force`` removes exactly those, never anything else, never through a symlink.
 - Every path built from user input is checked to lie inside the chosen output folder.
+- A target that exists and is not a regular file (a device, a folder, a socket) is never renamed over:
+  refused, or, for an output the user names (``fit --out``, ``export``, ``animate --out``), a FIFO or
+  ``-`` (standard output) is written to as a stream. An output that would replace what fittsctl wrote in
+  a folder being read (a trial's ``result.h5``, a sweep's ``index.csv``) is refused
+  (:func:`check_not_input`).
 """
 
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import math
 import os
 import re
+import shutil
 import socket
+import stat
+import sys
 import tempfile
 import time
 from collections.abc import Iterable, Iterator
@@ -53,10 +62,69 @@ def output_error(path: Path, error: OSError) -> OutputError:
 # --- atomic files --------------------------------------------------------------------------------
 
 
+STANDARD_OUTPUT = "-"
+"""The name of standard output as an output file (``fit --out -``, ``export --to csv SWEEP -``)."""
+
+
+def is_standard_output(path: Path) -> bool:
+    return str(path) == STANDARD_OUTPUT
+
+
+_KINDS = {stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device", stat.S_IFSOCK: "a socket",
+          stat.S_IFIFO: "a FIFO", stat.S_IFDIR: "a folder"}
+
+
+def _is_stream(final: Path, streams: bool) -> bool:
+    """Whether ``final`` is written as a stream (``streams``: ``-`` or an existing FIFO), after refusing a
+    target that exists and is not a regular file (followed through a symlink: ``/dev/stdout`` is one)."""
+    if streams and is_standard_output(final):
+        return True
+    try:
+        mode = os.stat(final).st_mode
+    except FileNotFoundError:
+        return False  # nothing there (or a dangling symlink, which the rename replaces)
+    except OSError as error:
+        raise output_error(final, error) from None
+    if stat.S_ISREG(mode):
+        return False
+    if streams and stat.S_ISFIFO(mode):
+        return True
+    kind = _KINDS.get(stat.S_IFMT(mode), "not a regular file")
+    hint = "; name a file, or - for standard output" if streams else ""
+    raise OutputError(f"cannot write {final}: it exists and is {kind}, which fittsctl never replaces{hint}")
+
+
+def _copy_to_stream(written: Path, final: Path) -> None:
+    """Copy the file ``written`` to standard output (``-``) or into the FIFO ``final``."""
+    try:
+        with open(written, "rb") as source:
+            if is_standard_output(final):
+                sys.stdout.flush()
+                shutil.copyfileobj(source, sys.stdout.buffer)
+                sys.stdout.buffer.flush()
+            else:
+                with open(final, "wb") as stream:
+                    shutil.copyfileobj(source, stream)
+    except BrokenPipeError:
+        if not is_standard_output(final):
+            raise output_error(final, BrokenPipeError(errno.EPIPE, "the reader closed the FIFO")) from None
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # a reader that had enough (| head): not an error
+    except OSError as error:
+        raise output_error(Path("standard output") if is_standard_output(final) else final, error) from None
+
+
 @contextmanager
-def atomic_path(final: Path) -> Iterator[Path]:
+def atomic_path(final: Path, streams: bool = False) -> Iterator[Path]:
     """A temporary path beside ``final``; renamed onto ``final`` only if the block succeeds. An OSError
-    (in the block, the flush or the rename) becomes an :class:`OutputError` naming ``final``."""
+    (in the block, the flush or the rename) becomes an :class:`OutputError` naming ``final``, and so does a
+    ``final`` that exists and is not a regular file. ``streams`` (an output the user named): ``-`` and a
+    FIFO are written to as streams instead, once the block has written the whole file elsewhere."""
+    if _is_stream(final, streams):
+        with tempfile.TemporaryDirectory(prefix="fittsctl-") as scratch:
+            written = Path(scratch) / ("stdout" + final.suffix if is_standard_output(final) else final.name)
+            yield written
+            _copy_to_stream(written, final)
+        return
     try:
         handle, temporary = tempfile.mkstemp(prefix=f".{final.name}.{_HOST}.{os.getpid()}.", suffix=".tmp", dir=final.parent)
     except OSError as error:
@@ -68,6 +136,7 @@ def atomic_path(final: Path) -> Iterator[Path]:
         yield temporary_path
         with open(temporary_path, "rb+") as written:
             os.fsync(written.fileno())
+        _is_stream(final, False)  # again: a device or folder may have appeared there meanwhile
         os.replace(temporary_path, final)
     except OSError as error:
         raise output_error(final, error) from None
@@ -75,13 +144,38 @@ def atomic_path(final: Path) -> Iterator[Path]:
         temporary_path.unlink(missing_ok=True)
 
 
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    with atomic_path(path) as temporary:
+def write_bytes_atomic(path: Path, data: bytes, streams: bool = False) -> None:
+    with atomic_path(path, streams) as temporary:
         temporary.write_bytes(data)
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    write_bytes_atomic(path, text.encode())
+def write_text_atomic(path: Path, text: str, streams: bool = False) -> None:
+    write_bytes_atomic(path, text.encode(), streams)
+
+
+def check_not_input(output: Path, inputs: Iterable[Path], option: str) -> None:
+    """Refuse (:class:`ConfigError` naming ``option``) an ``output`` that is one of ``inputs``, or that would
+    replace what fittsctl wrote in a folder being read (an input folder, one inside it or one holding it):
+    ``export SWEEP --to csv SWEEP/index.csv`` would destroy what it reads. The rule is the manifest of the
+    nearest folder above ``output`` that has one: the entry ``output`` is or lies in may not be one it
+    lists (a run's ``result.h5``, a sweep's ``trials/`` and ``claims/``, the manifest itself). New files
+    beside them (``SWEEP/fit.json``, ``SWEEP/figures/``, ``RUN/animation.gif``) are fine."""
+    if is_standard_output(output):
+        return
+    target = output.resolve()
+    roots = [Path(path).resolve() for path in inputs]
+    if target in roots:
+        raise ConfigError(option, f"{output} is what this command reads; write it elsewhere")
+    folder = next((folder for folder in target.parents if (folder / MANIFEST_FILE).is_file()), None)
+    if folder is None:
+        return
+    entry = target.relative_to(folder).parts[0]
+    listed = entry == MANIFEST_FILE or entry in read_manifest(folder)
+    if listed and any(folder == root or root in folder.parents or folder in root.parents for root in roots):
+        raise ConfigError(
+            option, f"{output} would replace or write inside {folder / entry}, which fittsctl wrote in a folder this "
+            "command reads; write it elsewhere",
+        )
 
 
 CSV_SIGNIFICANT_DIGITS = 12
@@ -253,17 +347,36 @@ def claim_folder(folder: Path, kind: str, entries: Iterable[str], force: bool) -
         if any(True for _ in os.scandir(folder)):
             if not force:
                 raise ConfigError("--out", f"{folder} exists and is not empty; pass --force to overwrite it")
+            _refuse_conflicts(folder, _staying_entries(folder), entries)  # before anything is removed
             kept_inside = remove_owned(folder)
     make_folder(folder)
     kept = unowned_entries(folder)
+    _refuse_conflicts(folder, kept, entries)
     kept += sorted(str(path.relative_to(folder)) for path in kept_inside if path.parent != folder)
-    conflicts = sorted(set(kept) & set(entries))
-    if conflicts:
-        raise ConfigError(
-            "--out", f"{folder / conflicts[0]} exists and was not written by fittsctl; remove or rename it first"
-        )
     write_manifest(folder, kind, entries)
     return kept
+
+
+def _refuse_conflicts(folder: Path, staying: Iterable[str], entries: Iterable[str]) -> None:
+    """Refuse a run whose ``entries`` include one that stays in ``folder`` because fittsctl did not write it."""
+    conflicts = sorted(set(staying) & set(entries))
+    if conflicts:
+        raise ConfigError("--out", f"{folder / conflicts[0]} exists and was not written by fittsctl; remove or rename it first")
+
+
+def _staying_entries(folder: Path) -> list[str]:
+    """The entries of ``folder`` that :func:`remove_owned` would leave: those fittsctl did not write, and
+    listed folders that hold something it did not write; nothing is removed."""
+    listed = set(read_manifest(folder))
+    return sorted(entry.name for entry in os.scandir(folder) if entry.name != MANIFEST_FILE and not is_temporary(entry.name)
+                  and (entry.name not in listed or _leftovers(folder / entry.name)))
+
+
+def _leftovers(path: Path) -> bool:
+    """Whether :func:`remove_entry` would keep something of ``path`` (see :func:`_staying_entries`)."""
+    if path.is_symlink() or not path.is_dir():
+        return False
+    return not (path / MANIFEST_FILE).is_file() or bool(_staying_entries(path))
 
 
 @contextmanager

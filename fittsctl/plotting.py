@@ -46,7 +46,7 @@ from fittsctl.formulations.feedback import SENSED_SIGNALS
 from fittsctl.kinematics import STATE_NAMES, STATE_UNITS
 from fittsctl.metrics import velocity_peak
 from fittsctl.model import ArmModel, HandTrajectory
-from fittsctl.outputs import atomic_path
+from fittsctl.outputs import atomic_path, check_not_input
 from fittsctl.plot_style import (
     CHI2_95_2DOF,
     DISTANCE_PALETTE,
@@ -1053,6 +1053,7 @@ def plot_runs(
     if color_by not in COLOR_BY:
         raise ConfigError("--color-by", f"{color_by!r} is not one of {', '.join(COLOR_BY)}")
     paths, out_dir = [Path(path) for path in paths], Path(out_dir)
+    check_not_input(out_dir, paths, "--out")
     records = read_records(paths, allow_duplicates=allow_duplicates)
     if not records:
         raise InputError(f"no runs found under {', '.join(map(str, paths))}")

@@ -21,10 +21,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 import yaml
+from h5py import h5d, h5l
 from pydantic import ValidationError
 
 from fittsctl import __version__
-from fittsctl.config import TaskConfig
+from fittsctl.config import MAX_CONFIG_BYTES, TaskConfig
 from fittsctl.errors import RunFormatError
 from fittsctl.execution import EstimationRecord, Execution
 from fittsctl.kinematics import HAND_AXES, N_HAND_AXES, N_MUSCLES, N_STATES, STATE_NAMES, STATE_UNITS
@@ -432,15 +433,6 @@ def write_estimation(result: h5py.File, estimation: EstimationRecord) -> None:
                   "when it reached the controller: taken + sensing.delay_s (after the stop for the last ones)")
 
 
-def _estimation(result: h5py.File) -> EstimationRecord:
-    estimate, measurement = result["estimate"], result["measurement"]
-    return EstimationRecord(
-        state=estimate["state"][:], covariance=estimate["covariance"][:],
-        measurement_value=measurement["value"][:].reshape(-1, len(SENSED_SIGNALS)),
-        measurement_time=measurement["time"][:], measurement_delivered=measurement["delivered"][:],
-    )
-
-
 def write_check_noise(result_path: Path, attributes: dict, state_mean: np.ndarray, state_covariance: np.ndarray,
                       hand_mean: np.ndarray, hand_covariance: np.ndarray, end_points: np.ndarray) -> None:
     """The ``/check_noise`` group of a plan's ``result.h5`` (replacing an earlier one), rewritten atomically.
@@ -586,6 +578,199 @@ def _known_fields(kind, document: dict):
 
 
 # --- reading -------------------------------------------------------------------------------------
+#
+# Every group, dataset and attribute of a result is reached through the accessors below, which refuse what
+# fittsctl never writes before any data are read: a link that is not a hard link (a soft link, which also makes
+# loops; an external link into another file), a dataset whose data are elsewhere (virtual, or external raw
+# storage), of another kind or shape than the layout's, or declaring more bytes than it stores.
+
+MAX_POINTS = 1_000_000
+"""The longest any dimension of a result may be (points K, starts, measurements, check-noise samples): far beyond
+what fittsctl writes (a plan has at most 1001 points, check-noise at most 10^6 samples), so that a file declaring
+more is refused before its data are read."""
+MAX_STORED_CONFIG_CHARS = 16 * MAX_CONFIG_BYTES
+"""The longest stored ``config`` text read: the resolved form of a config file of at most MAX_CONFIG_BYTES."""
+FLOATS, NUMBERS, STRINGS = "floating-point numbers", "numbers", "strings"
+"""What a dataset may hold (the ``kind`` of :func:`_dataset`)."""
+_LINK_KINDS = {h5l.TYPE_SOFT: "a soft link", h5l.TYPE_EXTERNAL: "an external link"}
+_LAYOUTS = (h5d.COMPACT, h5d.CONTIGUOUS, h5d.CHUNKED)
+
+
+class _Refused(Exception):
+    """A part of a result the layout does not allow, found before its data were read: the reader raises it as a
+    :class:`RunFormatError` naming the file, "not a valid fittsctl result (WHERE PROBLEM)"."""
+
+    def __init__(self, where: str, problem: str):
+        super().__init__(f"{_shown_name(where)} {problem}")
+
+
+def _shown_name(text: str) -> str:
+    """A name from the file as it is if printable and short, else quoted and cut: a message stays one line."""
+    if text.isprintable() and len(text) <= 100:
+        return text
+    return repr(text if len(text) <= 100 else text[:97] + "...")
+
+
+def _quoted(raw: bytes | str) -> str:
+    """A link target or file name from the file, quoted and cut to one short line."""
+    text = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else raw
+    return repr(text if len(text) <= 60 else text[:57] + "...")
+
+
+def _reason(error: BaseException) -> str:
+    """The first line of an exception's message (h5py's may carry the HDF5 error stack)."""
+    text = str(error).strip()
+    return text.splitlines()[0] if text else ""
+
+
+def _where(group: h5py.Group, name: str) -> str:
+    return f"{group.name.rstrip('/')}/{name}"
+
+
+def _member(group: h5py.Group, name: str) -> h5py.HLObject | None:
+    """What ``name`` links to in ``group``, or None without such a link. Only a hard link is followed; any other
+    (soft -- which also makes loops --, external, user-defined) is refused unresolved: fittsctl writes none."""
+    key = name.encode()
+    links = group.id.links
+    if not links.exists(key):  # H5Lexists: the link itself, not what it points to
+        return None
+    kind = links.get_info(key).type
+    if kind != h5l.TYPE_HARD:
+        if kind == h5l.TYPE_SOFT:
+            target = f" to {_quoted(links.get_val(key))}"
+        elif kind == h5l.TYPE_EXTERNAL:
+            file, inside = links.get_val(key)
+            target = f" to {_quoted(inside)} in {_quoted(file)}"
+        else:
+            target = ""
+        raise _Refused(_where(group, name), f"is {_LINK_KINDS.get(kind, 'a user-defined link')}{target}, "
+                                            "not an object stored in this file")
+    return group[name]
+
+
+def _kind_of(item) -> str:
+    return "a group" if isinstance(item, h5py.Group) else "a dataset" if isinstance(item, h5py.Dataset) else "a named datatype"
+
+
+def _group(group: h5py.Group, name: str, required: bool = True) -> h5py.Group | None:
+    """The group ``name`` of ``group`` through a hard link (see :func:`_member`); None if absent and not ``required``."""
+    item = _member(group, name)
+    if item is None:
+        if required:
+            raise _Refused(_where(group, name), "is missing")
+        return None
+    if not isinstance(item, h5py.Group):
+        raise _Refused(_where(group, name), f"is {_kind_of(item)}, expected a group")
+    return item
+
+
+def _holds(dtype: np.dtype, kind: str) -> bool:
+    if kind == STRINGS:
+        return dtype.kind == "S" or h5py.check_string_dtype(dtype) is not None
+    return dtype.kind in ("f" if kind == FLOATS else "biuf")
+
+
+def _shown_dtype(dtype: np.dtype) -> str:
+    return "strings" if h5py.check_string_dtype(dtype) is not None else str(dtype)
+
+
+def _fits(shape: tuple | None, expected: tuple) -> bool:
+    """``shape`` is ``expected``, whose None lengths are any up to MAX_POINTS (None: an HDF5 null dataspace)."""
+    return shape is not None and len(shape) == len(expected) and all(
+        size <= MAX_POINTS if length is None else size == length for size, length in zip(shape, expected)
+    )
+
+
+def _shown_shape(expected: tuple) -> str:
+    return str(tuple(f"<= {MAX_POINTS}" if length is None else length for length in expected)).replace("'", "")
+
+
+def _dataset(group: h5py.Group, name: str, kind: str, *shapes, required: bool = True) -> h5py.Dataset | None:
+    """The dataset ``name`` of ``group``, checked before any of its data are read: reached through a hard link
+    (:func:`_member`), its data stored in this file (neither virtual nor in external raw storage), holding ``kind``,
+    of one of ``shapes`` (tuples, None for a length up to MAX_POINTS) and, for numbers without a
+    filter, storing every byte it declares (a file that only declares its size would read as fill values).
+    None if absent and not ``required``."""
+    item = _member(group, name)
+    if item is None:
+        if required:
+            raise _Refused(_where(group, name), "is missing")
+        return None
+    if not isinstance(item, h5py.Dataset):
+        raise _Refused(_where(group, name), f"is {_kind_of(item)}, expected a dataset")
+    plist = item.id.get_create_plist()
+    layout = plist.get_layout()
+    if layout == h5d.VIRTUAL:
+        raise _Refused(_where(group, name), "is a virtual dataset (its data are mapped from other files)")
+    if plist.get_external_count():
+        raise _Refused(_where(group, name), f"keeps its data in the external file {_quoted(plist.get_external(0)[0])}")
+    if layout not in _LAYOUTS:
+        raise _Refused(_where(group, name), f"has an unknown storage layout ({layout})")
+    dtype, shape = item.dtype, item.shape
+    if not _holds(dtype, kind) or not any(_fits(shape, expected) for expected in shapes):
+        expected = " or ".join(_shown_shape(expected) for expected in shapes)
+        raise _Refused(_where(group, name), f"has shape {shape} of {_shown_dtype(dtype)}, expected {expected} {kind}")
+    if dtype.kind in "biuf":
+        declared, stored = math.prod(shape) * dtype.itemsize, item.id.get_storage_size()
+        filtered = plist.get_nfilters() > 0  # compressed: fewer bytes stored than declared, but not none
+        if (declared > 0 and stored == 0) if filtered else stored < declared:
+            raise _Refused(_where(group, name), f"declares shape {shape} of {dtype} ({declared} bytes) but stores {stored} bytes")
+    return item
+
+
+def _read(group: h5py.Group, name: str, kind: str, *shapes, seen: set, required: bool = True) -> np.ndarray | None:
+    """The data of :func:`_dataset` ``name`` (its checks passed first); None if absent and not ``required``. ``seen``
+    holds the datasets this read of the file has read: a second hard link to one of them is refused, so that many
+    links to one dataset (which fittsctl never writes) cannot make the reader read more than the file stores."""
+    dataset = _dataset(group, name, kind, *shapes, required=required)
+    if dataset is None:
+        return None
+    identity = hash(dataset.id)  # h5py's: the file and object numbers
+    if identity in seen:
+        raise _Refused(_where(group, name), "is a second link to a dataset already read (fittsctl links each once)")
+    seen.add(identity)
+    return dataset[()]
+
+
+def _attribute_where(item: h5py.HLObject, name: str) -> str:
+    return f"attribute {name}" if item.name == "/" else f"{item.name} attribute {name}"
+
+
+def _attribute(item: h5py.HLObject, name: str, attrs: h5py.AttributeManager | None = None):
+    """The attribute ``name`` of ``item`` (KeyError if absent), refused if h5py cannot read it (a type fittsctl never
+    writes, or more values than memory holds: HDF5 loads an attribute whole when opening it, so its size is no lie).
+    ``attrs``: ``item.attrs`` if at hand (a file's opens its root group every time)."""
+    attrs = item.attrs if attrs is None else attrs
+    try:
+        return attrs[name]
+    except (OSError, TypeError, ValueError, RuntimeError, MemoryError) as error:
+        raise _Refused(_attribute_where(item, name), f"cannot be read ({type(error).__name__}: {_reason(error)})") from None
+
+
+def _attributes(item: h5py.HLObject) -> dict:
+    """Every attribute of ``item``, each read by :func:`_attribute`."""
+    attrs = item.attrs
+    return {name: _attribute(item, name, attrs) for name in attrs}
+
+
+def _config_text(attrs: dict) -> str:
+    """The root attribute ``config``: text of at most MAX_STORED_CONFIG_CHARS characters."""
+    text = attrs["config"]
+    if not isinstance(text, str):
+        raise _Refused("attribute config", f"is {type(text).__name__}, expected the resolved config as text")
+    if len(text) > MAX_STORED_CONFIG_CHARS:
+        raise _Refused("attribute config", f"is {len(text)} characters long, more than {MAX_STORED_CONFIG_CHARS}")
+    return text
+
+
+RUN_MODES = ("plan", "mpc")
+
+
+def _mode(attrs: dict) -> str:
+    mode = attrs["mode"]
+    if not isinstance(mode, str) or mode not in RUN_MODES:
+        raise _Refused("attribute mode", f"is {_shown_value(np.asarray(mode))}, expected {' or '.join(RUN_MODES)}")
+    return mode
 
 
 def is_complete(run_folder: Path) -> bool:
@@ -623,16 +808,22 @@ def read_result_attributes(path: Path) -> ResultAttributes:
     path = path / RESULT_FILE if path.is_dir() else path
     try:
         with h5py.File(path, "r") as result:
-            attrs = result.attrs
-            solver = result["solver"].attrs if "solver" in result else {}
+            solver = _group(result, "solver", required=False)
+
+            def optional(item: h5py.HLObject | None, name: str, default=None):
+                return _attribute(item, name) if item is not None and name in item.attrs else default
+
             return ResultAttributes(
-                mode=str(attrs["mode"]), success=bool(attrs["success"]), status=str(attrs["status"]),
-                duration=float(attrs["duration"]), wall_time_s=float(attrs.get("wall_time_s", np.nan)),
-                iterations=int(solver["iterations"]) if "iterations" in solver else None,
-                solve_time_s=float(solver["solve_time_s"]) if "solve_time_s" in solver else None,
+                mode=str(_attribute(result, "mode")), success=bool(_attribute(result, "success")),
+                status=str(_attribute(result, "status")), duration=float(_attribute(result, "duration")),
+                wall_time_s=float(optional(result, "wall_time_s", np.nan)),
+                iterations=None if (iterations := optional(solver, "iterations")) is None else int(iterations),
+                solve_time_s=None if (solve_time := optional(solver, "solve_time_s")) is None else float(solve_time),
             )
-    except (OSError, KeyError, ValueError) as error:
-        raise RunFormatError(f"{path}: corrupt or incomplete result.h5 ({type(error).__name__}: {error})") from None
+    except _Refused as refused:
+        raise RunFormatError(f"{path}: not a valid fittsctl result ({refused})") from None
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as error:
+        raise RunFormatError(f"{path}: corrupt or incomplete result.h5 ({type(error).__name__}: {_reason(error)})") from None
 
 
 @dataclass(frozen=True)
@@ -702,40 +893,76 @@ class Starts:
     """Each start's plan (``/starts/NNN``), read with ``read_run(..., with_starts=True)``; else empty."""
 
 
-def _starts(group: h5py.Group, with_plans: bool) -> Starts:
-    statuses = [value.decode() if isinstance(value, bytes) else str(value) for value in group["return_status"][:]]
-    plans = [_trajectory(group[name]) for name in sorted(name for name in group if name.isdigit())] if with_plans else []
+def _names(values: np.ndarray) -> list[str]:
+    return [value.decode() if isinstance(value, bytes) else str(value) for value in values]
+
+
+def _starts(group: h5py.Group, with_plans: bool, seen: set) -> Starts:
+    """``/starts``: its columns over the starts S of ``duration``, and with ``with_plans`` every start's plan."""
+    duration = _read(group, "duration", NUMBERS, (None,), seen=seen)
+    count = (len(duration),)
+    columns = {name: _read(group, name, NUMBERS, count, seen=seen)
+               for name in ("objective", "success", "iterations", "solve_time_s", "optimum")}
+    names = sorted(name for name in group if name.isdigit()) if with_plans else []
     return Starts(
-        duration=group["duration"][:], objective=group["objective"][:], success=group["success"][:].astype(bool),
-        return_status=statuses, iterations=group["iterations"][:], solve_time_s=group["solve_time_s"][:],
-        optimum=group["optimum"][:], selected=int(group.attrs["selected"]), plans=plans,
+        duration=duration, objective=columns["objective"], success=columns["success"].astype(bool),
+        return_status=_names(_read(group, "return_status", STRINGS, count, seen=seen)), iterations=columns["iterations"],
+        solve_time_s=columns["solve_time_s"], optimum=columns["optimum"], selected=int(_attribute(group, "selected")),
+        plans=[_trajectory(_group(group, name), seen) for name in names],
     )
 
 
-def _trajectory(group: h5py.Group) -> Trajectory:
-    """The trajectory of a group; a plan under ``/plans`` has its time as ``plan_time`` (as ``time`` in files of
-    fittsctl before the xarray-compatible layout)."""
-
-    def optional(name: str):
-        return group[name][:] if name in group else None
-
+def _trajectory(group: h5py.Group, seen: set, attrs: dict | None = None) -> Trajectory:
+    """The trajectory of a group (its attributes ``attrs`` if already read), every dataset checked against the
+    points K of its time before it is read; a plan under ``/plans`` has its time as ``plan_time`` (as ``time`` in
+    files of fittsctl before the xarray-compatible layout)."""
+    time = _read(group, PLAN_TIME, FLOATS, (None,), seen=seen, required=False)
+    if time is None:
+        time = _read(group, "time", FLOATS, (None,), seen=seen)
+    points, hand = len(time), _group(group, "hand")
     return Trajectory(
-        time=group[PLAN_TIME if PLAN_TIME in group else "time"][:], state=group["state"][:], activation=group["activation"][:],
-        hand_position=group["hand/position"][:], hand_velocity=group["hand/velocity"][:],
-        covariance=optional("covariance"), hand_position_covariance=optional("hand/position_covariance"),
-        attrs=dict(group.attrs),
+        time=time, state=_read(group, "state", FLOATS, (points, N_STATES), seen=seen),
+        activation=_read(group, "activation", FLOATS, (points, N_MUSCLES), seen=seen),
+        hand_position=_read(hand, "position", FLOATS, (points, N_HAND_AXES), seen=seen),
+        hand_velocity=_read(hand, "velocity", FLOATS, (points, N_HAND_AXES), seen=seen),
+        covariance=_read(group, "covariance", FLOATS, (points, N_STATES, N_STATES), seen=seen, required=False),
+        hand_position_covariance=_read(hand, "position_covariance", FLOATS, (points, N_HAND_AXES, N_HAND_AXES),
+                                       seen=seen, required=False),
+        attrs=_attributes(group) if attrs is None else attrs,
     )
 
 
-def _feedback(group: h5py.Group) -> FeedbackLaw:
-    return FeedbackLaw(gain=group["gain"][:], sensed_mean=group["sensed_mean"][:], command_std=group["command_std"][:])
+N_SENSED = len(SENSED_SIGNALS)
 
 
-def _check_noise(group: h5py.Group) -> dict:
-    """The attributes and the data of ``/check_noise``, without its dimension scales (which earlier files kept
-    in the root and ``/hand`` groups)."""
-    data = {name: item[:] for name, item in group.items() if isinstance(item, h5py.Dataset) and not item.is_scale}
-    return {**group.attrs, **data}
+def _feedback(group: h5py.Group, points: int, seen: set) -> FeedbackLaw:
+    """``/feedback`` of a feedback plan of ``points`` points."""
+    return FeedbackLaw(gain=_read(group, "gain", FLOATS, (points, N_MUSCLES, N_SENSED), seen=seen),
+                       sensed_mean=_read(group, "sensed_mean", FLOATS, (points, N_SENSED), seen=seen),
+                       command_std=_read(group, "command_std", FLOATS, (points, N_MUSCLES), seen=seen))
+
+
+def _estimation(result: h5py.File, estimate: h5py.Group, points: int, seen: set) -> EstimationRecord:
+    """``/estimate`` and ``/measurement`` of an MPC repeat of ``points`` executed points (a measurement per interval)."""
+    measurement, measurements = _group(result, "measurement"), max(points - 1, 0)
+    empty = ((0,),) if measurements == 0 else ()  # no measurement, possibly stored flat
+    return EstimationRecord(
+        state=_read(estimate, "state", FLOATS, (points, N_STATES), seen=seen),
+        covariance=_read(estimate, "covariance", FLOATS, (points, N_STATES, N_STATES), seen=seen),
+        measurement_value=_read(measurement, "value", FLOATS, (measurements, N_SENSED), *empty, seen=seen).reshape(-1, N_SENSED),
+        measurement_time=_read(measurement, "time", FLOATS, (measurements,), seen=seen),
+        measurement_delivered=_read(measurement, "delivered", FLOATS, (measurements,), seen=seen),
+    )
+
+
+def _check_noise(group: h5py.Group, points: int, seen: set) -> dict:
+    """The attributes of ``/check_noise`` of a plan of ``points`` points and the datasets check-noise writes there
+    (not its dimension scales, which earlier files kept in the root and ``/hand`` groups)."""
+    layout = {"state_mean": (points, N_STATES), "state_covariance": (points, N_STATES, N_STATES),
+              "hand_mean": (points, N_HAND_AXES), "hand_covariance": (points, N_HAND_AXES, N_HAND_AXES),
+              "end_points": (None, N_HAND_AXES)}
+    data = {name: _read(group, name, FLOATS, layout[name], seen=seen) for name in group if name in layout}
+    return {**_attributes(group), **data}
 
 
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -744,14 +971,16 @@ parses one stored config per run)."""
 
 
 def _stored_config(path: Path, text: str) -> TaskConfig:
-    """The task config stored in a result, validated; a config this version cannot read is named by key."""
+    """The task config stored in a result, validated; a config this version cannot read is named by key (on one
+    line, whatever the key's text)."""
     try:
         return TaskConfig.model_validate(yaml.load(text, Loader=_YAML_LOADER))
     except ValidationError as error:
         problem = error.errors()[0]
-        key = ".".join(str(part) for part in problem["loc"]) or "(top level)"
+        key = _shown_name(".".join(str(part) for part in problem["loc"])) or "(top level)"
+        reason = " ".join(str(problem["msg"]).split())
         raise RunFormatError(
-            f"{path}: its stored config does not validate with fittsctl {__version__} ({key}: {problem['msg']})"
+            f"{path}: its stored config does not validate with fittsctl {__version__} ({key}: {reason})"
         ) from None
 
 
@@ -761,28 +990,35 @@ def read_run(path: Path, with_plans: bool = False, with_starts: bool = False) ->
     path = path / RESULT_FILE if path.is_dir() else path
     try:
         with h5py.File(path, "r") as result:
-            attrs = dict(result.attrs)
+            attrs = _attributes(result)
             if "fittsctl_version" not in attrs or "mode" not in attrs:
                 raise RunFormatError(f"{path}: not a fittsctl result (no fittsctl_version/mode attributes)")
-            config = _stored_config(path, str(attrs["config"]))
-            plans = [_trajectory(result["plans"][name]) for name in sorted(result["plans"])] if with_plans and "plans" in result else []
-            check = _check_noise(result[CHECK_NOISE_GROUP]) if CHECK_NOISE_GROUP in result else None
+            mode, config = _mode(attrs), _stored_config(path, _config_text(attrs))
+            seen: set = set()
+            trajectory = _trajectory(result, seen, attrs)
+            points = len(trajectory.time)
+            plans_group = _group(result, "plans", required=False) if with_plans else None
+            plans = [_trajectory(_group(plans_group, name), seen) for name in sorted(plans_group)] if plans_group is not None else []
+            check, solver, feedback, starts, estimate = (
+                _group(result, name, required=False) for name in (CHECK_NOISE_GROUP, "solver", "feedback", STARTS_GROUP, "estimate")
+            )
             run = RunData(
-                path=path, mode=str(attrs["mode"]), attrs=attrs, config=config, task=dict(result["task"].attrs),
-                muscle_names=[name.decode() if isinstance(name, bytes) else str(name) for name in result["muscle"][:]],
-                trajectory=_trajectory(result), plans=plans, check_noise=check,
-                solver=dict(result["solver"].attrs) if "solver" in result else {},
-                feedback=_feedback(result["feedback"]) if "feedback" in result else None,
-                starts=_starts(result[STARTS_GROUP], with_starts) if STARTS_GROUP in result else None,
-                estimation=_estimation(result) if "estimate" in result else None,
+                path=path, mode=mode, attrs=attrs, config=config, task=_attributes(_group(result, "task")),
+                muscle_names=_names(_read(result, "muscle", STRINGS, (N_MUSCLES,), seen=seen)),
+                trajectory=trajectory, plans=plans, check_noise=_check_noise(check, points, seen) if check is not None else None,
+                solver=_attributes(solver) if solver is not None else {},
+                feedback=_feedback(feedback, points, seen) if feedback is not None else None,
+                starts=_starts(starts, with_starts, seen) if starts is not None else None,
+                estimation=_estimation(result, estimate, points, seen) if estimate is not None else None,
             )
             _check_shapes(run)
             return run
     except RunFormatError:
         raise
-    except (OSError, KeyError, ValueError, TypeError, RecursionError, yaml.YAMLError) as error:
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else ""
-        raise RunFormatError(f"{path}: corrupt or incomplete result.h5 ({type(error).__name__}: {reason})") from None
+    except _Refused as refused:
+        raise RunFormatError(f"{path}: not a valid fittsctl result ({refused})") from None
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError, RecursionError, yaml.YAMLError) as error:
+        raise RunFormatError(f"{path}: corrupt or incomplete result.h5 ({type(error).__name__}: {_reason(error)})") from None
 
 
 def _check_shapes(run: RunData) -> None:
@@ -840,7 +1076,9 @@ def _check_shapes(run: RunData) -> None:
 
 
 def _shown_value(value: np.ndarray) -> str:
-    text = str(value.tolist())
+    """A value from the file on one short line: a text quoted (escaping its line breaks), anything else as a list."""
+    shown = value.tolist()
+    text = repr(shown) if isinstance(shown, str) else str(shown)
     return text if len(text) <= 40 else text[:37] + "..."
 
 
@@ -927,8 +1165,8 @@ def _config_identity(result: Path) -> tuple | None:
     """(mode, sha256 of the stored config text), or None for a file without them (reading reports it later)."""
     try:
         with h5py.File(result, "r") as file:
-            mode, config = file.attrs["mode"], file.attrs["config"]
-    except (OSError, KeyError, TypeError, ValueError):
+            mode, config = _attribute(file, "mode"), _attribute(file, "config")
+    except (_Refused, OSError, KeyError, TypeError, ValueError, RuntimeError):
         return None
     text = config if isinstance(config, bytes) else str(config).encode("utf-8", "surrogatepass")
     return ("config", str(mode), hashlib.sha256(text).hexdigest())

@@ -4,9 +4,13 @@ Each trial is one run folder under ``DIR/trials/``; a complete one is skipped, s
 sweep resumes where it stopped. ``--shard I/N`` runs the trials with ``index % N == I``; shards share
 ``DIR`` without sharing a result file (each rewrites ``sweep.yaml`` and ``index.csv`` atomically), and
 a trial is claimed before it runs (:mod:`fittsctl.claims`), so two runs over one folder share the
-work. Trials run in worker processes (:mod:`fittsctl.workers`), each of which builds its NLP once.
-``DIR/index.csv`` is rebuilt from the run folders after every run, also after Ctrl-C. A trial that
-cannot write (a full disk) stops the sweep: what is complete is kept, and the error is one line.
+work. Each sweep process also holds a claim of its own on the folder while it runs there, so that
+``--force`` (which takes over a folder of a different sweep) refuses while another live process works in
+it; a folder that is not a sweep's (a plan run folder, say) is refused with or without ``--force``.
+Trials run in worker processes (:mod:`fittsctl.workers`), each of which builds its NLP once.
+``DIR/index.csv`` is rebuilt from the run folders after every run, also after Ctrl-C or SIGTERM, which stop
+the workers and release the claims of the trials they left unfinished. A trial that cannot write (a full
+disk) stops the sweep: what is complete is kept, and the error is one line.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from fittsctl.claims import TrialClaim
+from fittsctl.claims import RunClaim, TrialClaim, live_claims, release_claims_of, remove_stale_run_claims
 from fittsctl.metrics import ID_FORMULAS, id_column, index_of_difficulty
 from fittsctl.config import SweepConfig, load_sweep_config
 from fittsctl.errors import ConfigError, InputError, OutputError, RunFormatError
@@ -54,7 +58,7 @@ from fittsctl.storage import (
     write_error,
 )
 from fittsctl.trials import Trial, default_workers, enumerate_trials, select_shard
-from fittsctl.workers import WorkerPool
+from fittsctl.workers import Terminated, WorkerPool, raise_if_terminated, sigterm_received
 
 CLAIMS_DIR = "claims"
 INDEX_FILE = "index.csv"
@@ -126,16 +130,17 @@ def _run_trial(trial: Trial, out_dir: Path, redo_before: float | None) -> TrialO
     """Run one trial into its folder, after claiming it. A complete trial is left alone (another run
     finished it meanwhile) unless ``redo_before`` is given and its results are older than that time
     (``--force``: redo what was there when this sweep started, not what a concurrent run just wrote).
-    Never raises: an exception becomes a recorded ``error.json``; a write failure a fatal outcome."""
+    Never raises but for an interrupt: an exception becomes a recorded ``error.json``; a write failure a
+    fatal outcome. The claim is released however the trial ends, also when an interrupt comes while it is taken."""
     started = time.perf_counter()
     folder = trial_folder(out_dir, trial)
     claim = TrialClaim(out_dir / CLAIMS_DIR, trial.trial_id)
     try:
-        if not claim.acquire():
-            return TrialOutcome(trial.trial_id, False, "claimed by another run", 0.0, elsewhere=True)
-    except OSError as error:
-        return TrialOutcome(trial.trial_id, False, "error", 0.0, fatal=f"cannot claim {claim.path}: {error.strerror}")
-    try:
+        try:
+            if not claim.acquire():
+                return TrialOutcome(trial.trial_id, False, "claimed by another run", 0.0, elsewhere=True)
+        except OSError as error:
+            return TrialOutcome(trial.trial_id, False, "error", 0.0, fatal=f"cannot claim {claim.path}: {error.strerror}")
         if trial_complete(folder, trial) and (redo_before is None or _completed_at(folder, trial) >= redo_before):
             return TrialOutcome(trial.trial_id, True, "completed by another run", 0.0, elsewhere=True)
         if folder.is_dir():
@@ -147,10 +152,12 @@ def _run_trial(trial: Trial, out_dir: Path, redo_before: float | None) -> TrialO
             run = run_mpc(trial.task, folder, force=True)
             success = run.reached
             status = f"{run.summary.reached}/{run.summary.repeats} reached"
+        _stop_if_terminated(folder)
         return TrialOutcome(trial.trial_id, success, status, time.perf_counter() - started)
     except OutputError as error:
         return TrialOutcome(trial.trial_id, False, "error", time.perf_counter() - started, fatal=str(error))
     except Exception as error:  # noqa: BLE001 - a trial's failure must never end the sweep
+        _stop_if_terminated(folder)
         message = f"{type(error).__name__}: {error}".strip().splitlines()[0]
         try:
             make_folder(folder)
@@ -162,10 +169,26 @@ def _run_trial(trial: Trial, out_dir: Path, redo_before: float | None) -> TrialO
         claim.release()
 
 
-def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, trials: list[Trial], force: bool) -> list[str]:
-    """Create ``out_dir`` with its manifest and ``sweep.yaml``. A folder holding a different sweep is refused,
-    or with ``force`` taken over: trial folders fittsctl wrote that are not trials of the new sweep are
-    removed. Returns what was kept because fittsctl did not write it (paths relative to ``out_dir``)."""
+def _stop_if_terminated(folder: Path) -> None:
+    """After a trial in this process: if SIGTERM came meanwhile, a solve may have ended early as a failure (CasADi
+    swallows what a signal handler raises inside IPOPT), so the trial's outputs are removed, to be run again,
+    and :class:`~fittsctl.workers.Terminated` stops the sweep."""
+    if sigterm_received():
+        if folder.is_dir():
+            remove_owned(folder)
+        raise Terminated
+
+
+def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, trials: list[Trial], force: bool,
+                         run_claim: RunClaim | None = None) -> list[str]:
+    """Create ``out_dir`` with its manifest and ``sweep.yaml``, and take ``run_claim`` (this run's claim on it).
+
+    A folder that is not a sweep's (its manifest names another kind of run, or it holds other files) is
+    refused, also with ``force``. A folder holding a different sweep is refused, or with ``force`` taken
+    over: trial folders fittsctl wrote that are not trials of the new sweep are removed. ``force`` refuses
+    while another live process runs in the folder (:func:`fittsctl.claims.live_claims`). Every check runs
+    before anything is written, and again once ``run_claim`` is held (a run that started meanwhile).
+    Returns what was kept because fittsctl did not write it (paths relative to ``out_dir``)."""
     resolved = sweep.to_yaml()
     existing = out_dir / SWEEP_FILE
     if out_dir.exists() and not out_dir.is_dir():  # --out itself may be a symlink to a folder (scratch space)
@@ -173,22 +196,28 @@ def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, trials: list[Trial],
     for folder in (out_dir / SWEEP_TRIALS, out_dir / CLAIMS_DIR):
         if folder.is_symlink() or folder.exists() and not folder.is_dir():
             raise ConfigError("--out", f"{folder} exists and is not a folder fittsctl made")
+    kind = _manifest_kind(out_dir)
+    if kind is not None and kind != "sweep":
+        what = _RUN_KINDS.get(kind, f"a fittsctl folder of kind {kind!r}")
+        raise ConfigError("--out", f"{out_dir} is {what}, not a sweep folder; use another --out (--force takes over only a sweep)")
     # a temporary file is another fittsctl writing this folder's manifest at this moment (shards starting together)
     entries = [entry for entry in out_dir.iterdir() if not is_temporary(entry.name)] if out_dir.is_dir() else []
     if entries and not existing.is_file() and not read_manifest(out_dir):
         raise ConfigError("--out", f"{out_dir} is not empty and holds no fittsctl sweep; use another --out")
+    previous = _check_takeover(out_dir, resolved, force)
     make_folder(out_dir)
     remove_stale_temporaries(out_dir)
     write_manifest(out_dir, "sweep", [SWEEP_FILE, INDEX_FILE, SWEEP_TRIALS, CLAIMS_DIR])
     make_folder(out_dir / SWEEP_TRIALS)
+    make_folder(out_dir / CLAIMS_DIR)
+    remove_stale_run_claims(out_dir / CLAIMS_DIR)
+    if run_claim is not None:
+        run_claim.acquire()
+        previous = _check_takeover(out_dir, resolved, force)
+    if previous != resolved:
+        write_text_atomic(existing, resolved)  # before the removal: a run starting now sees the new sweep
     kept: list[str] = []
-    try:
-        previous = existing.read_text() if existing.is_file() else None
-    except (OSError, UnicodeDecodeError) as error:
-        raise ConfigError("--out", f"cannot read {existing}: {error}") from None
-    if previous is not None and previous != resolved:
-        if not force:
-            raise ConfigError("--out", f"{out_dir} holds a different sweep (its sweep.yaml differs); use another --out or --force")
+    if force:  # also after a takeover that was interrupted before it had removed everything
         current = {trial.trial_id for trial in trials}
         for entry in sorted((out_dir / SWEEP_TRIALS).iterdir()):
             if entry.name in current:
@@ -197,9 +226,40 @@ def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, trials: list[Trial],
             if written_by_fittsctl and not remove_entry(entry):
                 continue
             kept.append(str(entry.relative_to(out_dir)))
-    if previous != resolved:
-        write_text_atomic(existing, resolved)
     return kept
+
+
+_RUN_KINDS = {
+    "plan": "a plan run folder", "mpc": "an MPC run folder", "mpc-repeat": "a repeat folder of an MPC run",
+    "trial": "a trial folder of a sweep",
+}
+"""What a manifest's ``kind`` says a folder holds, for the message that refuses it as a sweep folder."""
+
+
+def _manifest_kind(folder: Path) -> str | None:
+    """The ``kind`` of the folder's manifest (``sweep``, ``plan``, ...); None without a readable one."""
+    try:
+        kind = json.loads((folder / MANIFEST_FILE).read_text()).get("kind")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return kind if isinstance(kind, str) else None
+
+
+def _check_takeover(out_dir: Path, resolved: str, force: bool) -> str | None:
+    """The sweep.yaml text in ``out_dir`` (None without one), after refusing a different sweep without ``force``,
+    and with ``force`` any other live process at work in the folder."""
+    existing = out_dir / SWEEP_FILE
+    try:
+        previous = existing.read_text() if existing.is_file() else None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError("--out", f"cannot read {existing}: {error}") from None
+    if previous is not None and previous != resolved and not force:
+        raise ConfigError("--out", f"{out_dir} holds a different sweep (its sweep.yaml differs); use another --out or --force")
+    if force:
+        working = live_claims(out_dir / CLAIMS_DIR)
+        if working:
+            raise ConfigError("--out", f"{out_dir} is being run by {working[0].describe()}; wait for it or stop it before --force")
+    return previous
 
 
 @dataclass
@@ -261,7 +321,8 @@ def run_sweep(
     """Run the shard's incomplete trials (all of them with ``force``) on ``workers`` processes.
 
     ``on_progress`` is called at the start and as each trial finishes. The index is rebuilt at the end,
-    also after Ctrl-C (the interrupted trials are then simply incomplete). A trial that cannot write
+    also after Ctrl-C or SIGTERM (the interrupted trials are then simply incomplete, their claims released).
+    This run's claim on the folder is held from before the compile to the end. A trial that cannot write
     stops the sweep with an :class:`OutputError` that says how many trials are complete.
     """
     started = time.perf_counter()
@@ -269,52 +330,71 @@ def run_sweep(
     selected = select_shard(trials, shard)
     for settings in {trial.task.solver.model_dump_json(): trial.task.solver for trial in selected}.values():
         check_solver_settings(settings)  # an option IPOPT refuses is bad input, not a failure of every trial
-    kept = prepare_sweep_folder(out_dir, sweep, trials, force)
-    pending = [trial for trial in selected if force or not trial_complete(trial_folder(out_dir, trial), trial)]
-    pending_ids = {trial.trial_id for trial in pending}
-    complete = [trial for trial in selected if trial.trial_id not in pending_ids]
-    failed_complete = sum(not _recorded_success(trial_folder(out_dir, trial), trial) for trial in complete)
-    outcomes: list[TrialOutcome] = []
-    fatal: list[str] = []
-    remaining: dict[str, int] = {}
-    for trial in pending:
-        remaining[trial_kind(trial)] = remaining.get(trial_kind(trial), 0) + 1
-
-    def report(outcome: TrialOutcome) -> bool:
-        """Record one outcome; False stops the sweep."""
-        outcomes.append(outcome)
-        if outcome.fatal:
-            fatal.append(outcome.fatal)
-            return False
-        if outcome.kind in remaining:
-            remaining[outcome.kind] -= 1
-        if on_progress:
-            failed = failed_complete + sum(not o.success and not o.elsewhere for o in outcomes)
-            on_progress(SweepProgress(len(complete) + len(outcomes), failed, len(selected), len(outcomes), outcome, dict(remaining)))
-        return True
-
-    if on_progress:
-        on_progress(SweepProgress(len(complete), failed_complete, len(selected), 0, remaining=dict(remaining)))
+    run_claim = RunClaim(out_dir / CLAIMS_DIR)
     try:
-        if workers <= 1 or len(pending) <= 1:
-            expect_solves((trial.task, trial.mode) for trial in pending)  # compiled first if they repay it
-            for trial in pending:
-                if not report(run_trial(trial, out_dir, redo_before)):
-                    break
-        else:
-            compile_ahead((trial.task, trial.mode) for trial in pending)  # once here, not once per worker
-            calls = [(trial, out_dir, redo_before) for trial in pending]
-            WorkerPool(min(workers, len(pending))).run(run_trial, calls, report)
-    finally:
+        kept = prepare_sweep_folder(out_dir, sweep, trials, force, run_claim)
+        pending = [trial for trial in selected if force or not trial_complete(trial_folder(out_dir, trial), trial)]
+        pending_ids = {trial.trial_id for trial in pending}
+        complete = [trial for trial in selected if trial.trial_id not in pending_ids]
+        failed_complete = sum(not _recorded_success(trial_folder(out_dir, trial), trial) for trial in complete)
+        outcomes: list[TrialOutcome] = []
+        fatal: list[str] = []
+        remaining: dict[str, int] = {}
+        for trial in pending:
+            remaining[trial_kind(trial)] = remaining.get(trial_kind(trial), 0) + 1
+
+        def report(outcome: TrialOutcome) -> bool:
+            """Record one outcome; False stops the sweep."""
+            outcomes.append(outcome)
+            if outcome.fatal:
+                fatal.append(outcome.fatal)
+                return False
+            if outcome.kind in remaining:
+                remaining[outcome.kind] -= 1
+            if on_progress:
+                failed = failed_complete + sum(not o.success and not o.elsewhere for o in outcomes)
+                on_progress(SweepProgress(len(complete) + len(outcomes), failed, len(selected), len(outcomes), outcome, dict(remaining)))
+            return True
+
+        if on_progress:
+            on_progress(SweepProgress(len(complete), failed_complete, len(selected), 0, remaining=dict(remaining)))
         try:
-            write_index(out_dir, trials)
-        except OutputError as error:
-            fatal.append(str(error))
+            _run_trials(pending, out_dir, workers, redo_before, report)
+        finally:
+            try:
+                write_index(out_dir, trials)
+            except OutputError as error:
+                fatal.append(str(error))
+    finally:
+        run_claim.release()
     if fatal:
         kept_trials = sum(trial_complete(trial_folder(out_dir, trial), trial) for trial in trials)
         raise OutputError(f"{fatal[0]}; the sweep stopped, {kept_trials} of {len(trials)} trials are complete and kept")
     return SweepRun(out_dir, len(trials), shard, len(selected), len(complete), outcomes, failed_complete,
                     time.perf_counter() - started, kept)
+
+
+def _run_trials(pending: list[Trial], out_dir: Path, workers: int, redo_before: float | None,
+                report: Callable[[TrialOutcome], bool]) -> None:
+    """Run ``pending`` here (one worker, or one trial) or on a pool, until ``report`` returns False. However the
+    pool stops (a fatal outcome, Ctrl-C, SIGTERM), the claims its killed workers held are released after it."""
+    if workers <= 1 or len(pending) <= 1:
+        expect_solves((trial.task, trial.mode) for trial in pending)  # compiled first if they repay it
+        raise_if_terminated()
+        try:
+            for trial in pending:
+                if not report(run_trial(trial, out_dir, redo_before)):
+                    return
+        finally:
+            release_claims_of(out_dir / CLAIMS_DIR, {os.getpid()})
+        return
+    compile_ahead((trial.task, trial.mode) for trial in pending)  # once here, not once per worker
+    raise_if_terminated()  # a SIGTERM that the compile swallowed
+    pool = WorkerPool(min(workers, len(pending)))
+    try:
+        pool.run(run_trial, [(trial, out_dir, redo_before) for trial in pending], report)
+    finally:
+        release_claims_of(out_dir / CLAIMS_DIR, pool.pids)
 
 
 def _completed_at(folder: Path, trial: Trial) -> float:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import itertools
+import json
 import math
 import os
 import re
@@ -22,6 +23,7 @@ import numpy as np
 
 from fittsctl.config import SweepConfig, TaskConfig, apply_overrides, validate_trial
 from fittsctl.errors import ConfigError
+from fittsctl.outputs import CSV_SIGNIFICANT_DIGITS
 
 MAX_TRIALS = 100_000
 """Trials a sweep may have (modes x grid points): more is refused before anything is enumerated."""
@@ -88,7 +90,45 @@ def enumerate_trials(sweep: SweepConfig, sweep_path: Path) -> list[Trial]:
             data.update(name=name, model=sweep.model, mpc=sweep.mpc.model_copy(update={"seed": trial_seed(sweep.mpc.seed, index)}))
             apply_overrides(data, [(tuple(key.split(".")), copy.deepcopy(value)) for key, value in values.items()])
             trials.append(Trial(index, name, mode, values, _with_planning_seed(validate_trial(sweep_path, data, name, keys), index)))
+    _refuse_equal_values(trials, keys, sweep_path)
     return trials
+
+
+def _refuse_equal_values(trials: list[Trial], keys: list[str], sweep_path: Path) -> None:
+    """Refuse two values of a grid key that differ as written but are one value once validated and rounded to
+    the :data:`~fittsctl.outputs.CSV_SIGNIFICANT_DIGITS` digits the outputs keep (``1``, ``1.0`` and ``"1"``;
+    ``0.030000000000000001`` and ``0.03``; ``[0, 0.40]`` and ``[0.0, 0.4]``): their trials would be one task
+    under two ids, and one point counted twice by a fit."""
+    for key in keys:
+        written: dict[str, str] = {}
+        for trial in trials:
+            validated = repr(_rounded(_field(trial.task, key)))
+            text = json.dumps(trial.values[key], default=str)
+            first = written.setdefault(validated, text)
+            if first != text:
+                raise ConfigError(sweep_path, f"{first} and {text} are one value once read ({validated}); give each value once",
+                                  key=f"grid.{key}")
+
+
+def _rounded(value: Any) -> Any:
+    """``value`` with every number as a float rounded to :data:`~fittsctl.outputs.CSV_SIGNIFICANT_DIGITS` significant
+    digits (an IPOPT option given as ``1`` and as ``1.0`` is one setting)."""
+    if isinstance(value, float):
+        rounded = float(f"{value:.{CSV_SIGNIFICANT_DIGITS}g}")
+        return int(rounded) if rounded.is_integer() and abs(rounded) < 2**53 else rounded
+    if isinstance(value, (list, tuple)):
+        return tuple(_rounded(item) for item in value)
+    if isinstance(value, dict):
+        return {name: _rounded(item) for name, item in value.items()}
+    return value
+
+
+def _field(task: TaskConfig, key: str) -> Any:
+    """The validated value of the dotted task key ``key``."""
+    value: Any = task
+    for part in key.split("."):
+        value = value.get(part) if isinstance(value, dict) else getattr(value, part)
+    return value.model_dump() if hasattr(value, "model_dump") else value
 
 
 def _with_planning_seed(task: TaskConfig, index: int) -> TaskConfig:

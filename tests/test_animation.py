@@ -209,3 +209,18 @@ def test_the_arm_pose_is_the_forward_kinematics():
     pose = arm_pose(0.3, 0.33, (math.pi / 2, math.pi / 2))
     np.testing.assert_allclose(pose.elbow, [0.0, 0.3], atol=1e-15)
     np.testing.assert_allclose(pose.hand, [-0.33, 0.3], atol=1e-15)
+
+
+@pytest.mark.parametrize("summary", [None, "{}", "not json", '{"per_repeat": 3}'])
+def test_an_mpc_folder_whose_summary_is_missing_or_not_one_is_refused_as_show_refuses_it(tiny: Path, tmp_path: Path, summary):
+    folder = tmp_path / "mpc"
+    shutil.copytree(tiny / "mpc", folder)
+    (folder / "summary.json").unlink()
+    if summary is not None:
+        (folder / "summary.json").write_text(summary)
+    for command in (["animate", str(folder), "--out", str(tmp_path / "a.gif")], ["show", str(folder)]):
+        result = runner.invoke(app, command)
+        assert result.exit_code == 2 and len(result.stderr.strip().splitlines()) == 1, (command, result.output)
+        assert ("summary" in result.stderr or summary is None) and "Traceback" not in result.output
+    assert not (tmp_path / "a.gif").exists()
+    assert runner.invoke(app, ["animate", str(folder / "repeat-000"), "--out", str(tmp_path / "b.gif")]).exit_code == 0

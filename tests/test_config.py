@@ -595,3 +595,46 @@ def test_the_old_name_of_the_paper_code_linearization_is_read_with_one_notice(ca
     notices = [record.getMessage() for record in caplog.records if "deprecated" in record.getMessage()]
     assert notices == ["note: noise_linearization: seed is deprecated; use paper-code"]
     assert load_task(CONFIGS / "reach.yaml", overrides=["noise_linearization=paper-code"]).noise_linearization == "paper-code"
+
+
+@pytest.mark.parametrize(
+    "override, expected",
+    [
+        ("k_t=yes", "--set: k_t: true is a boolean; give a number"),
+        ("nodes=on", "--set: nodes: true is a boolean; give a number"),
+        ("initial_covariance=[1e-4, false, 0, 0]", "--set: initial_covariance.1: false is a boolean; give a number"),
+        ("model.skeleton.m2=true", "--set: model.skeleton.m2: true is a boolean; give a number"),
+        ("solver.ipopt={\"mu_strategy\": true}", "--set: solver.ipopt.mu_strategy: true is a boolean; IPOPT takes a number or a string"),
+    ],
+)
+def test_a_boolean_is_no_number(tmp_path: Path, override: str, expected: str):
+    with pytest.raises(ConfigError) as raised:
+        load_task(_task_file(tmp_path, MINIMAL), overrides=[override])
+    assert expected in str(raised.value)
+
+
+@pytest.mark.parametrize("name", ["../x", "Mu_strategy", "mu-strategy", "mu strategy", "_tol", "tol_", "mu__init", ""])
+def test_an_ipopt_option_name_that_no_ipopt_option_has_is_refused(tmp_path: Path, name: str):
+    text = MINIMAL + f"solver:\n  ipopt:\n    {yaml.safe_dump(name).splitlines()[0]}: 1\n"
+    with pytest.raises(ConfigError, match=r"task.yaml:\d+: solver.ipopt.*is not an IPOPT option name"):
+        load_task(_task_file(tmp_path, text))
+    assert load_task(_task_file(tmp_path, MINIMAL + "solver:\n  ipopt:\n    ma57_pivot_order: 2\n")).solver.ipopt == {"ma57_pivot_order": 2}
+
+
+@pytest.mark.parametrize("key", ["solver..tol", ".radius", "radius.", "solver. .tol"])
+def test_an_override_key_with_an_empty_part_is_refused(tmp_path: Path, key: str):
+    with pytest.raises(ConfigError, match=r"^--set: .* a key has an empty part"):
+        load_task(_task_file(tmp_path, MINIMAL), overrides=[f"{key}=1"])
+
+
+@pytest.mark.parametrize(
+    "start, target, radius",
+    [("{hand: [0.0, 0.30]}", "[0.0, 0.30]", 0.03), ("{hand: [0.0, 0.30]}", "[0.02, 0.32]", 0.03),
+     ("{hand: [0.1, 0.35]}", "[0.1, 0.37]", 0.03), ("{joints: [0.4061, 2.1532]}", "[0.0, 0.309]", 0.01)],
+)
+def test_a_target_within_the_radius_of_the_start_is_refused(tmp_path: Path, start: str, target: str, radius: float):
+    text = f"model: {{model}}\nstart: {start.replace('{', '{{').replace('}', '}}')}\ntarget: {target}\nradius: {radius}\n"
+    with pytest.raises(ConfigError, match=r"task.yaml:3: target: .* within the radius .* the distance must exceed the radius"):
+        load_task(_task_file(tmp_path, text))
+    if target != "[0.0, 0.30]":  # a smaller target at the same place is a reach
+        assert load_task(_task_file(tmp_path, text), overrides=["radius=0.005"]).radius == 0.005

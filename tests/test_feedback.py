@@ -141,7 +141,8 @@ def test_a_target_too_small_open_loop_is_reached_with_feedback(reach_task: TaskC
 def test_bad_feedback_input_is_one_line_and_exit_2(tmp_path: Path, command: list[str], expected: str):
     result = runner.invoke(app, [*command, "--out", str(tmp_path / "run")])
     assert result.exit_code == 2, result.output
-    assert expected in result.stderr and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    errors = [line for line in result.stderr.splitlines() if not line.startswith("note: ")]  # a deprecated name's note, once per process
+    assert expected in result.stderr and len(errors) == 1, result.stderr
     assert not (tmp_path / "run").exists()
 
 

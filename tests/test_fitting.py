@@ -35,6 +35,7 @@ from fittsctl.fitting import (
     velocity_peak,
 )
 from fittsctl.config import load_task
+from fittsctl.errors import ConfigError
 from fittsctl.plan import run_plan
 from fittsctl.storage import Starts
 from tests.conftest import CONFIGS, PLANNING_STARTS
@@ -929,3 +930,19 @@ def test_csv_numbers_are_the_shortest_text_of_the_rounded_value(plan_runs: list[
     assert sorted({row["width_m"] for row in rows}) == ["0.06", "0.08"]
     index = (Path(plan_runs[0]).parents[1] / "index.csv").read_text()
     assert "0.09999999999999998" not in index and ",0.1," in index
+
+
+@pytest.mark.parametrize(
+    "option, value, expected",
+    [("--min-id", "nan", "--min-id: nan: give an ID in bits"), ("--min-id", "inf", "--min-id: inf: give an ID in bits"),
+     ("--max-duration", "0", "--max-duration: 0.0: give a duration in seconds, more than 0"),
+     ("--max-duration", "-0.5", "--max-duration: -0.5: give a duration"), ("--max-duration", "nan", "--max-duration: nan:")],
+)
+def test_a_bound_that_selects_nothing_is_bad_input_naming_the_option(quick_sweep, tmp_path: Path, option, value, expected):
+    for command in ("fit", "plot"):
+        arguments = [command, str(quick_sweep.out), option, value] + (["--out", str(tmp_path / "figures")] if command == "plot" else [])
+        result = CliRunner().invoke(app, arguments)
+        assert result.exit_code == 2 and expected in result.stderr, (command, result.output)
+        assert len(result.stderr.strip().splitlines()) == 1
+    with pytest.raises(ConfigError, match=f"^{option}: "):
+        FitOptions(**{option.removeprefix("--").replace("-", "_"): float(value)})

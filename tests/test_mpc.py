@@ -278,7 +278,12 @@ def test_mpc_of_the_feedback_formulation_is_refused_with_either_estimator(tmp_pa
     result = CliRunner().invoke(app, ["mpc", REACH, "--out", str(tmp_path / "run"), "--set", "formulation=feedback",
                                       "--set", f"mpc.estimator={estimator}"])
     assert result.exit_code == 2 and "Traceback" not in result.output
-    assert len(result.stderr.strip().splitlines()) == 1 and "formulation: feedback: MPC replans open-loop plans" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "--set: formulation: feedback: MPC replans open-loop plans" in result.stderr
     assert not (tmp_path / "run").exists()
+    feedback_file = tmp_path / "feedback.yaml"  # the same, written in the task file: the file is named
+    feedback_file.write_text(Path(REACH).read_text().replace("model: model.yaml", f"model: {Path(REACH).parent / 'model.yaml'}")
+                             + "formulation: feedback\n")
+    from_file = CliRunner().invoke(app, ["mpc", str(feedback_file), "--out", str(tmp_path / "run"), "--set", f"mpc.estimator={estimator}"])
+    assert from_file.exit_code == 2 and f"{feedback_file}: formulation: feedback: MPC replans" in from_file.stderr
     with pytest.raises(ConfigError, match="formulation: feedback: MPC replans open-loop plans"):
         run_mpc(_task("formulation=feedback", f"mpc.estimator={estimator}"), tmp_path / "api")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import h5py
@@ -13,6 +14,7 @@ from typer.testing import CliRunner
 from fittsctl import storage
 from fittsctl.cli import app
 from fittsctl.config import load_task
+from fittsctl.dataset import load_run
 from fittsctl.errors import ConfigError, RunFormatError
 from fittsctl.fitting import read_records
 from fittsctl.mpc import run_mpc
@@ -26,6 +28,7 @@ from fittsctl.storage import (
     prepare_mpc_folder,
     prepare_plan_folder,
     prepare_repeat_folder,
+    read_result_attributes,
     read_run,
     write_result,
 )
@@ -320,3 +323,211 @@ def test_finding_duplicates_reads_only_attributes(tmp_path: Path, plan_run, monk
     with pytest.raises(DuplicateRunsError):
         find_results([tmp_path])
     assert read == []
+
+
+# --- hostile files: data elsewhere, sizes that lie, links that loop -----------------------------
+
+
+def _raw_file(folder: Path, shape: tuple) -> Path:
+    """A raw file of float64 zeros of ``shape``, for external storage."""
+    raw = folder / "raw.bin"
+    raw.write_bytes(np.zeros(shape).tobytes())
+    return raw
+
+
+def _other_result(folder: Path, source: Path) -> Path:
+    """Another HDF5 file holding a copy of ``source``'s datasets, for virtual datasets and external links."""
+    other = folder / "other.h5"
+    shutil.copy(source, other)
+    return other
+
+
+def _external_storage(result: h5py.File, folder: Path) -> None:
+    shape = result["state"].shape
+    raw = _raw_file(folder, shape)
+    del result["state"]
+    result.create_dataset("state", shape=shape, dtype=float, external=[(str(raw), 0, h5py.h5f.UNLIMITED)])
+
+
+def _virtual(result: h5py.File, folder: Path) -> None:
+    shape = result["state"].shape
+    other = _other_result(folder, Path(result.filename))
+    layout = h5py.VirtualLayout(shape=shape, dtype=float)
+    layout[:] = h5py.VirtualSource(str(other), "state", shape=shape)
+    del result["state"]
+    result.create_virtual_dataset("state", layout)
+
+
+def _external_link(result: h5py.File, folder: Path) -> None:
+    other = _other_result(folder, Path(result.filename))
+    del result["hand"]
+    result["hand"] = h5py.ExternalLink(str(other), "/hand")
+
+
+def _soft_link_loop(result: h5py.File, folder: Path) -> None:
+    del result["covariance"]
+    result["covariance"] = h5py.SoftLink("/loop")
+    result["loop"] = h5py.SoftLink("/covariance")
+
+
+def _soft_link_inside(result: h5py.File, folder: Path) -> None:
+    """A soft link to a valid dataset of the same file: fittsctl writes none, so the reader takes none."""
+    result.move("activation", "activation_data")
+    result["activation"] = h5py.SoftLink("/activation_data")
+
+
+def _huge(result: h5py.File, folder: Path) -> None:
+    """/state declared (1e11, 4), chunked and empty, so that the file stays small."""
+    del result["state"]
+    result.create_dataset("state", shape=(10**11, 4), maxshape=(None, 4), chunks=(1024, 4), dtype=float)
+
+
+def _huge_time(result: h5py.File, folder: Path) -> None:
+    """Every trajectory dataset declared over 1e11 points, consistently, none written."""
+    for name, shape in (("time", ()), ("state", (4,)), ("activation", (6,)), ("covariance", (4, 4)),
+                        ("hand/position", (2,)), ("hand/velocity", (2,))):
+        del result[name]
+        result.create_dataset(name, shape=(10**11, *shape), chunks=(1024, *shape), dtype=float)
+
+
+def _declared_not_stored(result: h5py.File, folder: Path) -> None:
+    """/covariance of the right shape, never written: it would read as fill values."""
+    shape = result["covariance"].shape
+    del result["covariance"]
+    result.create_dataset("covariance", shape=shape, dtype=float)
+
+
+def _strings_for_numbers(result: h5py.File, folder: Path) -> None:
+    shape = result["hand/velocity"].shape
+    del result["hand/velocity"]
+    result.create_dataset("hand/velocity", data=np.full(shape, "1.0", dtype=object), dtype=h5py.string_dtype())
+
+
+def _numbers_for_names(result: h5py.File, folder: Path) -> None:
+    del result["muscle"]
+    result["muscle"] = np.arange(6.0)
+
+
+def _group_for_dataset(result: h5py.File, folder: Path) -> None:
+    del result["activation"]
+    result.create_group("activation")
+
+
+def _dataset_for_group(result: h5py.File, folder: Path) -> None:
+    del result["hand"]
+    result["hand"] = np.zeros(3)
+
+
+def _config_not_text(result: h5py.File, folder: Path) -> None:
+    result.attrs["config"] = np.arange(3)
+
+
+HOSTILE = {
+    "external storage": (_external_storage, "/state keeps its data in the external file"),
+    "virtual dataset": (_virtual, "/state is a virtual dataset"),
+    "external link": (_external_link, "/hand is an external link to '/hand' in"),
+    "soft link loop": (_soft_link_loop, "/covariance is a soft link to '/loop'"),
+    "soft link inside the file": (_soft_link_inside, "/activation is a soft link to '/activation_data'"),
+    "huge declared shape": (_huge, "/state has shape (100000000000, 4) of float64, expected (41, 4) floating-point numbers"),
+    "huge declared time": (_huge_time, "/time has shape (100000000000,) of float64, expected (<= 1000000,)"),
+    "declared but not stored": (_declared_not_stored, "/covariance declares shape (41, 4, 4) of float64 (5248 bytes) but stores 0 bytes"),
+    "strings for numbers": (_strings_for_numbers, "/hand/velocity has shape (41, 2) of strings, expected (41, 2) floating-point numbers"),
+    "numbers for names": (_numbers_for_names, "/muscle has shape (6,) of float64, expected (6,) strings"),
+    "group for a dataset": (_group_for_dataset, "/activation is a group, expected a dataset"),
+    "dataset for a group": (_dataset_for_group, "/hand is a dataset, expected a group"),
+    "config not text": (_config_not_text, "attribute config is ndarray, expected the resolved config as text"),
+}
+"""Hostile edits of a plan's result.h5 (each given the open file and a folder for other files) and what the
+reader's refusal must say."""
+
+
+def _hostile_copy(plan_run, folder: Path, change: Callable[[h5py.File, Path], None]) -> Path:
+    """A copy of the plan run folder in ``folder``, its result.h5 edited by ``change``; returns the copy's folder."""
+    copy = folder / "run"
+    shutil.copytree(plan_run.out_dir, copy)
+    with h5py.File(copy / "result.h5", "r+") as result:
+        change(result, folder)
+    return copy
+
+
+@pytest.mark.parametrize("kind", list(HOSTILE))
+def test_a_hostile_result_is_refused_naming_the_file_and_dataset(tmp_path: Path, plan_run, kind: str):
+    """Data in another file, a size that is only declared, a loop, the wrong kind of object: refused before any data
+    are read, as one line naming the file and the dataset (not a traceback, MemoryError or RuntimeError)."""
+    change, expected = HOSTILE[kind]
+    result = _hostile_copy(plan_run, tmp_path, change) / "result.h5"
+    for read in (lambda: read_run(result), lambda: read_run(result, with_plans=True, with_starts=True), lambda: load_run(result)):
+        with pytest.raises(RunFormatError) as refused:
+            read()
+        message = str(refused.value)
+        assert message.startswith(f"{result}: not a valid fittsctl result (") and expected in message, message
+        assert "\n" not in message
+
+
+@pytest.mark.parametrize("kind", ["external storage", "virtual dataset", "external link", "soft link loop", "huge declared shape"])
+@pytest.mark.parametrize("command", [["show"], ["show", "--json"], ["fit"], ["plot", "--kind", "trajectory"], ["animate"],
+                                     ["check-noise", "--samples", "10"]])
+def test_the_cli_refuses_a_hostile_result_with_one_line_and_exit_2(tmp_path: Path, plan_run, kind: str, command: list[str]):
+    change, expected = HOSTILE[kind]
+    folder = _hostile_copy(plan_run, tmp_path, change)
+    out = {"plot": tmp_path / "figures", "animate": tmp_path / "reach.gif"}.get(command[0])
+    outcome = CliRunner().invoke(app, [*command, str(folder), *(["--out", str(out)] if out else [])])
+    assert outcome.exit_code == 2, outcome.output
+    assert "Traceback" not in outcome.output and len(outcome.stderr.strip().splitlines()) == 1, outcome.stderr
+    assert f"{folder / 'result.h5'}: not a valid fittsctl result" in outcome.stderr and expected in outcome.stderr
+    assert out is None or not out.exists()
+
+
+def test_fit_does_not_count_a_trial_whose_data_are_elsewhere(tmp_path: Path, plan_run):
+    """A trial beside a valid one whose /state is external storage stops the fit: it is not counted as usable."""
+    good = tmp_path / "good"
+    shutil.copytree(plan_run.out_dir, good)
+    with h5py.File(good / "result.h5", "r+") as result:
+        result.attrs["config"] = result.attrs["config"] + "# another trial\n"  # not a duplicate of the hostile copy
+    (tmp_path / "hostile").mkdir()
+    hostile = _hostile_copy(plan_run, tmp_path / "hostile", _external_storage)
+    with pytest.raises(RunFormatError, match="/state keeps its data in the external file"):
+        read_records([tmp_path])
+    outcome = CliRunner().invoke(app, ["fit", str(tmp_path), "--json"])
+    assert outcome.exit_code == 2 and outcome.stdout == "" and str(hostile / "result.h5") in outcome.stderr
+
+
+def test_repeated_hard_links_to_one_plan_are_refused(tmp_path: Path, mpc_folder: Path):
+    """Links to one group many times over would make a small file read as many plans as it has links."""
+    result = tmp_path / "result.h5"
+    shutil.copy(mpc_folder / "repeat-000" / "result.h5", result)
+    with h5py.File(result, "r+") as edited:
+        for index in range(100, 110):
+            edited[f"plans/{index}"] = edited["plans/000"]
+    assert read_run(result).plans == []  # the plans are read only when asked for
+    with pytest.raises(RunFormatError, match=r"\(/plans/100/plan_time is a second link to a dataset already read"):
+        read_run(result, with_plans=True)
+
+
+def test_solver_attributes_through_an_external_link_are_refused(tmp_path: Path, plan_run):
+    """The sweep's index reads /solver's attributes alone: that group is reached through hard links only too."""
+    folder = _hostile_copy(plan_run, tmp_path, lambda result, _: result.move("solver", "kept"))
+    with h5py.File(folder / "result.h5", "r+") as result:
+        result["solver"] = h5py.ExternalLink(str(folder / "result.h5"), "/kept")
+    with pytest.raises(RunFormatError, match=r"not a valid fittsctl result \(/solver is an external link"):
+        read_result_attributes(folder)
+    assert not is_complete(tmp_path / "missing") and is_complete(folder)  # the root attributes alone are fine
+
+
+def test_fittsctl_writes_hard_links_only(plan_run, mpc_folder: Path):
+    """The reader refuses every other kind of link; so no result fittsctl writes may hold one, nor any dataset whose
+    data are not all in the file."""
+    for path in (plan_run.out_dir / "result.h5", mpc_folder / "repeat-000" / "result.h5"):
+        with h5py.File(path) as result:
+            found = []
+
+            def check(name: str) -> None:
+                parent, _, link = name.rpartition("/")
+                found.append((name, type((result[parent] if parent else result).get(link, getlink=True)).__name__))
+                item = result[name]
+                if isinstance(item, h5py.Dataset):
+                    assert not item.is_virtual and not item.external, name
+                    assert item.id.get_storage_size() >= item.size * item.dtype.itemsize or item.dtype.kind == "O", name
+
+            result.visit_links(check)
+            assert found and {kind for _, kind in found} == {"HardLink"}, found

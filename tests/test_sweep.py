@@ -7,7 +7,9 @@ import math
 import json
 import os
 import re
+import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -19,12 +21,15 @@ import yaml
 from typer.testing import CliRunner
 
 from fittsctl import sweep as sweep_module
+from fittsctl.claims import STALE_CLAIM_S, TrialClaim
 from fittsctl.cli import app
 from fittsctl.config import load_sweep_config
 from fittsctl.errors import ConfigError
-from fittsctl.storage import is_complete
+from fittsctl.outputs import MANIFEST_FILE
+from fittsctl.storage import is_complete, write_error
 from fittsctl.sweep import run_sweep, trial_complete, trial_folder
 from fittsctl.trials import MAX_TRIAL_ID_CHARS, default_shard, default_workers, enumerate_trials, parse_shard, select_shard
+from fittsctl.workers import Terminated
 from tests.conftest import CONFIGS
 
 QUICK = CONFIGS / "fitts-quick.yaml"
@@ -282,7 +287,8 @@ def test_force_onto_a_different_sweep_removes_its_stale_trials(tmp_path: Path):
 
 
 def test_trial_ids_from_any_grid_value_are_plain_capped_and_deterministic(tmp_path: Path):
-    values = [{"../../x/../../y": 1}, {"a/b": "c/../d"}, {"/etc/passwd": ".."}, {"é" * 300: 1.5}, {"..": "/"}]
+    values = [{"mu_strategy": "../../x/../../y"}, {"mu_oracle": "c/../d"}, {"nlp_scaling_method": "/etc/passwd"},
+              {"fixed_variable_treatment": "é" * 300}, {"hessian_approximation": "/"}]
     path = _sweep_file(tmp_path, grid={"target": [[0.0, 0.4]], "radius": [0.03], "solver.ipopt": values})
     first = [trial.trial_id for trial in enumerate_trials(load_sweep_config(path), path)]
     assert first == [trial.trial_id for trial in enumerate_trials(load_sweep_config(path), path)]
@@ -448,11 +454,211 @@ def test_an_option_ipopt_refuses_stops_the_sweep_before_any_trial(tmp_path: Path
 
 
 @pytest.mark.slow
-def test_two_identical_forced_sweeps_still_share_the_work(tmp_path: Path):
-    path = _sweep_file(tmp_path, grid={"target": [[0.0, 0.36], [0.0, 0.4], [0.0, 0.45]], "radius": [0.03, 0.04]})
+def test_force_refuses_while_another_sweep_compiles_there_and_a_plain_resume_joins_it(tmp_path: Path):
+    """A sweep holds its run claim from before its compile (no trial claimed yet) to its end: --force of any sweep
+    is refused meanwhile, naming the process, and changes nothing; a run without --force joins as before."""
     out = tmp_path / "o"
-    assert CliRunner().invoke(app, ["sweep", str(path), "--out", str(out), "--workers", "1"]).exit_code == 0
-    command = [sys.executable, "-m", "fittsctl", "sweep", str(path), "--out", str(out), "--workers", "1", "--force", "--json"]
-    processes = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True) for _ in range(2)]
-    summaries = [json.loads(process.communicate(timeout=300)[0]) for process in processes]
-    assert sum(summary["ran"] for summary in summaries) == 6  # each trial redone once, by one of the two
+    first = _sweep_file(tmp_path, grid={"target": [[0.0, 0.36], [0.0, 0.45], [0.0, 0.5]], "radius": [0.03, 0.04]})
+    (tmp_path / "other").mkdir()
+    other = _sweep_file(tmp_path / "other", grid={"target": [[0.0, 0.4]], "radius": [0.035]})
+    env = {**os.environ, "FITTSCTL_CACHE_DIR": str(tmp_path / "cold-cache")}  # a cold cache: the sweep compiles first
+    command = [sys.executable, "-m", "fittsctl", "sweep", str(first), "--out", str(out), "--workers", "2", "--json"]
+    running = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (list(out.glob("claims/run.*")) and (out / "sweep.yaml").is_file()):
+        time.sleep(0.01)
+    claimed = sorted(path.name for path in (out / "claims").iterdir())
+    before = _snapshot(out)
+    refusals = [CliRunner().invoke(app, ["sweep", str(path), "--out", str(out), "--force"]) for path in (other, first)]
+    after = _snapshot(out)
+    assert claimed == [f"run.{re.sub(r'[^A-Za-z0-9-]', '-', socket.gethostname())}.{running.pid}"], "should be compiling, no trial claimed"
+    for refused in refusals:
+        assert refused.exit_code == 2 and "Traceback" not in refused.output, refused.output
+        _assert_refused_as_running(refused.stderr, out, f"process {running.pid} on {socket.gethostname()}")
+    assert after == before  # refused before anything was written or removed
+    joined = CliRunner().invoke(app, ["sweep", str(first), "--out", str(out), "--workers", "1", "--shard", "1/2", "--json"])
+    assert joined.exit_code == 0, joined.output
+    stdout, _ = running.communicate(timeout=300)
+    assert running.returncode == 0
+    assert json.loads(stdout)["ran"] + json.loads(joined.stdout)["ran"] == 6  # the work shared, each trial solved once
+    assert all(row["state"] == "complete" for row in _index(out)) and not list((out / "claims").iterdir())
+    taken_over = CliRunner().invoke(app, ["sweep", str(other), "--out", str(out), "--force"])  # nobody at work now
+    assert taken_over.exit_code == 0, taken_over.output
+    assert [p.name for p in (out / "trials").iterdir()] == ["plan-0000-target_0_0.4-radius_0.035"]
+
+
+def _assert_refused_as_running(stderr: str, out: Path, who: str) -> None:
+    """``stderr`` is the one line that refuses --force while ``who`` (``process PID on HOST``) runs in ``out``."""
+    since = r"\(since \d{4}-\d\d-\d\d \d\d:\d\d:\d\d UTC\)"
+    expected = rf"fittsctl: error: --out: {re.escape(str(out))} is being run by {re.escape(who)} {since}; wait for it or stop it before --force"
+    assert re.fullmatch(expected, stderr.strip()), stderr
+
+
+def _snapshot(folder: Path) -> dict[str, tuple[int, bytes | None]]:
+    """Every entry under ``folder``: its modification time and a file's bytes."""
+    return {str(path.relative_to(folder)): (path.lstat().st_mtime_ns, path.read_bytes() if path.is_file() else None)
+            for path in sorted(folder.rglob("*"))}
+
+
+def _copy(source: Path, target: Path) -> Path:
+    shutil.copytree(source, target, symlinks=True)
+    return target
+
+
+def _trial_copy(quick, index: int, out: Path, inside: str = "") -> Path:
+    """A copy of a folder of the quick sweep's trial ``index`` (``inside`` it: a repeat folder)."""
+    return _copy(quick.out / "trials" / quick.trials[index].trial_id / inside, out)
+
+
+FOREIGN_FOLDERS = {
+    "a plan run folder": lambda quick, out: _trial_copy(quick, 1, out),
+    "an MPC run folder": lambda quick, out: _trial_copy(quick, 5, out),
+    "a repeat folder of an MPC run": lambda quick, out: _trial_copy(quick, 6, out, "repeat-001"),
+    "a trial folder of a sweep": lambda quick, out: _with_error(_trial_copy(quick, 2, out)),
+    "a fittsctl folder of kind 'fit-report'": lambda quick, out: _with_kind(_trial_copy(quick, 3, out), "fit-report"),
+}
+
+
+def _with_error(folder: Path) -> Path:
+    """The folder as a sweep trial that raised once: ``error.json`` added to its manifest, of kind ``trial``."""
+    write_error(folder, folder.name, "RuntimeError: boom", "")
+    return folder
+
+
+def _with_kind(folder: Path, kind: str) -> Path:
+    manifest = json.loads((folder / MANIFEST_FILE).read_text())
+    (folder / MANIFEST_FILE).write_text(json.dumps({**manifest, "kind": kind}))
+    return folder
+
+
+@pytest.mark.parametrize("force", [False, True], ids=["plain", "force"])
+@pytest.mark.parametrize("what", FOREIGN_FOLDERS)
+def test_a_sweep_never_takes_over_a_folder_of_another_kind_of_run(quick_sweep, tmp_path: Path, what, force):
+    folder = FOREIGN_FOLDERS[what](quick_sweep, tmp_path / "run")
+    before = _snapshot(folder)
+    result = CliRunner().invoke(app, ["sweep", str(quick_sweep.sweep_file), "--out", str(folder), *(["--force"] if force else [])])
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert result.stderr.strip().splitlines() == [
+        f"fittsctl: error: --out: {folder} is {what}, not a sweep folder; use another --out (--force takes over only a sweep)"]
+    assert _snapshot(folder) == before
+
+
+def _claim(claims: Path, name: str, host: str, pid: int, age_s: float = 0.0) -> Path:
+    path = claims / name
+    path.mkdir(parents=True)
+    (path / "owner.json").write_text(json.dumps({"host": host, "pid": pid, "claimed": time.time() - age_s}))
+    os.utime(path, (time.time() - age_s, time.time() - age_s))
+    return path
+
+
+def _ended_pid() -> int:
+    process = subprocess.Popen(["true"])
+    process.wait()
+    return process.pid
+
+
+def _dead_claim(claims: Path, name: str) -> Path:
+    """A claim of a process of this host that has ended (``{pid}`` in ``name`` is its pid)."""
+    pid = _ended_pid()
+    return _claim(claims, name.format(pid=pid), socket.gethostname(), pid)
+
+
+@pytest.mark.parametrize("claim, blocks", [
+    (lambda claims, pid: _claim(claims, "run.elsewhere.4242", "elsewhere", 4242, age_s=60), "process 4242 on elsewhere"),
+    (lambda claims, pid: _claim(claims, "plan-0001-target_0_0.4-radius_0.04", socket.gethostname(), pid),
+     "process {pid} on " + socket.gethostname()),  # a trial claim of a fittsctl without run claims
+    (lambda claims, pid: _claim(claims, "run.elsewhere.4242", "elsewhere", 4242, age_s=STALE_CLAIM_S + 60), None),
+    (lambda claims, pid: _dead_claim(claims, "run.here.{pid}"), None),
+    (lambda claims, pid: _dead_claim(claims, "plan-0002-target_0_0.55-radius_0.03"), None),
+], ids=["another host's heartbeat", "a live process here", "another host, no heartbeat", "a dead run here", "a dead trial here"])
+def test_force_is_refused_by_live_claims_only(quick_sweep, tmp_path: Path, claim, blocks):
+    out = _copy(quick_sweep.out, tmp_path / "sweep")
+    living = subprocess.Popen(["sleep", "60"])
+    try:
+        claim(out / "claims", living.pid)
+        before = _snapshot(out)
+        other = _sweep_file(tmp_path, grid={"target": [[0.0, 0.45]], "radius": [0.03]})
+        result = CliRunner().invoke(app, ["sweep", str(other), "--out", str(out), "--force", "--json"])
+    finally:
+        living.kill()
+        living.wait()
+    if blocks:
+        assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+        _assert_refused_as_running(result.stderr, out, blocks.format(pid=living.pid))
+        assert _snapshot(out) == before
+    else:
+        assert result.exit_code == 0, result.output
+        assert [p.name for p in (out / "trials").iterdir()] == ["plan-0000-target_0_0.45-radius_0.03"]
+        assert not list(out.glob("claims/run.*"))  # the dead run's claim is gone, and this run's released
+
+
+def test_a_plain_sweep_shares_a_folder_that_another_live_run_claims(quick_sweep, tmp_path: Path):
+    """Without --force a live run claim changes nothing: shards and resumes share the folder."""
+    out = _copy(quick_sweep.out, tmp_path / "sweep")
+    (out / "trials" / quick_sweep.trials[0].trial_id / "result.h5").unlink()
+    living = subprocess.Popen(["sleep", "60"])
+    try:
+        _claim(out / "claims", f"run.elsewhere.{living.pid}", socket.gethostname(), living.pid)
+        result = CliRunner().invoke(app, ["sweep", str(quick_sweep.sweep_file), "--out", str(out), "--workers", "1", "--json"])
+    finally:
+        living.kill()
+        living.wait()
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["ran"] == 1 and all(row["state"] == "complete" for row in _index(out))
+
+
+def test_an_interrupt_while_a_trial_is_being_claimed_leaves_no_claim(tmp_path: Path, monkeypatch):
+    """SIGTERM (or Ctrl-C) may come while the claim is being taken, before the trial runs."""
+    sweep = load_sweep_config(QUICK)
+    trial = enumerate_trials(sweep, QUICK)[0]
+
+    def interrupted(claim):
+        raise Terminated
+
+    monkeypatch.setattr(TrialClaim, "_start_heartbeat", interrupted)
+    with pytest.raises(Terminated):
+        sweep_module.run_trial(trial, tmp_path, None)
+    assert not (tmp_path / "claims" / trial.trial_id).exists()
+
+
+def _stop_after_first_trial(tmp_path: Path, workers: int, ignore_ctrl_c: bool = False):
+    """A sweep of 12 plans run as SLURM would, its whole process group sent SIGTERM once a trial is complete."""
+    path = _sweep_file(tmp_path, grid={"target": [[0.0, 0.36], [0.0, 0.4], [0.0, 0.45], [0.0, 0.5], [0.0, 0.55], [0.0, 0.6]],
+                                       "radius": [0.03, 0.04]})
+    out = tmp_path / "o"
+    command = [sys.executable, "-m", "fittsctl", "sweep", str(path), "--out", str(out), "--workers", str(workers)]
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignore_ctrl_c else None  # as `cmd &` in a script
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                               start_new_session=True, preexec_fn=ignore)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list(out.glob("trials/*/result.h5")):
+        time.sleep(0.01)
+    os.killpg(process.pid, signal.SIGTERM)
+    terminated = time.monotonic()
+    _, stderr = process.communicate(timeout=60)
+    return command, out, process.returncode, stderr, time.monotonic() - terminated
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("workers, ignore_ctrl_c", [(2, False), (1, False), (1, True)],
+                         ids=["2 workers", "serial", "serial, started with Ctrl-C ignored"])
+def test_sigterm_stops_the_sweep_like_ctrl_c_and_the_same_command_resumes(tmp_path: Path, workers, ignore_ctrl_c):
+    command, out, code, stderr, stopped_after_s = _stop_after_first_trial(tmp_path, workers, ignore_ctrl_c)
+    assert code == 143, stderr
+    errors = [line for line in stderr.splitlines() if line.startswith("fittsctl: error:")]
+    assert errors == ["fittsctl: error: terminated (SIGTERM): complete trials are kept; run the same command again to resume"]
+    assert stderr.strip().splitlines()[-1] == errors[0]
+    assert "Traceback" not in stderr and "leaked semaphore" not in stderr and "resource_tracker" not in stderr, stderr
+    assert stopped_after_s < 10
+    rows = _index(out)
+    complete = {row["trial_id"] for row in rows if row["state"] == "complete"}
+    assert complete == {folder.name for folder in (out / "trials").iterdir() if (folder / "result.h5").is_file()}
+    assert 1 <= len(complete) < len(rows)
+    assert all(row["success"] == "True" for row in rows if row["state"] == "complete")  # no solve cut short recorded
+    assert not list((out / "claims").iterdir())  # the killed workers' trial claims and the run's own, released
+    resumed = subprocess.run([*command, "--json"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    summary = json.loads(resumed.stdout)
+    assert summary["skipped_complete"] == len(complete) and summary["ran"] == len(rows) - len(complete)
+    assert summary["elsewhere"] == 0  # no claim of the terminated run was in the way
+    assert all(row["state"] == "complete" and row["success"] == "True" for row in _index(out))

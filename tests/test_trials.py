@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -52,3 +53,37 @@ def test_any_grid_is_listed_or_refused_with_one_line(key, values, tmp_path: Path
     else:
         for line in result.stdout.split():
             assert re.fullmatch(r"[A-Za-z0-9._+-]+", line) and len(line) <= MAX_TRIAL_ID_CHARS
+
+
+@pytest.mark.parametrize(
+    "key, values, first, second",
+    [
+        ("nodes", [40, 40.0], "40", "40.0"),
+        ("k_t", ["100", 100], '"100"', "100"),
+        ("radius", [0.02, 0.020000000000001], "0.02", "0.020000000000001"),
+        ("start.hand", [[0, 0.3], [0.0, 0.30]], "[0, 0.3]", "[0.0, 0.3]"),
+        ("solver.ipopt", [{"bound_push": 1}, {"bound_push": 1.0}], '{"bound_push": 1}', '{"bound_push": 1.0}'),
+    ],
+)
+def test_grid_values_that_are_one_value_once_read_are_refused(tmp_path: Path, key, values, first, second):
+    data = yaml.safe_load(QUICK.read_text())
+    data["model"] = str(QUICK.parent / "model.yaml")
+    data["base"].update(target=[0.0, 0.45], radius=0.03)
+    data["grid"] = {"target": [[0.0, 0.45], [0.0, 0.5]], key: values}
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump(data))
+    result = CliRunner().invoke(app, ["sweep", str(sweep), "--list"])
+    assert result.exit_code == 2, result.output
+    assert f"{sweep}: grid.{key}: {first} and {second} are one value once read" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_grid_values_that_differ_in_the_twelfth_digit_are_two_trials(tmp_path: Path):
+    data = yaml.safe_load(QUICK.read_text())
+    data["model"] = str(QUICK.parent / "model.yaml")
+    data["base"].update(target=[0.0, 0.45])
+    data["grid"] = {"radius": [0.02, 0.0200000000001], "planning.seed": [2**60, 2**60 + 1]}
+    sweep = tmp_path / "sweep.yaml"
+    sweep.write_text(yaml.safe_dump(data))
+    result = CliRunner().invoke(app, ["sweep", str(sweep), "--list"])
+    assert result.exit_code == 0 and len(result.stdout.split()) == len(data["modes"]) * 4, result.output

@@ -1,0 +1,103 @@
+"""Run claims and the claim rules that ``--force`` and a stopped sweep rely on (fittsctl/claims.py)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+from fittsctl.claims import (
+    OWNER_FILE,
+    STALE_CLAIM_S,
+    RunClaim,
+    TrialClaim,
+    live_claims,
+    release_claims_of,
+    remove_stale_run_claims,
+)
+
+HOST = socket.gethostname()
+
+
+def _claim(claims: Path, name: str, host: str, pid: int, age_s: float = 0.0) -> Path:
+    path = claims / name
+    path.mkdir(parents=True)
+    (path / OWNER_FILE).write_text(json.dumps({"host": host, "pid": pid, "claimed": time.time() - age_s}))
+    os.utime(path, (time.time() - age_s, time.time() - age_s))
+    return path
+
+
+def _ended_pid() -> int:
+    process = subprocess.Popen(["true"])
+    process.wait()
+    return process.pid
+
+
+def test_a_run_claim_is_named_after_this_process_replaces_a_leftover_and_is_released(tmp_path: Path):
+    claim = RunClaim(tmp_path)
+    assert re.fullmatch(rf"run\.[A-Za-z0-9-]+\.{os.getpid()}", claim.path.name)
+    claim.path.mkdir()
+    (claim.path / OWNER_FILE).write_text(json.dumps({"host": HOST, "pid": os.getpid(), "claimed": 0}))  # a dead namesake's
+    claim.acquire()
+    owner = json.loads((claim.path / OWNER_FILE).read_text())
+    assert owner["pid"] == os.getpid() and owner["host"] == HOST and owner["claimed"] > time.time() - 60
+    assert claim.describe().startswith(f"process {os.getpid()} on {HOST} (since ")
+    claim.release()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_releasing_a_claim_not_taken_leaves_the_holders_alone(tmp_path: Path):
+    holder, loser = TrialClaim(tmp_path, "plan-0000"), TrialClaim(tmp_path, "plan-0000")
+    assert holder.acquire() and not loser.acquire()
+    loser.release()
+    assert (tmp_path / "plan-0000" / OWNER_FILE).is_file()
+    holder.release()
+
+
+def test_live_claims_are_other_processes_at_work_run_claims_first(tmp_path: Path):
+    living = subprocess.Popen(["sleep", "60"])
+    try:
+        _claim(tmp_path, "plan-0001", HOST, living.pid)
+        _claim(tmp_path, "run.elsewhere.7", "elsewhere", 7, age_s=STALE_CLAIM_S - 60)
+        _claim(tmp_path, "run.elsewhere.8", "elsewhere", 8, age_s=STALE_CLAIM_S + 60)  # no heartbeat for too long
+        _claim(tmp_path, f"run.here.{_ended_pid()}", HOST, _ended_pid())
+        _claim(tmp_path, "plan-0002", HOST, living.pid, age_s=STALE_CLAIM_S + 60)  # alive but silent: a hung run
+        mine = RunClaim(tmp_path)
+        mine.acquire()
+        assert [claim.path.name for claim in live_claims(tmp_path)] == ["run.elsewhere.7", "plan-0001"]
+        mine.release()
+    finally:
+        living.kill()
+        living.wait()
+    assert live_claims(tmp_path / "absent") == []
+
+
+def test_stale_run_claims_are_removed_and_live_ones_kept(tmp_path: Path):
+    dead = _ended_pid()
+    _claim(tmp_path, f"run.here.{dead}", HOST, dead)
+    _claim(tmp_path, "run.elsewhere.8", "elsewhere", 8)
+    _claim(tmp_path, "plan-0003", HOST, _ended_pid())  # trial claims are taken over by the next run of the trial
+    assert remove_stale_run_claims(tmp_path) == [f"run.here.{dead}"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan-0003", "run.elsewhere.8"]
+
+
+def test_the_claims_of_stopped_workers_are_released_and_no_others(tmp_path: Path):
+    living = subprocess.Popen(["sleep", "60"])
+    dead, other_dead = _ended_pid(), _ended_pid()
+    try:
+        _claim(tmp_path, "plan-0000", HOST, dead)
+        _claim(tmp_path, "plan-0001", HOST, os.getpid())  # this process, done with its trials
+        _claim(tmp_path, "plan-0002", HOST, living.pid)  # still at work
+        _claim(tmp_path, "plan-0003", HOST, other_dead)  # not one of the processes named
+        _claim(tmp_path, "plan-0004", "elsewhere", dead)  # the same pid on another host
+        _claim(tmp_path, f"run.here.{dead}", HOST, dead)
+        released = release_claims_of(tmp_path, {dead, os.getpid(), living.pid})
+    finally:
+        living.kill()
+        living.wait()
+    assert released == ["plan-0000", "plan-0001"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan-0002", "plan-0003", "plan-0004", f"run.here.{dead}"]

@@ -238,11 +238,11 @@ def check_options(out: Path, speed: float, fps: int) -> None:
 def read_movements(run_path: Path) -> tuple[list[Movement], RunData]:
     """The movements of ``run_path``: one plan, one MPC repeat, or every repeat of one MPC run folder; and the
     first run (for the arm and the task)."""
-    results = find_results([run_path])
-    if run_path.is_dir() and any(result.parent.parent == run_path and result.parent.name.startswith(REPEAT_PREFIX) for result in results):
+    if run_path.is_dir() and any(entry.is_dir() and entry.name.startswith(REPEAT_PREFIX) for entry in run_path.iterdir()):
         if not (run_path / SUMMARY_FILE).is_file():
             raise RunFormatError(f"{run_path}: an incomplete MPC run (repeat folders but no {SUMMARY_FILE})")
         MpcSummary.read(run_path)  # an MPC run folder is read as show reads it: a summary that is not one is refused
+    results = find_results([run_path])
     if len(results) > 1:
         folders = {result.parent.parent for result in results}
         if len(folders) > 1 or not all(result.parent.name.startswith(REPEAT_PREFIX) for result in results):

@@ -498,7 +498,7 @@ def _publish(built: Path, library: Path, replace: bool, about: dict, scratch: Pa
     with open(built, "rb") as handle:
         os.fsync(handle.fileno())
         status = os.fstat(handle.fileno())
-        sha256 = hashlib.file_digest(handle, "sha256").hexdigest()
+        sha256 = _sha256(handle)
     if not replace:
         try:
             os.link(built, library)
@@ -619,10 +619,18 @@ def _unverified(library: Path, key_sha256: str | None, own_scratch: Path | None 
     with os.fdopen(descriptor, "rb") as handle:
         if not os.path.samestat(os.fstat(descriptor), status):
             return "replaced while it was checked"
-        sha256 = hashlib.file_digest(handle, "sha256").hexdigest()
+        sha256 = _sha256(handle)
     if sha256 != raw.get("sha256"):
         return "does not match the sha256 recorded when it was compiled"
     return None
+
+
+def _sha256(handle) -> str:
+    """The sha256 of what remains of the open binary file ``handle`` (``hashlib.file_digest`` is Python 3.11's)."""
+    digest = hashlib.sha256()
+    for block in iter(lambda: handle.read(1 << 20), b""):
+        digest.update(block)
+    return digest.hexdigest()
 
 
 def _publisher_at_work(library: Path, own_scratch: Path | None) -> bool:

@@ -21,16 +21,38 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_validator
 
 from fittsctl.errors import ConfigError
 from fittsctl.kinematics import N_MUSCLES, UnreachableError, forward_kinematics, in_joint_range, inverse_kinematics
+
+WITHIN_SWEEP, STORED = "within_sweep", "stored"
+"""Validation contexts (``TaskConfig.model_validate(data, context={WITHIN_SWEEP: True})``): a sweep's trial, a
+config read back from a run folder."""
+
+
+def starts_inside_target(task: TaskConfig) -> str | None:
+    """Why ``task`` has no reach (the target within the radius of the start: ID <= 0), or None."""
+    if task.distance_m > task.radius:
+        return None
+    return (f"{list(task.target)} is {task.distance_m * 1e3:.3g} mm from the start hand position, within the radius "
+            f"({task.radius * 1e3:.3g} mm): the hand starts inside the target, so there is no reach (ID <= 0); "
+            "the distance must exceed the radius")
+
+
+def check_a_reach(task: TaskConfig) -> None:
+    """Raise :class:`ConfigError` (naming the task and ``target``) for a task without a reach
+    (:func:`starts_inside_target`): what a stage does before it solves, a sweep's trial included."""
+    problem = starts_inside_target(task)
+    if problem is not None:
+        raise ConfigError(f"task {task.name}", problem, key="target")
+
 
 def _not_boolean(value: Any) -> Any:
     """YAML reads ``true``, ``yes`` and ``on`` as booleans, which pydantic would take as the numbers 1 and 0
     (``--set radius=true`` would mean r = 1 m): a number field refuses them."""
     if isinstance(value, bool):
-        raise ValueError(f"{str(value).lower()} is a boolean; give a number")
+        raise ValueError(f"{str(value).lower()} is a boolean (YAML reads true, yes and on as one, false, no and off too); give a number")
     return value
 
 
@@ -411,7 +433,8 @@ class TaskConfig(_Settings):
     """Target centre ``[x, y]`` (m), in the shoulder frame."""
     radius: PositiveFloat
     """Target radius (m): the end-point position's per-axis 95 % bound, std <= radius / 2. Less than the distance
-    from the start hand position to the target (a hand that starts inside the target has no reach)."""
+    from the start hand position to the target (a hand that starts inside the target has no reach): a task is
+    refused otherwise, and a sweep's trial with such a pair of values is recorded as the trial's error."""
     velocity_accuracy: PositiveFloat = 0.2
     """End-point velocity 95 % bound (m/s): per-axis std <= velocity_accuracy / 2."""
     motor_noise_std: NonNegativeFloat = 0.036
@@ -505,12 +528,18 @@ class TaskConfig(_Settings):
         else:
             self._check_reach(("start", "hand"), self.start.hand, "")
         self._check_reach(("target",), self.target, "out of the arm's reach: ")
-        if self.distance_m <= self.radius:
-            raise _KeyedError(
-                ("target",), f"{list(self.target)} is {self.distance_m * 1e3:.3g} mm from the start hand position, within the radius "
-                f"({self.radius * 1e3:.3g} mm): the hand starts inside the target, so there is no reach (ID <= 0); "
-                "the distance must exceed the radius",
-            )
+        return self
+
+    @model_validator(mode="after")
+    def _a_reach(self, info: ValidationInfo) -> TaskConfig:
+        """A task file or ``--set`` whose target is within the radius of the start is refused. A sweep's trial
+        (:data:`WITHIN_SWEEP`: a grid crossing distances and radii may hold such a pair) and a stored config
+        (:data:`STORED`: a result must stay readable) are validated without it; their stage refuses the
+        task instead (:func:`starts_inside_target`), which a sweep records as the trial's error."""
+        if not (info.context or {}).get(WITHIN_SWEEP) and not (info.context or {}).get(STORED):
+            problem = starts_inside_target(self)
+            if problem is not None:
+                raise _KeyedError(("target",), problem)
         return self
 
     def _check_reach(self, key: tuple[str, ...], hand_position_m: Point, prefix: str) -> None:
@@ -1126,7 +1155,7 @@ def validate_trial(sweep_path: Path, data: dict, trial_id: str, grid_keys: Seque
     """One sweep trial's task (``base`` + grid values + model + mpc) as a :class:`TaskConfig`; an error names
     the trial and the line of the grid key or ``base`` key it comes from."""
     try:
-        return TaskConfig.model_validate(data)
+        return TaskConfig.model_validate(data, context={WITHIN_SWEEP: True})
     except ValidationError as error:
         key, message = _described(error, TaskConfig)
         sweep_file = _YamlFile(sweep_path)

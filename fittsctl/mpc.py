@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fittsctl.config import TaskConfig
+from fittsctl.config import TaskConfig, check_a_reach
 from fittsctl.errors import ConfigError
 from fittsctl.estimation import ExtendedKalmanFilter, Measurement, ReachEstimator, sensory_noise_variance
 from fittsctl.execution import EstimationRecord, Execution, PlanRecord
@@ -418,7 +418,9 @@ def _execute_repeats(task: TaskConfig, problem: ReachingProblem, write: RepeatWr
 
 
 def check_mpc_task(task: TaskConfig, source: str) -> None:
-    """Raise :class:`ConfigError` (naming ``source``) for a task MPC cannot run: MPC replans open loop."""
+    """Raise :class:`ConfigError` (naming ``source``) for a task MPC cannot run: MPC replans open loop, and a
+    task needs a reach (:func:`fittsctl.config.check_a_reach`)."""
+    check_a_reach(task)
     if task.formulation != "open-loop":
         raise ConfigError(
             source, f"{task.formulation}: MPC replans open-loop plans; plan the feedback formulation with "

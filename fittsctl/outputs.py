@@ -120,10 +120,13 @@ def atomic_path(final: Path, streams: bool = False) -> Iterator[Path]:
     ``final`` that exists and is not a regular file. ``streams`` (an output the user named): ``-`` and a
     FIFO are written to as streams instead, once the block has written the whole file elsewhere."""
     if _is_stream(final, streams):
-        with tempfile.TemporaryDirectory(prefix="fittsctl-") as scratch:
-            written = Path(scratch) / ("stdout" + final.suffix if is_standard_output(final) else final.name)
-            yield written
-            _copy_to_stream(written, final)
+        try:
+            with tempfile.TemporaryDirectory(prefix="fittsctl-") as scratch:
+                written = Path(scratch) / ("stdout" + final.suffix if is_standard_output(final) else final.name)
+                yield written
+                _copy_to_stream(written, final)
+        except OSError as error:  # the system's temporary folder, where the whole output is put together first
+            raise output_error(Path("standard output") if is_standard_output(final) else final, error) from None
         return
     try:
         handle, temporary = tempfile.mkstemp(prefix=f".{final.name}.{_HOST}.{os.getpid()}.", suffix=".tmp", dir=final.parent)
@@ -281,14 +284,27 @@ def remove_entry(path: Path) -> list[Path]:
 # --- manifests -----------------------------------------------------------------------------------
 
 
-def read_manifest(folder: Path) -> list[str]:
-    """The entries a manifest says fittsctl wrote in ``folder`` (none without a readable manifest)."""
+def _manifest(folder: Path) -> dict:
+    """The manifest of ``folder`` as a mapping (empty without a readable one)."""
     try:
         document = json.loads((folder / MANIFEST_FILE).read_text())
-        entries = document["entries"]
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError):
+        return {}
+    return document if isinstance(document, dict) else {}
+
+
+def read_manifest(folder: Path) -> list[str]:
+    """The entries a manifest says fittsctl wrote in ``folder`` (none without a readable manifest)."""
+    entries = _manifest(folder).get("entries")
+    if not isinstance(entries, list):
         return []
     return [entry for entry in entries if isinstance(entry, str) and _PLAIN_NAME.match(entry) and entry not in (".", "..")]
+
+
+def manifest_kind(folder: Path) -> str | None:
+    """What the manifest of ``folder`` says it holds (``sweep``, ``plan``, ``mpc``...); None without one."""
+    kind = _manifest(folder).get("kind")
+    return kind if isinstance(kind, str) else None
 
 
 def write_manifest(folder: Path, kind: str, entries: Iterable[str]) -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fittsctl.config import TaskConfig
+from fittsctl.config import TaskConfig, check_a_reach
 from fittsctl.model import ArmModel, HandTrajectory
 from fittsctl.ocp import RadiusHint, ReachingProblem, expected_solves, open_loop_radius_hint, plan_parameters, problem_for
 from fittsctl.planning import MultiStartPlan, solve_starts
@@ -149,6 +149,7 @@ def solve_plan(task: TaskConfig, hint: bool = True) -> PlanResult:
     and IPOPT's status, and for an open-loop plan with a :attr:`PlanResult.hint` where a larger radius converges
     (up to five more solves; ``hint=False`` skips them).
     """
+    check_a_reach(task)
     started = time.perf_counter()
     problem = problem_for(task, expected_solves(task))
     return _result(task, problem, *_solve(task, problem, hint), started)
@@ -185,6 +186,7 @@ def run_plan(task: TaskConfig, out_dir: Path, force: bool = False, hint: bool = 
     sweep does, whose failed trials on small targets are expected results). The NLP is built (and the solver options
     checked) before the folder is touched; see :func:`solve_plan` for when it is compiled.
     """
+    check_a_reach(task)
     started = time.perf_counter()
     problem = problem_for(task, expected_solves(task))
     with undone_if_nothing_written(out_dir):

@@ -1053,7 +1053,6 @@ def plot_runs(
     if color_by not in COLOR_BY:
         raise ConfigError("--color-by", f"{color_by!r} is not one of {', '.join(COLOR_BY)}")
     paths, out_dir = [Path(path) for path in paths], Path(out_dir)
-    check_not_input(out_dir, paths, "--out")
     records = read_records(paths, allow_duplicates=allow_duplicates)
     if not records:
         raise InputError(f"no runs found under {', '.join(map(str, paths))}")
@@ -1084,6 +1083,8 @@ def plot_runs(
                              f"(mpc.estimator: ekf; found a {records[0].mode} run without one)")
         if kind == "starts" and not task_starts:
             raise InputError(f"no multi-start runs (planning.starts > 1) under {', '.join(map(str, paths))}")
+    for kind in dict.fromkeys(kinds):  # every figure file, before any is written
+        check_not_input(out_dir / f"{kind}.{file_format}", paths, "--out")
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
     for kind in dict.fromkeys(kinds):

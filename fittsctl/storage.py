@@ -25,7 +25,7 @@ from h5py import h5d, h5l
 from pydantic import ValidationError
 
 from fittsctl import __version__
-from fittsctl.config import MAX_CONFIG_BYTES, TaskConfig
+from fittsctl.config import MAX_CONFIG_BYTES, STORED, TaskConfig
 from fittsctl.errors import RunFormatError
 from fittsctl.execution import EstimationRecord, Execution
 from fittsctl.kinematics import HAND_AXES, N_HAND_AXES, N_MUSCLES, N_STATES, STATE_NAMES, STATE_UNITS
@@ -974,7 +974,7 @@ def _stored_config(path: Path, text: str) -> TaskConfig:
     """The task config stored in a result, validated; a config this version cannot read is named by key (on one
     line, whatever the key's text)."""
     try:
-        return TaskConfig.model_validate(yaml.load(text, Loader=_YAML_LOADER))
+        return TaskConfig.model_validate(yaml.load(text, Loader=_YAML_LOADER), context={STORED: True})
     except ValidationError as error:
         problem = error.errors()[0]
         key = _shown_name(".".join(str(part) for part in problem["loc"])) or "(top level)"

@@ -36,6 +36,7 @@ from fittsctl.outputs import (
     csv_text,
     is_temporary,
     make_folder,
+    manifest_kind,
     read_manifest,
     remove_entry,
     remove_owned,
@@ -196,7 +197,7 @@ def prepare_sweep_folder(out_dir: Path, sweep: SweepConfig, trials: list[Trial],
     for folder in (out_dir / SWEEP_TRIALS, out_dir / CLAIMS_DIR):
         if folder.is_symlink() or folder.exists() and not folder.is_dir():
             raise ConfigError("--out", f"{folder} exists and is not a folder fittsctl made")
-    kind = _manifest_kind(out_dir)
+    kind = manifest_kind(out_dir)
     if kind is not None and kind != "sweep":
         what = _RUN_KINDS.get(kind, f"a fittsctl folder of kind {kind!r}")
         raise ConfigError("--out", f"{out_dir} is {what}, not a sweep folder; use another --out (--force takes over only a sweep)")
@@ -234,15 +235,6 @@ _RUN_KINDS = {
     "trial": "a trial folder of a sweep",
 }
 """What a manifest's ``kind`` says a folder holds, for the message that refuses it as a sweep folder."""
-
-
-def _manifest_kind(folder: Path) -> str | None:
-    """The ``kind`` of the folder's manifest (``sweep``, ``plan``, ...); None without a readable one."""
-    try:
-        kind = json.loads((folder / MANIFEST_FILE).read_text()).get("kind")
-    except (OSError, ValueError, AttributeError):
-        return None
-    return kind if isinstance(kind, str) else None
 
 
 def _check_takeover(out_dir: Path, resolved: str, force: bool) -> str | None:

@@ -221,6 +221,6 @@ def test_an_mpc_folder_whose_summary_is_missing_or_not_one_is_refused_as_show_re
     for command in (["animate", str(folder), "--out", str(tmp_path / "a.gif")], ["show", str(folder)]):
         result = runner.invoke(app, command)
         assert result.exit_code == 2 and len(result.stderr.strip().splitlines()) == 1, (command, result.output)
-        assert ("summary" in result.stderr or summary is None) and "Traceback" not in result.output
+        assert "summary" in result.stderr and "Traceback" not in result.output
     assert not (tmp_path / "a.gif").exists()
     assert runner.invoke(app, ["animate", str(folder / "repeat-000"), "--out", str(tmp_path / "b.gif")]).exit_code == 0

@@ -600,10 +600,10 @@ def test_the_old_name_of_the_paper_code_linearization_is_read_with_one_notice(ca
 @pytest.mark.parametrize(
     "override, expected",
     [
-        ("k_t=yes", "--set: k_t: true is a boolean; give a number"),
-        ("nodes=on", "--set: nodes: true is a boolean; give a number"),
-        ("initial_covariance=[1e-4, false, 0, 0]", "--set: initial_covariance.1: false is a boolean; give a number"),
-        ("model.skeleton.m2=true", "--set: model.skeleton.m2: true is a boolean; give a number"),
+        ("k_t=yes", "--set: k_t: true is a boolean (YAML reads true, yes and on as one"),
+        ("nodes=on", "--set: nodes: true is a boolean (YAML reads true, yes and on as one"),
+        ("initial_covariance=[1e-4, false, 0, 0]", "--set: initial_covariance.1: false is a boolean (YAML reads true, yes and on as one"),
+        ("model.skeleton.m2=true", "--set: model.skeleton.m2: true is a boolean (YAML reads true, yes and on as one"),
         ("solver.ipopt={\"mu_strategy\": true}", "--set: solver.ipopt.mu_strategy: true is a boolean; IPOPT takes a number or a string"),
     ],
 )

@@ -297,6 +297,8 @@ def test_an_output_may_not_replace_what_the_command_reads(quick_sweep, tmp_path:
         assert result.exit_code == 2, (command, result.output)
         assert result.output.count("\n") == 1 and ("write it elsewhere" in result.output), result.output
     assert {path: path.read_bytes() for path in sweep.rglob("*") if path.is_file()} == before
+    into_the_sweep = runner.invoke(app, ["plot", str(sweep), "--kind", "fitts", "--out", str(sweep)])  # new files beside: fine
+    assert into_the_sweep.exit_code == 0 and (sweep / "fitts.png").is_file(), into_the_sweep.output
     beside = runner.invoke(app, ["export", str(sweep), "--to", "csv", str(sweep / "rows.csv")])  # a new file beside them: fine
     assert beside.exit_code == 0 and (sweep / "rows.csv").is_file()
     inside_a_trial = runner.invoke(app, ["fit", str(plan), "--csv", str(plan / "fit-trials.csv"), "-q"])  # a trial folder's own new file

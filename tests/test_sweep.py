@@ -662,3 +662,19 @@ def test_sigterm_stops_the_sweep_like_ctrl_c_and_the_same_command_resumes(tmp_pa
     assert summary["skipped_complete"] == len(complete) and summary["ran"] == len(rows) - len(complete)
     assert summary["elsewhere"] == 0  # no claim of the terminated run was in the way
     assert all(row["state"] == "complete" and row["success"] == "True" for row in _index(out))
+
+
+def test_a_trial_whose_hand_starts_inside_its_target_is_a_recorded_error_and_the_others_run(tmp_path: Path):
+    base = {"start": {"hand": [0.0, 0.30]}, "nodes": 8, "solver": {"compile": "never"}}
+    path = _sweep_file(tmp_path, modes=["plan", "mpc"], base=base, mpc={"repeats": 1},
+                       grid={"target": [[0.0, 0.33]], "radius": [0.02, 0.04]})
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["sweep", str(path), "--out", str(out), "--workers", "1"])
+    assert result.exit_code == 3, result.output
+    rows = {row["trial_id"]: row for row in _index(out)}
+    inside = [row for row in rows.values() if row["radius_m"] == "0.04"]
+    assert len(inside) == 2 and all(row["state"] == "error" and "the hand starts inside the target" in row["status"] for row in inside)
+    assert all(row["state"] == "complete" for row in rows.values() if row["radius_m"] == "0.02")
+    assert CliRunner().invoke(app, ["show", str(out)]).exit_code == 0  # the stored sweep stays readable
+    fitted = CliRunner().invoke(app, ["fit", str(out), "--json"])
+    assert {mode: fit["n_trials"] for mode, fit in json.loads(fitted.stdout)["fits"].items()} == {"plan": 1, "mpc": 1}  # errors not fitted

@@ -5,7 +5,10 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -157,3 +160,35 @@ def planning_sweep(tmp_path_factory) -> PlanningSweep:
     sweep = load_sweep_config(sweep_file)
     run = run_sweep(sweep, enumerate_trials(sweep, sweep_file), root / "sweep", workers=2)
     return PlanningSweep(root / "sweep", sweep_file, run)
+
+
+def make_claim(claims: Path, name: str, host: str, pid: int, age_s: float = 0.0) -> Path:
+    """A claim folder ``claims/name`` of process ``pid`` on ``host``, its heartbeat ``age_s`` seconds old."""
+    path = claims / name
+    path.mkdir(parents=True)
+    (path / "owner.json").write_text(json.dumps({"host": host, "pid": pid, "claimed": time.time() - age_s}))
+    os.utime(path, (time.time() - age_s, time.time() - age_s))
+    return path
+
+
+def ended_pid() -> int:
+    """The pid of a process that has ended (on this host, nothing runs under it)."""
+    process = subprocess.Popen(["true"])
+    process.wait()
+    return process.pid
+
+
+SLOW_PLAN = ["--set", "nodes=120", "--set", "initial_guess.state=hold", "--set", "initial_guess.duration_s=0.8",
+             "--set", "solver.constr_mult_init_max=1000"]
+"""Overrides that make the example plan a solve of several seconds (to interrupt it inside IPOPT)."""
+
+
+def start_slow_plan(out: Path, *overrides: str) -> subprocess.Popen:
+    """``fittsctl plan`` of :data:`SLOW_PLAN` into ``out``, returned once it is inside IPOPT (stderr piped)."""
+    process = subprocess.Popen([sys.executable, "-m", "fittsctl", "plan", str(CONFIGS / "reach.yaml"), *SLOW_PLAN, *overrides,
+                                "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out / ".fittsctl.json").exists():
+        time.sleep(0.05)
+    time.sleep(2.0)  # inside IPOPT by now
+    return process

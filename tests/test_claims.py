@@ -19,22 +19,9 @@ from fittsctl.claims import (
     release_claims_of,
     remove_stale_run_claims,
 )
+from tests.conftest import ended_pid, make_claim
 
 HOST = socket.gethostname()
-
-
-def _claim(claims: Path, name: str, host: str, pid: int, age_s: float = 0.0) -> Path:
-    path = claims / name
-    path.mkdir(parents=True)
-    (path / OWNER_FILE).write_text(json.dumps({"host": host, "pid": pid, "claimed": time.time() - age_s}))
-    os.utime(path, (time.time() - age_s, time.time() - age_s))
-    return path
-
-
-def _ended_pid() -> int:
-    process = subprocess.Popen(["true"])
-    process.wait()
-    return process.pid
 
 
 def test_a_run_claim_is_named_after_this_process_replaces_a_leftover_and_is_released(tmp_path: Path):
@@ -61,11 +48,11 @@ def test_releasing_a_claim_not_taken_leaves_the_holders_alone(tmp_path: Path):
 def test_live_claims_are_other_processes_at_work_run_claims_first(tmp_path: Path):
     living = subprocess.Popen(["sleep", "60"])
     try:
-        _claim(tmp_path, "plan-0001", HOST, living.pid)
-        _claim(tmp_path, "run.elsewhere.7", "elsewhere", 7, age_s=STALE_CLAIM_S - 60)
-        _claim(tmp_path, "run.elsewhere.8", "elsewhere", 8, age_s=STALE_CLAIM_S + 60)  # no heartbeat for too long
-        _claim(tmp_path, f"run.here.{_ended_pid()}", HOST, _ended_pid())
-        _claim(tmp_path, "plan-0002", HOST, living.pid, age_s=STALE_CLAIM_S + 60)  # alive but silent: a hung run
+        make_claim(tmp_path, "plan-0001", HOST, living.pid)
+        make_claim(tmp_path, "run.elsewhere.7", "elsewhere", 7, age_s=STALE_CLAIM_S - 60)
+        make_claim(tmp_path, "run.elsewhere.8", "elsewhere", 8, age_s=STALE_CLAIM_S + 60)  # no heartbeat for too long
+        make_claim(tmp_path, f"run.here.{ended_pid()}", HOST, ended_pid())
+        make_claim(tmp_path, "plan-0002", HOST, living.pid, age_s=STALE_CLAIM_S + 60)  # alive but silent: a hung run
         mine = RunClaim(tmp_path)
         mine.acquire()
         assert [claim.path.name for claim in live_claims(tmp_path)] == ["run.elsewhere.7", "plan-0001"]
@@ -77,24 +64,24 @@ def test_live_claims_are_other_processes_at_work_run_claims_first(tmp_path: Path
 
 
 def test_stale_run_claims_are_removed_and_live_ones_kept(tmp_path: Path):
-    dead = _ended_pid()
-    _claim(tmp_path, f"run.here.{dead}", HOST, dead)
-    _claim(tmp_path, "run.elsewhere.8", "elsewhere", 8)
-    _claim(tmp_path, "plan-0003", HOST, _ended_pid())  # trial claims are taken over by the next run of the trial
+    dead = ended_pid()
+    make_claim(tmp_path, f"run.here.{dead}", HOST, dead)
+    make_claim(tmp_path, "run.elsewhere.8", "elsewhere", 8)
+    make_claim(tmp_path, "plan-0003", HOST, ended_pid())  # trial claims are taken over by the next run of the trial
     assert remove_stale_run_claims(tmp_path) == [f"run.here.{dead}"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plan-0003", "run.elsewhere.8"]
 
 
 def test_the_claims_of_stopped_workers_are_released_and_no_others(tmp_path: Path):
     living = subprocess.Popen(["sleep", "60"])
-    dead, other_dead = _ended_pid(), _ended_pid()
+    dead, other_dead = ended_pid(), ended_pid()
     try:
-        _claim(tmp_path, "plan-0000", HOST, dead)
-        _claim(tmp_path, "plan-0001", HOST, os.getpid())  # this process, done with its trials
-        _claim(tmp_path, "plan-0002", HOST, living.pid)  # still at work
-        _claim(tmp_path, "plan-0003", HOST, other_dead)  # not one of the processes named
-        _claim(tmp_path, "plan-0004", "elsewhere", dead)  # the same pid on another host
-        _claim(tmp_path, f"run.here.{dead}", HOST, dead)
+        make_claim(tmp_path, "plan-0000", HOST, dead)
+        make_claim(tmp_path, "plan-0001", HOST, os.getpid())  # this process, done with its trials
+        make_claim(tmp_path, "plan-0002", HOST, living.pid)  # still at work
+        make_claim(tmp_path, "plan-0003", HOST, other_dead)  # not one of the processes named
+        make_claim(tmp_path, "plan-0004", "elsewhere", dead)  # the same pid on another host
+        make_claim(tmp_path, f"run.here.{dead}", HOST, dead)
         released = release_claims_of(tmp_path, {dead, os.getpid(), living.pid})
     finally:
         living.kill()

@@ -21,7 +21,7 @@ from fittsctl import __version__
 from fittsctl import config
 from fittsctl.cli import app
 from fittsctl.config import load_sweep_config, load_task
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, start_slow_plan
 
 runner = CliRunner()
 click_option_type = TyperOption
@@ -257,17 +257,9 @@ def test_a_name_too_long_for_the_file_system_is_one_line(tmp_path: Path, command
 @pytest.mark.slow
 def test_ctrl_c_during_a_solve_stops_the_plan_and_leaves_nothing(tmp_path: Path):
     import signal
-    import time
 
     out = tmp_path / "slow"
-    slow = ["--set", "nodes=120", "--set", "initial_guess.state=hold", "--set", "initial_guess.duration_s=0.8",
-            "--set", "solver.constr_mult_init_max=1000"]  # a solve of several seconds
-    process = subprocess.Popen([sys.executable, "-m", "fittsctl", "plan", str(CONFIGS / "reach.yaml"), *slow, "--out", str(out)],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (out / ".fittsctl.json").exists():
-        time.sleep(0.05)
-    time.sleep(2.0)  # inside IPOPT by now
+    process = start_slow_plan(out)
     process.send_signal(signal.SIGINT)
     _, stderr = process.communicate(timeout=30)
     assert process.returncode == 130, stderr

@@ -30,7 +30,7 @@ from fittsctl.storage import is_complete, write_error
 from fittsctl.sweep import run_sweep, trial_complete, trial_folder
 from fittsctl.trials import MAX_TRIAL_ID_CHARS, default_shard, default_workers, enumerate_trials, parse_shard, select_shard
 from fittsctl.workers import Terminated
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, ended_pid, make_claim
 
 QUICK = CONFIGS / "fitts-quick.yaml"
 
@@ -543,31 +543,17 @@ def test_a_sweep_never_takes_over_a_folder_of_another_kind_of_run(quick_sweep, t
     assert _snapshot(folder) == before
 
 
-def _claim(claims: Path, name: str, host: str, pid: int, age_s: float = 0.0) -> Path:
-    path = claims / name
-    path.mkdir(parents=True)
-    (path / "owner.json").write_text(json.dumps({"host": host, "pid": pid, "claimed": time.time() - age_s}))
-    os.utime(path, (time.time() - age_s, time.time() - age_s))
-    return path
-
-
-def _ended_pid() -> int:
-    process = subprocess.Popen(["true"])
-    process.wait()
-    return process.pid
-
-
 def _dead_claim(claims: Path, name: str) -> Path:
     """A claim of a process of this host that has ended (``{pid}`` in ``name`` is its pid)."""
-    pid = _ended_pid()
-    return _claim(claims, name.format(pid=pid), socket.gethostname(), pid)
+    pid = ended_pid()
+    return make_claim(claims, name.format(pid=pid), socket.gethostname(), pid)
 
 
 @pytest.mark.parametrize("claim, blocks", [
-    (lambda claims, pid: _claim(claims, "run.elsewhere.4242", "elsewhere", 4242, age_s=60), "process 4242 on elsewhere"),
-    (lambda claims, pid: _claim(claims, "plan-0001-target_0_0.4-radius_0.04", socket.gethostname(), pid),
+    (lambda claims, pid: make_claim(claims, "run.elsewhere.4242", "elsewhere", 4242, age_s=60), "process 4242 on elsewhere"),
+    (lambda claims, pid: make_claim(claims, "plan-0001-target_0_0.4-radius_0.04", socket.gethostname(), pid),
      "process {pid} on " + socket.gethostname()),  # a trial claim of a fittsctl without run claims
-    (lambda claims, pid: _claim(claims, "run.elsewhere.4242", "elsewhere", 4242, age_s=STALE_CLAIM_S + 60), None),
+    (lambda claims, pid: make_claim(claims, "run.elsewhere.4242", "elsewhere", 4242, age_s=STALE_CLAIM_S + 60), None),
     (lambda claims, pid: _dead_claim(claims, "run.here.{pid}"), None),
     (lambda claims, pid: _dead_claim(claims, "plan-0002-target_0_0.55-radius_0.03"), None),
 ], ids=["another host's heartbeat", "a live process here", "another host, no heartbeat", "a dead run here", "a dead trial here"])
@@ -598,7 +584,7 @@ def test_a_plain_sweep_shares_a_folder_that_another_live_run_claims(quick_sweep,
     (out / "trials" / quick_sweep.trials[0].trial_id / "result.h5").unlink()
     living = subprocess.Popen(["sleep", "60"])
     try:
-        _claim(out / "claims", f"run.elsewhere.{living.pid}", socket.gethostname(), living.pid)
+        make_claim(out / "claims", f"run.elsewhere.{living.pid}", socket.gethostname(), living.pid)
         result = CliRunner().invoke(app, ["sweep", str(quick_sweep.sweep_file), "--out", str(out), "--workers", "1", "--json"])
     finally:
         living.kill()
@@ -607,7 +593,7 @@ def test_a_plain_sweep_shares_a_folder_that_another_live_run_claims(quick_sweep,
     assert json.loads(result.stdout)["ran"] == 1 and all(row["state"] == "complete" for row in _index(out))
 
 
-def test_an_interrupt_while_a_trial_is_being_claimed_leaves_no_claim(tmp_path: Path, monkeypatch):
+def test_an_interrupt_while_a_trial_is_being_claimed_leaves_nomake_claim(tmp_path: Path, monkeypatch):
     """SIGTERM (or Ctrl-C) may come while the claim is being taken, before the trial runs."""
     sweep = load_sweep_config(QUICK)
     trial = enumerate_trials(sweep, QUICK)[0]

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from fittsctl.workers import WorkerPool
-from tests.conftest import CONFIGS
+from tests.conftest import start_slow_plan
 
 
 def _gone(pid: int) -> bool:
@@ -68,14 +68,7 @@ except Terminated:
 def test_sigterm_during_a_solve_ends_a_plan_as_ctrl_c_does(tmp_path: Path):
     """Every command handles SIGTERM: the solve is cut short, not written as a failure, exit 143 with one line."""
     out = tmp_path / "slow"
-    slow = ["--set", "nodes=120", "--set", "initial_guess.state=hold", "--set", "initial_guess.duration_s=0.8",
-            "--set", "solver.constr_mult_init_max=1000", "--set", "solver.compile=never"]  # a solve of several seconds
-    process = subprocess.Popen([sys.executable, "-m", "fittsctl", "plan", str(CONFIGS / "reach.yaml"), *slow, "--out", str(out)],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (out / ".fittsctl.json").exists():
-        time.sleep(0.05)
-    time.sleep(2.0)  # inside IPOPT by now
+    process = start_slow_plan(out, "--set", "solver.compile=never")
     process.send_signal(signal.SIGTERM)
     terminated = time.monotonic()
     _, stderr = process.communicate(timeout=60)

@@ -1060,13 +1060,10 @@ def _check_shapes(run: RunData) -> None:
             if array.shape != shape or array.dtype.kind != "f" or not np.all(np.isfinite(array)):
                 group, dataset = name.split("_", 1) if name.startswith("measurement") else ("estimate", name)
                 problems.append(f"/{group}/{dataset} is not {shape} finite numbers")
-    if run.starts is not None:
-        count = run.starts.duration.shape
-        for name in ("objective", "success", "iterations", "solve_time_s", "optimum"):
-            if getattr(run.starts, name).shape != count or len(count) != 1:
-                problems.append(f"/starts/{name} has shape {getattr(run.starts, name).shape}, expected {count}")
-        if not -1 <= run.starts.selected < count[0]:
-            problems.append(f"/starts selected is {run.starts.selected}, not a start of {count[0]}")
+    if run.starts is not None:  # its columns' shapes were checked as they were read (_starts)
+        count = len(run.starts.duration)
+        if not -1 <= run.starts.selected < count:
+            problems.append(f"/starts selected is {run.starts.selected}, not a start of {count}")
     for name, shape in (("start_state", (N_STATES,)), ("initial_covariance", (N_STATES, N_STATES)), ("target", (N_HAND_AXES,))):
         value = np.asarray(run.task.get(name))
         if value.shape != shape or value.dtype.kind != "f" or not np.all(np.isfinite(value)):

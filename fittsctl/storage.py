@@ -652,16 +652,22 @@ def _kind_of(item) -> str:
     return "a group" if isinstance(item, h5py.Group) else "a dataset" if isinstance(item, h5py.Dataset) else "a named datatype"
 
 
-def _group(group: h5py.Group, name: str, required: bool = True) -> h5py.Group | None:
-    """The group ``name`` of ``group`` through a hard link (see :func:`_member`); None if absent and not ``required``."""
+def _typed_member(group: h5py.Group, name: str, required: bool, kind: type, described: str):
+    """The member ``name`` of ``group`` through a hard link (see :func:`_member`), refused unless it is a ``kind``
+    (``described`` in the message); None if absent and not ``required``."""
     item = _member(group, name)
     if item is None:
         if required:
             raise _Refused(_where(group, name), "is missing")
         return None
-    if not isinstance(item, h5py.Group):
-        raise _Refused(_where(group, name), f"is {_kind_of(item)}, expected a group")
+    if not isinstance(item, kind):
+        raise _Refused(_where(group, name), f"is {_kind_of(item)}, expected {described}")
     return item
+
+
+def _group(group: h5py.Group, name: str, required: bool = True) -> h5py.Group | None:
+    """The group ``name`` of ``group`` through a hard link (see :func:`_member`); None if absent and not ``required``."""
+    return _typed_member(group, name, required, h5py.Group, "a group")
 
 
 def _holds(dtype: np.dtype, kind: str) -> bool:
@@ -691,13 +697,9 @@ def _dataset(group: h5py.Group, name: str, kind: str, *shapes, required: bool = 
     of one of ``shapes`` (tuples, None for a length up to MAX_POINTS) and, for numbers without a
     filter, storing every byte it declares (a file that only declares its size would read as fill values).
     None if absent and not ``required``."""
-    item = _member(group, name)
+    item = _typed_member(group, name, required, h5py.Dataset, "a dataset")
     if item is None:
-        if required:
-            raise _Refused(_where(group, name), "is missing")
         return None
-    if not isinstance(item, h5py.Dataset):
-        raise _Refused(_where(group, name), f"is {_kind_of(item)}, expected a dataset")
     plist = item.id.get_create_plist()
     layout = plist.get_layout()
     if layout == h5d.VIRTUAL:

@@ -46,14 +46,14 @@ benchmark: setup
 # The generated pages (docs/CONFIG.md from the config docstrings, docs/CLI.md from the CLI), then the site
 # into site/ (strict: a broken link, a missing page or an anchor that does not exist fails the build).
 docs: $(DOCS_STAMP)
-	$(BIN)/python -m fittsctl.config_reference
-	$(BIN)/python -m fittsctl.cli_reference
+	$(BIN)/python -m fittsctl.cli.config_reference
+	$(BIN)/python -m fittsctl.cli.reference
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 # CI: the same site, but the generated pages are checked against the code instead of rewritten (exit 1 if stale).
 docs-check: $(DOCS_STAMP)
-	$(BIN)/python -m fittsctl.config_reference --check
-	$(BIN)/python -m fittsctl.cli_reference --check
+	$(BIN)/python -m fittsctl.cli.config_reference --check
+	$(BIN)/python -m fittsctl.cli.reference --check
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 # The full reproduction report (the paper's sweep, the width, feedback, planning and sensing experiments; about 35 minutes on 2 cores): starts

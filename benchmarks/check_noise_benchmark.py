@@ -16,9 +16,9 @@ from pathlib import Path
 
 from benchmark_report import BenchmarkReport  # beside this script
 
+from fittsctl.analysis.noise_check import check_noise, store_noise_check
 from fittsctl.config import load_task
-from fittsctl.noise_check import check_noise, store_noise_check
-from fittsctl.plan import run_plan
+from fittsctl.runs.stages import run_plan
 
 REACH = Path(__file__).resolve().parents[1] / "configs" / "reach.yaml"
 TARGET_SAMPLES = 2000

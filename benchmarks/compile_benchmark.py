@@ -26,14 +26,14 @@ from pathlib import Path
 import numpy as np
 from benchmark_report import BenchmarkReport  # beside this script
 
-from fittsctl.compilation import cache_folder
 from fittsctl.config import TaskConfig, load_sweep_config, load_task
-from fittsctl.formulations import FORMULATIONS
-from fittsctl.model import ArmModel
-from fittsctl.mpc import ModelPredictiveController
-from fittsctl.ocp import ReachingProblem, plan_parameters, problem_for, solve_first_plan
-from fittsctl.sweep import run_sweep
-from fittsctl.trials import enumerate_trials
+from fittsctl.control.mpc import ModelPredictiveController
+from fittsctl.models.arm import ArmModel
+from fittsctl.ocp.compilation import cache_folder
+from fittsctl.ocp.formulations import FORMULATIONS
+from fittsctl.ocp.problem import ReachingProblem, plan_parameters, problem_for, solve_first_plan
+from fittsctl.runs.sweep import run_sweep
+from fittsctl.runs.trials import enumerate_trials
 
 ROOT = Path(__file__).resolve().parents[1]
 REACH = ROOT / "configs" / "reach.yaml"

@@ -18,8 +18,8 @@ import numpy as np
 from benchmark_report import BenchmarkReport  # beside this script
 
 from fittsctl.config import load_task
-from fittsctl.mpc import ModelPredictiveController
-from fittsctl.ocp import problem_for
+from fittsctl.control.mpc import ModelPredictiveController
+from fittsctl.ocp.problem import problem_for
 
 REACH = Path(__file__).resolve().parents[1] / "configs" / "reach.yaml"
 TARGET_Y = (0.35, 0.36, 0.38, 0.40, 0.45, 0.50, 0.55, 0.60)

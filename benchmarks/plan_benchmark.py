@@ -19,7 +19,7 @@ import numpy as np
 from benchmark_report import BenchmarkReport  # beside this script
 
 from fittsctl.config import load_task
-from fittsctl.ocp import plan_parameters, problem_for
+from fittsctl.ocp.problem import plan_parameters, problem_for
 
 REACH = Path(__file__).resolve().parents[1] / "configs" / "reach.yaml"
 TARGET_Y = (0.35, 0.36, 0.38, 0.40, 0.45, 0.50, 0.55, 0.60)

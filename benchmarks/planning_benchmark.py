@@ -19,10 +19,10 @@ import numpy as np
 from benchmark_report import BenchmarkReport  # beside this script
 
 from fittsctl.config import load_sweep_config
-from fittsctl.plan import solve_plan
-from fittsctl.storage import read_run
-from fittsctl.sweep import run_sweep, trial_folder
-from fittsctl.trials import enumerate_trials
+from fittsctl.ocp.plan import solve_plan
+from fittsctl.runs.storage import read_run
+from fittsctl.runs.sweep import run_sweep, trial_folder
+from fittsctl.runs.trials import enumerate_trials
 
 SWEEP = Path(__file__).resolve().parents[1] / "configs" / "fitts-planning.yaml"
 WALL_LIMIT_S = 900.0

@@ -24,9 +24,9 @@ import numpy as np
 from benchmark_report import BenchmarkReport  # beside this script
 
 from fittsctl.config import TaskConfig, load_task
-from fittsctl.execution import Execution
-from fittsctl.mpc import ModelPredictiveController
-from fittsctl.ocp import ReachingProblem, problem_for
+from fittsctl.control.execution import Execution
+from fittsctl.control.mpc import ModelPredictiveController
+from fittsctl.ocp.problem import ReachingProblem, problem_for
 
 REACH = Path(__file__).resolve().parents[1] / "configs" / "reach.yaml"
 TARGET_Y = (0.35, 0.36, 0.38, 0.40, 0.45, 0.50, 0.55, 0.60)

@@ -18,8 +18,8 @@ from pathlib import Path
 from benchmark_report import BenchmarkReport  # beside this script
 
 from fittsctl.config import load_sweep_config
-from fittsctl.sweep import run_sweep
-from fittsctl.trials import enumerate_trials
+from fittsctl.runs.sweep import run_sweep
+from fittsctl.runs.trials import enumerate_trials
 
 SWEEP = Path(__file__).resolve().parents[1] / "configs" / "fitts.yaml"
 WALL_LIMIT_S = {"plan": 180.0, "mpc": 1200.0}

@@ -19,14 +19,14 @@ __version__ = "0.2.0.dev0"
 
 _EXPORTS = {
     "load_task": "fittsctl.config",
-    "solve_plan": "fittsctl.plan",
-    "solve_mpc": "fittsctl.mpc",
-    "load_run": "fittsctl.dataset",
-    "load_sweep": "fittsctl.dataset",
-    "per_trial": "fittsctl.dataset",
-    "run_sweep_file": "fittsctl.sweep",
-    "fit_runs": "fittsctl.fitting",
-    "plot_runs": "fittsctl.plotting",
+    "solve_plan": "fittsctl.ocp.plan",
+    "solve_mpc": "fittsctl.control.mpc",
+    "load_run": "fittsctl.analysis.dataset",
+    "load_sweep": "fittsctl.analysis.dataset",
+    "per_trial": "fittsctl.analysis.dataset",
+    "run_sweep_file": "fittsctl.runs.sweep",
+    "fit_runs": "fittsctl.analysis.fitting",
+    "plot_runs": "fittsctl.report.plotting",
 }
 __all__ = ["__version__", *_EXPORTS]
 

@@ -17,10 +17,10 @@ import pytest
 import yaml
 
 from fittsctl.config import SweepConfig, TaskConfig, load_sweep_config, load_task
-from fittsctl.model import ArmModel
-from fittsctl.ocp import ReachingProblem, problem_for
-from fittsctl.sweep import SweepRun, run_sweep
-from fittsctl.trials import Trial, enumerate_trials
+from fittsctl.models.arm import ArmModel
+from fittsctl.ocp.problem import ReachingProblem, problem_for
+from fittsctl.runs.sweep import SweepRun, run_sweep
+from fittsctl.runs.trials import Trial, enumerate_trials
 
 # The NLP's derivatives run compiled as users' sweeps get them (solver.compile: auto), but at -O0, which
 # compiles in seconds rather than half a minute, into this session's own cache (a cold cache, as on CI). A

@@ -13,8 +13,8 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
-from fittsctl import animation
-from fittsctl.animation import (
+from fittsctl.report import animation
+from fittsctl.report.animation import (
     Movement,
     arm_pose,
     frame_of,
@@ -24,10 +24,10 @@ from fittsctl.animation import (
 )
 from fittsctl.cli import app
 from fittsctl.config import load_task
-from fittsctl.model import ArmModel
-from fittsctl.mpc import run_mpc
-from fittsctl.plan import run_plan
-from fittsctl.storage import read_run
+from fittsctl.models.arm import ArmModel
+from fittsctl.runs.stages import run_mpc
+from fittsctl.runs.stages import run_plan
+from fittsctl.runs.storage import read_run
 from tests.conftest import CONFIGS
 
 runner = CliRunner()

@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 
 import fittsctl
-from fittsctl import ocp
 from fittsctl.config import TaskConfig
-from fittsctl.mpc import MpcResult, run_mpc
-from fittsctl.plan import PlanResult, run_plan
+from fittsctl.control.mpc import MpcResult
+from fittsctl.ocp import problem as ocp
+from fittsctl.ocp.plan import PlanResult
+from fittsctl.runs.stages import run_mpc
+from fittsctl.runs.stages import run_plan
 from tests.conftest import CONFIGS, parabola_peak
 
 

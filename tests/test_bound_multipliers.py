@@ -1,7 +1,7 @@
 """IPOPT's multipliers of the end-point accuracy bounds: zero when a bound is inactive, positive when active,
 complementary to the slack, equal to the cost's sensitivity to the bound, and stored in every plan's ``/solver``.
 
-The bounds as written (``fittsctl.formulations.open_loop``) are ``c_k = var_k / (b/2)^2 - 1 <= 0`` per hand axis
+The bounds as written (``fittsctl.ocp.formulations.open_loop``) are ``c_k = var_k / (b/2)^2 - 1 <= 0`` per hand axis
 k, with ``b`` the radius (position) or the velocity accuracy (velocity). By the envelope theorem the optimal cost
 ``f*`` changes with ``b`` as the Lagrangian ``f + sum_k lam_k c_k`` does: ``d f*/d b = sum_k lam_k d c_k/d b =
 -(2/b) sum_k lam_k usage_k^2`` with ``usage_k = sqrt(var_k) / (b/2)``, so a relative change ``eps`` of ``b``
@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 
 from fittsctl.config import TaskConfig, load_task
-from fittsctl.mpc import run_mpc
-from fittsctl.ocp import plan_parameters, problem_for
-from fittsctl.plan import run_plan
-from fittsctl.transcription import PlanSolution
+from fittsctl.ocp.problem import plan_parameters, problem_for
+from fittsctl.ocp.transcription import PlanSolution
+from fittsctl.runs.stages import run_mpc
+from fittsctl.runs.stages import run_plan
 from tests.conftest import CONFIGS
 
 REACH = CONFIGS / "reach.yaml"

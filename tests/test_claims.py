@@ -1,4 +1,4 @@
-"""Run claims and the claim rules that ``--force`` and a stopped sweep rely on (fittsctl/claims.py)."""
+"""Run claims and the claim rules that ``--force`` and a stopped sweep rely on (fittsctl/runs/claims.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from fittsctl.claims import (
+from fittsctl.runs.claims import (
     OWNER_FILE,
     STALE_CLAIM_S,
     RunClaim,

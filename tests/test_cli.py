@@ -205,7 +205,7 @@ def test_config_refuses_what_it_cannot_print_in_one_line(arguments: list[str], m
 
 
 def test_config_keys_lists_every_key_aligned_with_its_type_default_and_unit():
-    from fittsctl.config_reference import config_keys
+    from fittsctl.cli.config_reference import config_keys
 
     result = runner.invoke(app, ["config", "--keys"])
     assert result.exit_code == 0, result.output
@@ -346,8 +346,8 @@ def test_help_at_80_columns_names_values_in_plain_words_and_never_splits_a_choic
     assert checked == {("fit",): 4, ("plot",): 5, ("export",): 1}.get(path, 0)
 
 
-    from fittsctl.cli import IdFormulaChoice, ModeChoice
-    from fittsctl.fitting import FIT_ID_FORMULAS, MODES
+    from fittsctl.analysis.fitting import FIT_ID_FORMULAS, MODES
+    from fittsctl.cli.commands import IdFormulaChoice, ModeChoice
 
     assert get_args(ModeChoice) == (*MODES, "all")
     assert get_args(IdFormulaChoice) == tuple(FIT_ID_FORMULAS)
@@ -364,8 +364,8 @@ def test_a_choice_outside_the_list_is_one_line_and_exit_2(tmp_path: Path):
 
 
 def test_mpc_success_choices_are_the_fit_modules_own_and_others_are_refused(tmp_path: Path, monkeypatch, capsys):
-    from fittsctl import cli
-    from fittsctl.fitting import MPC_SUCCESS
+    from fittsctl.analysis.fitting import MPC_SUCCESS
+    from fittsctl.cli import commands as cli
 
     monkeypatch.setattr(sys, "argv", ["fittsctl", "fit", str(tmp_path), "--mpc-success", "estimate"])
     with pytest.raises(SystemExit) as stopped:

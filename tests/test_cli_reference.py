@@ -7,12 +7,12 @@ from pathlib import Path
 from typer.main import get_command
 
 from fittsctl.cli import app
-from fittsctl.cli_reference import CLI_PAGE, cli_page, main
+from fittsctl.cli.reference import CLI_PAGE, cli_page, main
 
 
 def test_cli_page_matches_the_app():
     assert CLI_PAGE.read_text(encoding="utf-8") == cli_page(), (
-        "docs/CLI.md differs from the commands in fittsctl/cli.py: run `make docs` (python -m fittsctl.cli_reference)"
+        "docs/CLI.md differs from the commands in fittsctl/cli/commands.py: run `make docs` (python -m fittsctl.cli.reference)"
     )
 
 
@@ -61,7 +61,7 @@ def test_every_command_has_its_usage_docstring_and_every_option_with_value_and_d
 def test_check_exits_1_with_one_line_when_the_page_is_stale(tmp_path: Path, monkeypatch, capsys):
     stale = tmp_path / "CLI.md"
     stale.write_text("old\n")
-    monkeypatch.setattr("fittsctl.cli_reference.CLI_PAGE", stale)
+    monkeypatch.setattr("fittsctl.cli.reference.CLI_PAGE", stale)
     assert main(["--check"]) == 1
     message = capsys.readouterr().err
     assert message.count("\n") == 1 and "make docs" in message

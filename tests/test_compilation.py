@@ -23,11 +23,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from fittsctl import compilation, ocp, structure
 from fittsctl.cli import app
 from fittsctl.errors import ConfigError
-from fittsctl.formulations import FORMULATIONS
-from fittsctl.ocp import ReachingProblem, plan_parameters
+from fittsctl.ocp import compilation
+from fittsctl.ocp import problem as ocp
+from fittsctl.ocp import structure
+from fittsctl.ocp.formulations import FORMULATIONS
+from fittsctl.ocp.problem import ReachingProblem, plan_parameters
 from tests.conftest import CONFIGS, QUICK
 
 runner = CliRunner()
@@ -105,8 +107,8 @@ def test_a_library_that_does_not_load_is_compiled_again(cache):
 
 
 def test_the_jacobian_alone_is_compiled_with_the_limited_memory_hessian(arm, reach_task, cache):
-    from fittsctl.structure import derivative_functions
-    from fittsctl.transcription import TrapezoidalTranscription
+    from fittsctl.ocp.structure import derivative_functions
+    from fittsctl.ocp.transcription import TrapezoidalTranscription
 
     transcription = TrapezoidalTranscription(arm, 6, FORMULATIONS["open-loop"].for_task(arm, reach_task))
     evaluation = derivative_functions(transcription, reach_task.solver.model_copy(update={"hessian": "limited-memory"}))
@@ -144,8 +146,8 @@ def test_cache_info_and_clear(cache):
 
 
 def test_cache_info_says_what_each_library_is_for(arm, reach_task, cache):
-    from fittsctl.structure import derivative_functions
-    from fittsctl.transcription import TrapezoidalTranscription
+    from fittsctl.ocp.structure import derivative_functions
+    from fittsctl.ocp.transcription import TrapezoidalTranscription
 
     transcription = TrapezoidalTranscription(arm, 6, FORMULATIONS["open-loop"].for_task(arm, reach_task))
     evaluation = derivative_functions(transcription, reach_task.solver.model_copy(update={"compile": "always"}))
@@ -487,7 +489,7 @@ def test_compiled_open_loop_plan_equals_the_virtual_machines(arm, reach_task, tm
     replans = [p.solve(parameters, p.shifted_start(s, plan.time[4], parameters), warm=True) for p, s in solutions.values()]
     assert_same_plan(*replans)
     # the run records which path it took
-    from fittsctl.storage import write_plan_group
+    from fittsctl.runs.storage import write_plan_group
 
     with h5py.File(tmp_path / "result.h5", "w") as result:
         write_plan_group(result, problem, plan)
@@ -507,8 +509,8 @@ def test_compiled_feedback_plan_equals_the_virtual_machines(arm, reach_task):
 
 def test_a_sweep_compiles_once_before_its_workers_start(cache, tmp_path):
     from fittsctl.config import load_sweep_config
-    from fittsctl.sweep import run_sweep
-    from fittsctl.trials import enumerate_trials
+    from fittsctl.runs.sweep import run_sweep
+    from fittsctl.runs.trials import enumerate_trials
 
     from tests.conftest import CONFIGS, QUICK
 
@@ -739,7 +741,7 @@ def test_a_library_fittsctl_did_not_compile_there_is_never_loaded(cache, on_mess
 TRUNCATED_LOAD = """
 import sys
 import casadi as ca
-from fittsctl import compilation
+from fittsctl.ocp import compilation
 x = ca.SX.sym("x", 3)
 cubic = ca.Function("cubic", [x], [ca.vertcat(x[0] ** 3 * x[1], ca.sin(x[2]))])
 if sys.argv[1] == "load":
@@ -916,7 +918,7 @@ def test_cache_clear_names_what_it_left_only_when_it_left_something(cache):
 
 KILLED_COMPILE = """
 import casadi as ca
-from fittsctl import compilation
+from fittsctl.ocp import compilation
 x = ca.SX.sym("x", 3)
 cubic = ca.Function("cubic", [x], [ca.vertcat(x[0] ** 3 * x[1], ca.sin(x[2]))])
 compilation.compile_functions("cubic-killed", "the key", ["cubic"], lambda: [cubic])

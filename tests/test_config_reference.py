@@ -10,7 +10,7 @@ import pytest
 from pydantic import BaseModel, ConfigDict
 
 from fittsctl.config import ArmModelConfig, SweepConfig, TaskConfig
-from fittsctl.config_reference import (
+from fittsctl.cli.config_reference import (
     CONFIG_PAGE,
     config_keys,
     config_page,
@@ -24,7 +24,7 @@ from fittsctl.config_reference import (
 
 def test_config_page_matches_the_config_docstrings():
     assert CONFIG_PAGE.read_text(encoding="utf-8") == config_page(), (
-        "docs/CONFIG.md differs from the docstrings in fittsctl/config.py: run `make docs` (python -m fittsctl.config_reference)"
+        "docs/CONFIG.md differs from the docstrings in fittsctl/config.py: run `make docs` (python -m fittsctl.cli.config_reference)"
     )
 
 
@@ -141,7 +141,7 @@ def test_write_page_writes_only_a_change_and_leaves_no_temporary_file(tmp_path: 
 def test_check_exits_1_with_one_line_when_the_page_is_stale(tmp_path: Path, monkeypatch, capsys):
     stale = tmp_path / "CONFIG.md"
     stale.write_text("old tables\n")
-    monkeypatch.setattr("fittsctl.config_reference.CONFIG_PAGE", stale)
+    monkeypatch.setattr("fittsctl.cli.config_reference.CONFIG_PAGE", stale)
     assert main(["--check"]) == 1
     message = capsys.readouterr().err
     assert message.count("\n") == 1 and "make docs" in message

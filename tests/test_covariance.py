@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fittsctl.covariance import CovariancePropagation
+from fittsctl.control.simulation import ArmSimulator, sample_motor_noise
 from fittsctl.kinematics import N_MUSCLES
-from fittsctl.ocp import plan_parameters
-from fittsctl.simulation import ArmSimulator, sample_motor_noise
+from fittsctl.ocp.covariance import CovariancePropagation
+from fittsctl.ocp.problem import plan_parameters
 
 SIGMA = 0.036
 P0 = np.diag([2e-4, 1e-4, 1e-7, 1e-7])
@@ -89,7 +89,7 @@ def test_monte_carlo_of_the_noisy_simulator_matches_the_propagation(problem, rea
 def test_monte_carlo_over_the_whole_plan_matches_the_propagated_hand_covariance(problem, reach_task):
     """Open-loop executions of a whole plan: the hand's end-point std (where the accuracy bound is active)
     and the mid-movement std agree with H P H^T of the propagation."""
-    from fittsctl.model import HandTrajectory
+    from fittsctl.models.arm import HandTrajectory
 
     parameters = plan_parameters(reach_task)
     plan = problem.solve(parameters, problem.initial_guess(parameters, reach_task.initial_guess))

@@ -19,9 +19,9 @@ import yaml
 from typer.testing import CliRunner
 
 from fittsctl import load_run as exported_load_run
-from fittsctl.cli import ExportFormatChoice, app
+from fittsctl.cli.commands import ExportFormatChoice, app
 from fittsctl.config import load_sweep_config
-from fittsctl.dataset import (
+from fittsctl.analysis.dataset import (
     EXPORT_FORMATS,
     SCALARS,
     export_sweep,
@@ -31,9 +31,9 @@ from fittsctl.dataset import (
     to_csv_text,
 )
 from fittsctl.errors import InputError, RunFormatError
-from fittsctl.mpc import run_mpc
-from fittsctl.sweep import run_sweep
-from fittsctl.trials import enumerate_trials
+from fittsctl.runs.stages import run_mpc
+from fittsctl.runs.sweep import run_sweep
+from fittsctl.runs.trials import enumerate_trials
 from tests.conftest import PLANNING_STARTS, QUICK, damage_sweep, parabola_peak
 
 runner = CliRunner()

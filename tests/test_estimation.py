@@ -12,11 +12,12 @@ import numpy as np
 import pytest
 
 from fittsctl.config import load_task
-from fittsctl.covariance import CovariancePropagation
-from fittsctl.estimation import ExtendedKalmanFilter, Measurement, ReachEstimator
-from fittsctl.mpc import ModelPredictiveController, run_mpc
-from fittsctl.ocp import plan_parameters
-from fittsctl.simulation import ArmSimulator, sample_motor_noise, sample_sensory_noise
+from fittsctl.control.estimation import ExtendedKalmanFilter, Measurement, ReachEstimator
+from fittsctl.control.mpc import ModelPredictiveController
+from fittsctl.control.simulation import ArmSimulator, sample_motor_noise, sample_sensory_noise
+from fittsctl.ocp.covariance import CovariancePropagation
+from fittsctl.ocp.problem import plan_parameters
+from fittsctl.runs.stages import run_mpc
 from tests.conftest import CONFIGS
 
 REACH = CONFIGS / "reach.yaml"
@@ -343,7 +344,7 @@ def test_update_without_sensory_noise_inverts_the_measurement(reach_task, kalman
 
 @pytest.fixture(scope="module")
 def delayed_run(tmp_path_factory):
-    from fittsctl.storage import read_run
+    from fittsctl.runs.storage import read_run
 
     task = _task("mpc.estimator=ekf", f"sensing.delay_s={DELAY_S}", "mpc.repeats=1", "mpc.first_repeat=3")
     out = tmp_path_factory.mktemp("ekf") / "run"

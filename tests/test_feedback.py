@@ -1,4 +1,4 @@
-"""The feedback plan (fittsctl/formulations/feedback.py) against independent references: the open-loop plan
+"""The feedback plan (fittsctl/ocp/formulations/feedback.py) against independent references: the open-loop plan
 it reduces to at K = 0, a numpy re-propagation of the closed-loop covariance with finite-difference
 Jacobians, the expected-effort cost recomputed from the stored run, the prototype of
 the issue (an independent implementation on the example reach) and a target too small for the open-loop plan."""
@@ -13,9 +13,10 @@ from typer.testing import CliRunner
 
 from fittsctl.cli import app
 from fittsctl.config import TaskConfig
-from fittsctl.model import ArmModel
-from fittsctl.plan import run_plan, solve_plan
-from fittsctl.storage import read_run
+from fittsctl.models.arm import ArmModel
+from fittsctl.ocp.plan import solve_plan
+from fittsctl.runs.stages import run_plan
+from fittsctl.runs.storage import read_run
 from tests.conftest import CONFIGS
 
 runner = CliRunner()

@@ -15,9 +15,9 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from fittsctl import cli
+from fittsctl.cli import commands as cli
 from fittsctl.cli import app
-from fittsctl.fitting import (
+from fittsctl.analysis.fitting import (
     ACTIVE_USAGE,
     FIT_ID_FORMULAS,
     ID_FORMULAS,
@@ -36,8 +36,8 @@ from fittsctl.fitting import (
 )
 from fittsctl.config import load_task
 from fittsctl.errors import ConfigError
-from fittsctl.plan import run_plan
-from fittsctl.storage import Starts
+from fittsctl.runs.stages import run_plan
+from fittsctl.runs.storage import Starts
 from tests.conftest import CONFIGS, PLANNING_STARTS
 
 @pytest.fixture()
@@ -214,7 +214,7 @@ def test_a_fit_over_one_setting_warns_nothing_and_one_over_two_settings_names_th
 
 
 def test_mpc_run_folder_repeats_form_one_task(tmp_path: Path):
-    from fittsctl.mpc import run_mpc
+    from fittsctl.runs.stages import run_mpc
 
     run = run_mpc(load_task(CONFIGS / "reach.yaml", overrides=["mpc.repeats=3"]), tmp_path / "mpc")
     records = read_records([tmp_path])
@@ -252,7 +252,7 @@ def test_bad_inputs(tmp_path: Path, plan_runs: list[str]):
 
 def test_repeats_of_an_incomplete_mpc_run_are_not_read(tmp_path: Path):
     from fittsctl.config import load_task
-    from fittsctl.mpc import run_mpc
+    from fittsctl.runs.stages import run_mpc
 
     run_mpc(load_task(CONFIGS / "reach.yaml", overrides=["mpc.repeats=2"]), tmp_path / "mpc")
     (tmp_path / "mpc" / "summary.json").unlink()  # as if the run had been killed before its summary
@@ -517,7 +517,7 @@ def test_the_fit_tables_show_the_bound_subsets_and_the_two_part_model(quick_swee
     [((0.9899, 0.5), ""), ((0.5, 0.99), "y"), ((1.0, 0.999), "x"), ((0.3, 0.98999), ""), ((math.nan, 1.0), "")],
 )
 def test_the_bound_is_active_from_a_usage_of_0_99_on_the_axis_at_its_bound(usage, axis):
-    from fittsctl.fitting import ACTIVE_USAGE, binding_axis
+    from fittsctl.analysis.fitting import ACTIVE_USAGE, binding_axis
 
     assert ACTIVE_USAGE == 0.99
     assert binding_axis(np.array(usage)) == axis
@@ -526,7 +526,7 @@ def test_the_bound_is_active_from_a_usage_of_0_99_on_the_axis_at_its_bound(usage
 def test_the_two_part_fit_recovers_exact_coefficients_and_the_se_of_their_difference():
     """Noise-free data: the coefficients exactly, R^2 = 1, zero standard errors; then one hand-made residual
     pattern whose difference SE is computed from the textbook formula written out in full."""
-    from fittsctl.fitting import fit_two_part
+    from fittsctl.analysis.fitting import fit_two_part
 
     distances = np.array([0.1, 0.1, 0.2, 0.2, 0.4, 0.4])
     widths = np.array([0.02, 0.04, 0.02, 0.08, 0.04, 0.08])
@@ -701,7 +701,7 @@ def test_best_skips_failed_starts_and_runs_without_starts_keep_their_duration():
 def ekf_runs(tmp_path_factory) -> tuple[Path, Path]:
     """One reach run by the true-state MPC and by MPC with an EKF, two repeats each: (mpc folder, ekf folder)."""
     from fittsctl.config import load_task
-    from fittsctl.mpc import run_mpc
+    from fittsctl.runs.stages import run_mpc
 
     root = tmp_path_factory.mktemp("ekf-runs")
     task = load_task(CONFIGS / "reach.yaml")
@@ -798,7 +798,7 @@ def test_mpc_success_true_uses_only_the_repeats_truly_inside(ekf_runs, tmp_path:
 
 
 def _two_part(b_distance, b_width, b_distance_se, b_width_se, difference_se):
-    from fittsctl.fitting import TwoPartFit
+    from fittsctl.analysis.fitting import TwoPartFit
 
     differ = abs(b_distance - b_width) > 2 * difference_se
     return TwoPartFit(0.1, b_distance, b_width, 0.01, b_distance_se, b_width_se, 0.9, 128, difference_se, differ)
@@ -822,7 +822,7 @@ def _two_part(b_distance, b_width, b_distance_se, b_width_se, difference_se):
     ],
 )
 def test_the_verdict_follows_the_two_part_slopes_and_the_bound_count(two_part, active, conclusion, words):
-    from fittsctl.fitting import VERDICTS, fitts_verdict
+    from fittsctl.analysis.fitting import VERDICTS, fitts_verdict
 
     verdict = fitts_verdict(two_part, 128, active)
     assert verdict.conclusion == conclusion and conclusion in VERDICTS
@@ -834,7 +834,7 @@ def test_the_verdict_follows_the_two_part_slopes_and_the_bound_count(two_part, a
 
 
 def test_the_verdict_counts_the_bound_over_the_trials_whose_usage_is_known():
-    from fittsctl.fitting import fitts_verdict
+    from fittsctl.analysis.fitting import fitts_verdict
 
     two_part = _two_part(0.10, 0.095, 0.005, 0.006, 0.007)
     # 60 active of 128, but 28 without a covariance: 60 of the 100 known is most
@@ -844,7 +844,7 @@ def test_the_verdict_counts_the_bound_over_the_trials_whose_usage_is_known():
 
 
 def test_the_python_api_reads_the_old_name_of_the_paper_code_formula(plan_runs: list[str]):
-    from fittsctl.fitting import fit_runs
+    from fittsctl.analysis.fitting import fit_runs
 
     old, new = fit_runs(plan_runs, FitOptions(id_formula="seed")), fit_runs(plan_runs, FitOptions(id_formula="paper-code"))
     assert old.options.id_formula == "paper-code" and old.to_json()["fits"] == new.to_json()["fits"]
@@ -881,7 +881,7 @@ def test_fit_tables_in_a_log_file_are_plain_text_and_never_cut(quick_sweep):
 
 
 def test_a_fit_through_two_distinct_ids_says_so_instead_of_a_perfect_r2(tmp_path: Path):
-    from fittsctl.fitting import r2_text
+    from fittsctl.analysis.fitting import r2_text
 
     records = [_record(target=(0.0, 0.45), radius=0.03, durations=(0.20,), path="a"),
                _record(target=(0.0, 0.45), radius=0.03, durations=(0.22,), path="b"),

@@ -14,8 +14,8 @@ import pytest
 from typer.testing import CliRunner
 
 from fittsctl.cli import app
-from fittsctl.outputs import is_temporary
-from fittsctl.storage import is_complete, read_run
+from fittsctl.runs.outputs import is_temporary
+from fittsctl.runs.storage import is_complete, read_run
 from tests.conftest import CONFIGS, QUICK
 
 

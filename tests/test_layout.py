@@ -20,7 +20,7 @@ def _imports(path: Path, modules: set[str]) -> set[str]:
         if isinstance(node, ast.Import):
             names = [alias.name for alias in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            # "from fittsctl import trapezoid" imports the module fittsctl.trapezoid
+            # "from fittsctl import trapezoid" imports the module fittsctl.ocp.trapezoid
             names = [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
         else:
             continue
@@ -60,8 +60,10 @@ def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_the_import_graph_has_no_cycle():
     graph = _graph()
-    assert len(graph) > 15 and "fittsctl.transcription" in graph["fittsctl.ocp"]
+    assert len(graph) > 40 and "fittsctl.ocp.transcription" in graph["fittsctl.ocp.problem"]
     assert _cycle(graph) is None, " -> ".join(_cycle(graph))
+    rooms = _room_graph(graph)
+    assert _cycle(rooms) is None, " -> ".join(_cycle(rooms))
 
 
 def test_the_cycle_finder_finds_a_cycle():
@@ -69,22 +71,53 @@ def test_the_cycle_finder_finds_a_cycle():
     assert _cycle({"a": {"b"}, "b": set()}) is None
 
 
-def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
-    seen, stack = set(), [start]
-    while stack:
-        for target in graph.get(stack.pop(), ()):
-            if target not in seen:
-                seen.add(target)
-                stack.append(target)
-    return seen
+ROOMS = ["errors", "kinematics", "metrics", "config", "models", "ocp", "control", "runs", "analysis", "report", "cli",
+         "__main__"]
+"""The package's rooms from the bottom up: a module may import its own room and the rooms below it. The
+modules at the top (errors, the arm's sizes and geometry that the config validates against, the Fitts
+measures, the config) are below every package."""
+
+MAX_TOP_LEVEL_MODULES = 8
+
+
+def _room(module: str) -> str:
+    return module.split(".")[1]
+
+
+def _room_graph(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    rooms: dict[str, set[str]] = {}
+    for module, targets in graph.items():
+        if module != "fittsctl":
+            rooms.setdefault(_room(module), set()).update(_room(target) for target in targets if _room(target) != _room(module))
+    return rooms
+
+
+def _upward(graph: dict[str, set[str]]) -> list[str]:
+    rank = {room: index for index, room in enumerate(ROOMS)}
+    return sorted(f"{module} -> {target}" for module, targets in graph.items() if module != "fittsctl"
+                  for target in targets if rank[_room(target)] > rank[_room(module)])
+
+
+def test_every_module_lives_in_a_room_and_few_at_the_top():
+    graph = _graph()
+    assert {_room(module) for module in graph if module != "fittsctl"} == set(ROOMS)
+    top_level = sorted(path.name for path in PACKAGE.glob("*.py"))
+    assert len(top_level) <= MAX_TOP_LEVEL_MODULES, top_level
 
 
 def test_dependencies_point_down_the_pipeline():
-    graph = _graph()
-    science = [module for module in graph if module not in ("fittsctl.cli", "fittsctl.__main__", "fittsctl.cli_reference")]
-    for module in science:
-        assert "fittsctl.cli" not in _reachable(graph, module), f"{module} reaches the CLI"
-    assert "fittsctl.fitting" not in _reachable(graph, "fittsctl.mpc"), "MPC must not import the analysis stage"
-    assert "fittsctl.model" not in _reachable(graph, "fittsctl.config"), "config must not import the model"
-    for core in ("fittsctl.model", "fittsctl.transcription", "fittsctl.formulations.open_loop", "fittsctl.simulation"):
-        assert "fittsctl.storage" not in _reachable(graph, core), f"{core} must not know the run format"
+    assert _upward(_graph()) == []
+
+
+def test_an_upward_import_is_found():
+    graph = {"fittsctl.ocp.problem": {"fittsctl.runs.storage", "fittsctl.models.arm"}, "fittsctl.models.arm": {"fittsctl.config"}}
+    assert _upward(graph) == ["fittsctl.ocp.problem -> fittsctl.runs.storage"]
+
+
+def test_each_package_says_what_lives_there_and_what_it_may_import():
+    for init in sorted(PACKAGE.glob("*/__init__.py")):
+        docstring = ast.get_docstring(ast.parse(init.read_text())) or ""
+        modules = sorted(path.stem for path in init.parent.glob("*.py") if path.stem != "__init__")
+        modules += sorted(path.name + "/" for path in init.parent.iterdir() if (path / "__init__.py").exists())
+        assert [module for module in modules if f"``{module}``" not in docstring] == [], init
+        assert "import" in docstring, f"{init}: its docstring must say what the package may import"

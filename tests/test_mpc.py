@@ -14,9 +14,10 @@ from typer.testing import CliRunner
 
 from fittsctl.cli import app
 from fittsctl.config import load_task
+from fittsctl.control.mpc import ModelPredictiveController
+from fittsctl.control.simulation import ArmSimulator
 from fittsctl.errors import ConfigError
-from fittsctl.mpc import ModelPredictiveController, run_mpc
-from fittsctl.simulation import ArmSimulator
+from fittsctl.runs.stages import run_mpc
 from tests.conftest import CONFIGS
 
 REACH = str(CONFIGS / "reach.yaml")
@@ -240,7 +241,7 @@ def test_replans_work_with_the_limited_memory_hessian(tmp_path: Path):
 
 
 def test_force_with_fewer_repeats_leaves_no_stale_repeat(tmp_path: Path):
-    from fittsctl.fitting import read_records
+    from fittsctl.analysis.fitting import read_records
 
     run_mpc(_task("mpc.repeats=2"), tmp_path / "run")
     run_mpc(_task("mpc.repeats=1"), tmp_path / "run", force=True)
@@ -258,9 +259,9 @@ def test_a_replan_interval_shorter_than_an_interval_still_executes_one_interval_
 def test_a_repeat_whose_first_plan_is_infeasible_is_a_readable_recorded_failure(tmp_path: Path):
     """r = 1.2 cm at A = 15 cm is infeasible open loop: the repeat executes nothing (its start alone), is
     written as not reached, and every reader takes it as a failure rather than a corrupt file."""
-    from fittsctl.dataset import load_run
-    from fittsctl.fitting import read_records
-    from fittsctl.storage import read_run
+    from fittsctl.analysis.dataset import load_run
+    from fittsctl.analysis.fitting import read_records
+    from fittsctl.runs.storage import read_run
 
     task = load_task(CONFIGS / "reach.yaml", None, ["radius=0.012", "mpc.repeats=1"])
     run = run_mpc(task, tmp_path / "mpc")

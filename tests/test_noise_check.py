@@ -11,17 +11,17 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from fittsctl import noise_check
+from fittsctl.analysis import noise_check
+from fittsctl.analysis.noise_check import MAX_SAMPLES, Moments, check_noise, store_noise_check
 from fittsctl.cli import app
 from fittsctl.config import MAX_HDF5_INT, load_task
+from fittsctl.control.simulation import ArmSimulator, FeedbackSimulator, sample_motor_noise, sample_sensory_noise
 from fittsctl.errors import InputError, RunFormatError
 from fittsctl.kinematics import N_HAND_AXES, N_STATES
-from fittsctl.model import ArmModel
-from fittsctl.mpc import run_mpc
-from fittsctl.noise_check import MAX_SAMPLES, Moments, check_noise, store_noise_check
-from fittsctl.plan import run_plan
-from fittsctl.simulation import ArmSimulator, FeedbackSimulator, sample_motor_noise, sample_sensory_noise
-from fittsctl.storage import read_run
+from fittsctl.models.arm import ArmModel
+from fittsctl.runs.stages import run_mpc
+from fittsctl.runs.stages import run_plan
+from fittsctl.runs.storage import read_run
 from tests.conftest import CONFIGS
 
 runner = CliRunner()

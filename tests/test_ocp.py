@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from fittsctl.config import SolverSettings
-from fittsctl.covariance import CovariancePropagation
-from fittsctl.formulations import OpenLoopFormulation
-from fittsctl.ocp import ReachingProblem
-from fittsctl.transcription import ACTIVATION_MAX, ACTIVATION_MIN
-from fittsctl.ocp import plan_parameters
-from fittsctl.simulation import ArmSimulator
+from fittsctl.control.simulation import ArmSimulator
+from fittsctl.ocp.covariance import CovariancePropagation
+from fittsctl.ocp.formulations import OpenLoopFormulation
+from fittsctl.ocp.problem import ReachingProblem
+from fittsctl.ocp.problem import plan_parameters
+from fittsctl.ocp.transcription import ACTIVATION_MAX, ACTIVATION_MIN
 
 
 @pytest.fixture(scope="module")

@@ -19,11 +19,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from fittsctl import outputs
 from fittsctl.cli import app
-from fittsctl.claims import STALE_CLAIM_S, TrialClaim
 from fittsctl.errors import ConfigError, OutputError
-from fittsctl.outputs import (
+from fittsctl.runs import outputs
+from fittsctl.runs.claims import STALE_CLAIM_S, TrialClaim
+from fittsctl.runs.outputs import (
     MANIFEST_FILE,
     atomic_path,
     child,
@@ -161,7 +161,7 @@ def test_a_claim_that_cannot_be_written_leaves_no_claim_behind(tmp_path: Path, m
 
 
 def test_csv_numbers_are_the_shortest_text_that_reads_back_as_the_rounded_value():
-    from fittsctl.outputs import csv_number, csv_text
+    from fittsctl.runs.outputs import csv_number, csv_text
 
     assert csv_number(0.4 - 0.3) == "0.1" and csv_number(0.1 + 0.2) == "0.3"  # 0.10000000000000003, 0.30000000000000004
     assert csv_number(1 / 3) == "0.333333333333" and float(csv_number(1 / 3)) == pytest.approx(1 / 3, rel=1e-12)

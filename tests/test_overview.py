@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from fittsctl.analysis.noise_check import check_noise, store_noise_check
 from fittsctl.cli import app
-from fittsctl.mpc import run_mpc
-from fittsctl.noise_check import check_noise, store_noise_check
+from fittsctl.runs.stages import run_mpc
 from tests.conftest import PLANNING_STARTS, damage_sweep, parabola_peak
 
 runner = CliRunner()

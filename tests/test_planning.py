@@ -1,4 +1,4 @@
-"""Multi-start planning (fittsctl/planning.py): seeded random first guesses, every start kept and checked with
+"""Multi-start planning (fittsctl/ocp/multi_start.py): seeded random first guesses, every start kept and checked with
 the physics checks of a plan, distinct optima and the selection rules, in plans, sweeps and MPC."""
 
 from __future__ import annotations
@@ -14,15 +14,15 @@ from typer.testing import CliRunner
 
 from fittsctl.cli import app
 from fittsctl.config import PlanningSettings, TaskConfig, load_sweep_config
+from fittsctl.control.simulation import ArmSimulator
 from fittsctl.kinematics import inverse_kinematics
-from fittsctl.mpc import run_mpc
-from fittsctl.ocp import RANDOM_GUESS, plan_parameters, problem_for, solve_first_plan
-from fittsctl.plan import run_plan
-from fittsctl.planning import NO_START, distinct_optima, random_guess, select_start, start_generator
-from fittsctl.simulation import ArmSimulator
-from fittsctl.storage import read_run
-from fittsctl.transcription import ACTIVATION_MAX, ACTIVATION_MIN
-from fittsctl.trials import enumerate_trials, trial_seed
+from fittsctl.ocp.multi_start import NO_START, distinct_optima, random_guess, select_start, start_generator
+from fittsctl.ocp.problem import RANDOM_GUESS, plan_parameters, problem_for, solve_first_plan
+from fittsctl.ocp.transcription import ACTIVATION_MAX, ACTIVATION_MIN
+from fittsctl.runs.stages import run_mpc
+from fittsctl.runs.stages import run_plan
+from fittsctl.runs.storage import read_run
+from fittsctl.runs.trials import enumerate_trials, trial_seed
 from tests.conftest import CONFIGS, QUICK
 
 runner = CliRunner()

@@ -23,18 +23,20 @@ from matplotlib.colors import same_color, to_hex, to_rgba
 from matplotlib.text import Text
 from typer.testing import CliRunner
 
-from fittsctl import cli, plot_style, plotting
+from fittsctl.analysis.fitting import FitOptions, fit_records, read_records
+from fittsctl.analysis.noise_check import check_noise, store_noise_check
+from fittsctl.cli import commands as cli
 from fittsctl.cli import app
 from fittsctl.config import load_task
 from fittsctl.errors import ConfigError
-from fittsctl.fitting import FitOptions, fit_records, read_records
 from fittsctl.kinematics import forward_kinematics
-from fittsctl.mpc import run_mpc
-from fittsctl.noise_check import check_noise, store_noise_check
-from fittsctl.plan import run_plan
-from fittsctl.plot_style import ROLE_COLOURS, FigureStyle, parse_figsize
-from fittsctl.plotting import fit_label, fitts_figure, task_label
-from fittsctl.storage import read_run
+from fittsctl.report import plot_style
+from fittsctl.report import plotting
+from fittsctl.report.plot_style import ROLE_COLOURS, FigureStyle, parse_figsize
+from fittsctl.report.plotting import fit_label, fitts_figure, task_label
+from fittsctl.runs.stages import run_mpc
+from fittsctl.runs.stages import run_plan
+from fittsctl.runs.storage import read_run
 from tests.conftest import CONFIGS, PLANNING_STARTS
 
 runner = CliRunner()

@@ -6,8 +6,8 @@ import io
 
 from rich.console import Console
 
-from fittsctl.progress import ProgressBar, ProgressLines, SweepProgressView, TrialTimes, duration_text
-from fittsctl.sweep import SweepProgress, TrialOutcome
+from fittsctl.runs.progress import ProgressBar, ProgressLines, SweepProgressView, TrialTimes, duration_text
+from fittsctl.runs.sweep import SweepProgress, TrialOutcome
 
 
 class Clock:

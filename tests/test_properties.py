@@ -27,13 +27,13 @@ from hypothesis import strategies as st
 from hypothesis.configuration import set_hypothesis_home_dir
 from typer.testing import CliRunner
 
+from fittsctl.analysis.noise_check import check_noise, store_noise_check
 from fittsctl.cli import app
 from fittsctl.config import load_sweep_config, load_task
 from fittsctl.errors import ConfigError, RunFormatError
-from fittsctl.mpc import run_mpc
-from fittsctl.noise_check import check_noise, store_noise_check
-from fittsctl.plan import run_plan
-from fittsctl.storage import RunData, read_run
+from fittsctl.runs.stages import run_mpc
+from fittsctl.runs.stages import run_plan
+from fittsctl.runs.storage import RunData, read_run
 from tests.conftest import CONFIGS, QUICK
 
 # generated cases by the thousand: seconds each, so run with the long tests

@@ -14,7 +14,8 @@ import h5py
 import numpy as np
 import pytest
 
-from fittsctl import provenance
+import fittsctl
+from fittsctl.runs import provenance
 from tests.conftest import REPO
 
 
@@ -73,7 +74,7 @@ def test_a_result_records_the_command_that_made_it_its_host_git_commit_and_solve
 
 
 def _imported_from_checkout() -> bool:
-    return shutil.which("git") is not None and (REPO / ".git").exists() and Path(provenance.__file__).resolve().parent == REPO / "fittsctl"
+    return shutil.which("git") is not None and (REPO / ".git").exists() and Path(fittsctl.__file__).resolve().parent == REPO / "fittsctl"
 
 
 def test_git_commit_is_that_of_the_checkout_fittsctl_is_imported_from():
@@ -94,7 +95,7 @@ def test_solver_versions_are_the_ones_ipopt_reports_in_its_banner():
         "import json, casadi as ca\n"
         "x = ca.SX.sym('x')\n"
         "ca.nlpsol('s', 'ipopt', {'x': x, 'f': (x - 1) ** 2}, {'print_time': 0, 'ipopt.print_level': 5})(x0=0)\n"
-        "from fittsctl.provenance import solver_versions\n"
+        "from fittsctl.runs.provenance import solver_versions\n"
         "print('VERSIONS', json.dumps(solver_versions()))\n"
     )
     output = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True, timeout=60).stdout

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import yaml
 
+from fittsctl.analysis.fitting import ACTIVE_USAGE, FitOptions, fit_records, read_records
 from fittsctl.errors import InputError
-from fittsctl.fitting import ACTIVE_USAGE, FitOptions, fit_records, read_records
-from fittsctl.report import reproduce
-from fittsctl.sensing_report import CHI2_95_4DOF, mean_nees_band
-from fittsctl.storage import read_run
+from fittsctl.report.reproduction import reproduce
+from fittsctl.report.sensing import CHI2_95_4DOF, mean_nees_band
+from fittsctl.runs.storage import read_run
 from tests.conftest import CONFIGS
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fittsctl.ocp import plan_parameters
-from fittsctl.simulation import ArmSimulator, FeedbackSimulator, sample_motor_noise, sample_sensory_noise
-from fittsctl.transcription import FeedbackLaw
+from fittsctl.control.simulation import ArmSimulator, FeedbackSimulator, sample_motor_noise, sample_sensory_noise
+from fittsctl.ocp.problem import plan_parameters
+from fittsctl.ocp.transcription import FeedbackLaw
 
 
 @pytest.fixture(scope="module")

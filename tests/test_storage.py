@@ -11,17 +11,17 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from fittsctl import storage
+from fittsctl.analysis.dataset import load_run
+from fittsctl.analysis.fitting import read_records
+from fittsctl.analysis.noise_check import check_noise, store_noise_check
 from fittsctl.cli import app
 from fittsctl.config import load_task
-from fittsctl.dataset import load_run
 from fittsctl.errors import ConfigError, RunFormatError
-from fittsctl.fitting import read_records
-from fittsctl.mpc import run_mpc
-from fittsctl.noise_check import check_noise, store_noise_check
-from fittsctl.outputs import write_text_atomic
-from fittsctl.plan import run_plan
-from fittsctl.storage import (
+from fittsctl.runs import storage
+from fittsctl.runs.outputs import write_text_atomic
+from fittsctl.runs.stages import run_mpc
+from fittsctl.runs.stages import run_plan
+from fittsctl.runs.storage import (
     DuplicateRunsError,
     find_results,
     is_complete,

@@ -6,9 +6,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from fittsctl.formulations import FeedbackFormulation, OpenLoopFormulation
-from fittsctl.structure import StructuredDerivatives
-from fittsctl.transcription import TrapezoidalTranscription
+from fittsctl.ocp.formulations import FeedbackFormulation, OpenLoopFormulation
+from fittsctl.ocp.structure import StructuredDerivatives
+from fittsctl.ocp.transcription import TrapezoidalTranscription
 
 INTERVALS = 8
 

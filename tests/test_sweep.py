@@ -20,16 +20,16 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from fittsctl import sweep as sweep_module
-from fittsctl.claims import STALE_CLAIM_S, TrialClaim
 from fittsctl.cli import app
 from fittsctl.config import load_sweep_config
 from fittsctl.errors import ConfigError
-from fittsctl.outputs import MANIFEST_FILE
-from fittsctl.storage import is_complete, write_error
-from fittsctl.sweep import run_sweep, trial_complete, trial_folder
-from fittsctl.trials import MAX_TRIAL_ID_CHARS, default_shard, default_workers, enumerate_trials, parse_shard, select_shard
-from fittsctl.workers import Terminated
+from fittsctl.runs import sweep as sweep_module
+from fittsctl.runs.claims import STALE_CLAIM_S, TrialClaim
+from fittsctl.runs.outputs import MANIFEST_FILE
+from fittsctl.runs.storage import is_complete, write_error
+from fittsctl.runs.sweep import run_sweep, trial_complete, trial_folder
+from fittsctl.runs.trials import MAX_TRIAL_ID_CHARS, default_shard, default_workers, enumerate_trials, parse_shard, select_shard
+from fittsctl.runs.workers import Terminated
 from tests.conftest import CONFIGS, ended_pid, make_claim
 
 QUICK = CONFIGS / "fitts-quick.yaml"

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fittsctl.ocp import ReachingProblem, plan_parameters
-from fittsctl.transcription import Formulation, TrapezoidalTranscription
+from fittsctl.ocp.problem import ReachingProblem, plan_parameters
+from fittsctl.ocp.transcription import Formulation, TrapezoidalTranscription
 
 
 def test_layout_is_trajectory_then_formulation_then_duration(problem):

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from fittsctl.cli import app
-from fittsctl.outputs import subfolder
-from fittsctl.trials import MAX_TRIAL_ID_CHARS, trial_id
+from fittsctl.runs.outputs import subfolder
+from fittsctl.runs.trials import MAX_TRIAL_ID_CHARS, trial_id
 from tests.conftest import QUICK
 
 scalars = st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=40)

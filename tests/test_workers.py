@@ -1,4 +1,4 @@
-"""Worker processes: they ignore Ctrl-C and SIGTERM, and the parent stops them at once (fittsctl/workers.py)."""
+"""Worker processes: they ignore Ctrl-C and SIGTERM, and the parent stops them at once (fittsctl/runs/workers.py)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from fittsctl.workers import WorkerPool
+from fittsctl.runs.workers import WorkerPool
 from tests.conftest import start_slow_plan
 
 
@@ -44,7 +44,7 @@ def test_a_sigterm_handled_inside_a_finalizer_is_sent_again_not_printed():
     "Exception ignored in ..."): the interrupt is sent again and ends the process where it can."""
     script = """
 import os, signal, sys, time
-from fittsctl.workers import Terminated, stop_on_sigterm
+from fittsctl.runs.workers import Terminated, stop_on_sigterm
 
 stop_on_sigterm()
 

@@ -12,10 +12,10 @@ import h5py
 import numpy as np
 import pytest
 
+from fittsctl.analysis.noise_check import check_noise, store_noise_check
 from fittsctl.config import load_task
-from fittsctl.mpc import run_mpc
-from fittsctl.noise_check import check_noise, store_noise_check
-from fittsctl.plan import run_plan
+from fittsctl.runs.stages import run_mpc
+from fittsctl.runs.stages import run_plan
 from tests.conftest import CONFIGS, REPO
 
 xr = pytest.importorskip("xarray")

@@ -1,0 +1,145 @@
+"""Covariance propagation (docs/MODEL.md): the positive-definiteness preserving trapezoidal scheme.
+
+Over one interval the implicit trapezoid ``G = x_next - x - dt/2 (f(x, u, w) + f(x_next, u_next, w)) = 0``,
+linearized at ``w = 0``, maps the state covariance ``P`` to
+
+    P_next = M (DG_DX P DG_DX^T + DG_DW Sigma_w DG_DW^T) M^T,   M = DG_DZ^-1,   Sigma_w = sigma_m^2 / dt I.
+
+The optimal control problem imposes this in the inverse-free form ``DG_DZ P_next DG_DZ^T = (...)``
+(:attr:`CovariancePropagation.defect`); :meth:`CovariancePropagation.propagate` evaluates it forward.
+
+The Jacobians are taken at ``w = 0`` (the paper's equations) or, to measure the choice of the paper's
+MATLAB code, at ``w = diag(Sigma_w)``: every component ``sigma_m^2 / dt`` (:func:`linearization_noise`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from fittsctl.kinematics import N_MUSCLES, N_STATES
+from fittsctl.models.arm import ArmModel
+from fittsctl.ocp import trapezoid
+
+NOISE_LINEARIZATIONS = ("zero", "paper-code")
+UPPER_TRIANGLE = np.triu_indices(N_STATES)
+"""Row and column indices of the 10 entries that a symmetric 4x4 covariance is stored by, row by row."""
+N_COVARIANCE_ENTRIES = len(UPPER_TRIANGLE[0])
+
+
+def symmetric(entries) -> ca.SX:
+    """4x4 symmetric SX matrix from its 10 upper-triangular entries (row by row)."""
+    matrix = ca.SX.zeros(N_STATES, N_STATES)
+    for k, (row, col) in enumerate(zip(*UPPER_TRIANGLE)):
+        matrix[row, col] = entries[k]
+        matrix[col, row] = entries[k]
+    return matrix
+
+
+def upper(matrix) -> ca.SX:
+    """The 10 upper-triangular entries of a symmetric 4x4 SX matrix, row by row."""
+    return ca.vertcat(*(matrix[row, col] for row, col in zip(*UPPER_TRIANGLE)))
+
+
+def upper_entries(matrix: np.ndarray) -> np.ndarray:
+    """The 10 upper-triangular entries of symmetric 4x4 arrays (..., 4, 4), row by row."""
+    return np.asarray(matrix)[..., UPPER_TRIANGLE[0], UPPER_TRIANGLE[1]]
+
+
+def from_upper_entries(entries: np.ndarray) -> np.ndarray:
+    """Symmetric (..., 4, 4) arrays from their upper-triangular entries (..., 10)."""
+    entries = np.asarray(entries)
+    matrices = np.zeros((*entries.shape[:-1], N_STATES, N_STATES))
+    matrices[..., UPPER_TRIANGLE[0], UPPER_TRIANGLE[1]] = entries
+    matrices[..., UPPER_TRIANGLE[1], UPPER_TRIANGLE[0]] = entries
+    return matrices
+
+
+def linearization_noise(linearization: str, motor_noise_std, dt):
+    """The noise value at which df/dx and df/dw are evaluated: 0, or the paper's MATLAB code's diag(Sigma_w) = sigma_m^2 / dt."""
+    if linearization == "zero":
+        return ca.DM.zeros(N_MUSCLES)
+    if linearization == "paper-code":
+        return motor_noise_std**2 / dt * ca.DM.ones(N_MUSCLES)
+    raise ValueError(f"unknown noise linearization {linearization!r}; choose from {', '.join(NOISE_LINEARIZATIONS)}")
+
+
+def interval_terms(a_start, c_start, a_end, c_end, covariance, dt, noise_variance):
+    """``(DG_DZ, DG_DX P DG_DX^T + DG_DW Sigma DG_DW^T)`` of one interval from the point Jacobians
+    ``A = df/dx`` and ``C = df/dnoise`` at its two ends: the trapezoid rule's Jacobians with respect to the
+    start state, the end state and the noise held over the interval. ``noise_variance`` is the discrete
+    variance of each noise channel (a vector, ``Sigma = diag(noise_variance)``) or one variance for all."""
+    identity = ca.DM.eye(N_STATES)
+    dg_dx = trapezoid.defect(identity, 0, a_start, 0, dt)
+    dg_dz = trapezoid.defect(0, identity, 0, a_end, dt)
+    dg_dw = trapezoid.defect(0, 0, c_start, c_end, dt)
+    if isinstance(noise_variance, (ca.SX, ca.DM)) and noise_variance.numel() > 1:
+        noise_spread = dg_dw @ ca.diag(noise_variance) @ dg_dw.T
+    else:
+        noise_spread = noise_variance * (dg_dw @ dg_dw.T)
+    return dg_dz, dg_dx @ covariance @ dg_dx.T + noise_spread
+
+
+@dataclass(frozen=True)
+class CovariancePropagation:
+    """The covariance recursion of one arm, as CasADi functions built once."""
+
+    step: ca.Function
+    """``(x, u, x_next, u_next, P, dt, sigma_m) -> P_next`` (explicit form, Jacobians at the build's linearization)."""
+    defect: ca.Function
+    """``(A, C, A_next, C_next, P, P_next, dt, sigma_m) -> DG_DZ P_next DG_DZ^T - (...)``, zero when ``P_next``
+    follows from ``P``; takes the point Jacobians so that a caller computes each point's only once."""
+
+    @classmethod
+    def build(cls, model: ArmModel, linearization: str = "zero") -> CovariancePropagation:
+        x, x_next = ca.SX.sym("x", N_STATES), ca.SX.sym("x_next", N_STATES)
+        u, u_next = ca.SX.sym("u", N_MUSCLES), ca.SX.sym("u_next", N_MUSCLES)
+        a_start, a_end = ca.SX.sym("A", N_STATES, N_STATES), ca.SX.sym("A_next", N_STATES, N_STATES)
+        c_start, c_end = ca.SX.sym("C", N_STATES, N_MUSCLES), ca.SX.sym("C_next", N_STATES, N_MUSCLES)
+        covariance = ca.SX.sym("P", N_STATES, N_STATES)
+        covariance_next = ca.SX.sym("P_next", N_STATES, N_STATES)
+        dt, sigma = ca.SX.sym("dt"), ca.SX.sym("sigma_m")
+
+        dg_dz, spread = interval_terms(a_start, c_start, a_end, c_end, covariance, dt, sigma**2 / dt)
+        defect = ca.Function(
+            "covariance_defect",
+            [a_start, c_start, a_end, c_end, covariance, covariance_next, dt, sigma],
+            [dg_dz @ covariance_next @ dg_dz.T - spread],
+            ["A", "C", "A_next", "C_next", "P", "P_next", "dt", "sigma_m"],
+            ["defect"],
+        )
+
+        noise = linearization_noise(linearization, sigma, dt)
+        jacobians_start = model.dynamics_jacobians(x, u, noise)
+        jacobians_end = model.dynamics_jacobians(x_next, u_next, noise)
+        dg_dz, spread = interval_terms(*jacobians_start, *jacobians_end, covariance, dt, sigma**2 / dt)
+        step_map = ca.solve(dg_dz, ca.DM.eye(N_STATES))
+        step = ca.Function(
+            "covariance_step",
+            [x, u, x_next, u_next, covariance, dt, sigma],
+            [step_map @ spread @ step_map.T],
+            ["x", "u", "x_next", "u_next", "P", "dt", "sigma_m"],
+            ["P_next"],
+        )
+        return cls(step=step, defect=defect)
+
+    def propagate(
+        self,
+        state: np.ndarray,
+        activation: np.ndarray,
+        duration_s: float,
+        initial_covariance: np.ndarray,
+        motor_noise_std: float,
+    ) -> np.ndarray:
+        """Covariances (K, 4, 4) along a trajectory of K points (``state`` (K, 4), ``activation`` (K, 6))."""
+        points = state.shape[0]
+        dt = duration_s / (points - 1)
+        covariances = np.empty((points, N_STATES, N_STATES))
+        covariances[0] = initial_covariance
+        for i in range(points - 1):
+            covariances[i + 1] = np.array(
+                self.step(state[i], activation[i], state[i + 1], activation[i + 1], covariances[i], dt, motor_noise_std)
+            )
+        return covariances

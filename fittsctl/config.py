@@ -602,9 +602,10 @@ class SweepConfig(_Settings):
     mpc: MpcSettings = MpcSettings()
     """MPC settings of the mpc trials; each trial's noise seed is derived from ``mpc.seed`` and its index."""
     grid: dict[str, list[Any]]
-    """Task keys (dotted for nested ones, e.g. ``solver.max_iter``) with lists of values; the trials are their
-    Cartesian product, for each mode. Each value once: two that are one value once read (``1``, ``1.0`` and
-    ``"1"``; numbers equal to 12 significant digits) are refused."""
+    """Task keys (dotted for nested ones, e.g. ``solver.max_iter``; a model key under ``model.``) with lists of
+    values; the trials are their Cartesian product, for each mode. Each value once: two that are one
+    value once read (``1``, ``1.0`` and ``"1"``; numbers equal to 12 significant digits) are refused. The model's
+    numbers are NLP parameters: varying them builds and compiles nothing more."""
 
     @field_validator("name")
     @classmethod

@@ -25,8 +25,7 @@ from fittsctl.report.animation import (
 from fittsctl.cli import app
 from fittsctl.config import load_task
 from fittsctl.models.arm import ArmModel
-from fittsctl.runs.stages import run_mpc
-from fittsctl.runs.stages import run_plan
+from fittsctl.runs.stages import run_mpc, run_plan
 from fittsctl.runs.storage import read_run
 from tests.conftest import CONFIGS
 

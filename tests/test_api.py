@@ -14,8 +14,7 @@ from fittsctl.config import TaskConfig
 from fittsctl.control.mpc import MpcResult
 from fittsctl.ocp import problem as ocp
 from fittsctl.ocp.plan import PlanResult
-from fittsctl.runs.stages import run_mpc
-from fittsctl.runs.stages import run_plan
+from fittsctl.runs.stages import run_mpc, run_plan
 from tests.conftest import CONFIGS, parabola_peak
 
 

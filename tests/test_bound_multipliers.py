@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 
 from fittsctl.config import TaskConfig, load_task
+from fittsctl.models.arm import ArmModel
 from fittsctl.ocp.problem import plan_parameters, problem_for
 from fittsctl.ocp.transcription import PlanSolution
-from fittsctl.runs.stages import run_mpc
-from fittsctl.runs.stages import run_plan
+from fittsctl.runs.stages import run_mpc, run_plan
 from tests.conftest import CONFIGS
 
 REACH = CONFIGS / "reach.yaml"
@@ -55,7 +55,7 @@ class Usage:
 
 
 def _usage(task: TaskConfig, solution: PlanSolution) -> Usage:
-    model = problem_for(task).model
+    model = ArmModel.build(task.model)
     final_state, final_covariance = solution.state[-1], solution.covariance[-1]
     position_jacobian = np.array(model.hand_position_jacobian(final_state))
     velocity_jacobian = np.array(model.hand_velocity_jacobian(final_state))

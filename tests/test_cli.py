@@ -17,8 +17,7 @@ from typer.core import TyperOption
 from typer.main import get_command
 from typer.testing import CliRunner
 
-from fittsctl import __version__
-from fittsctl import config
+from fittsctl import __version__, config
 from fittsctl.cli import app
 from fittsctl.config import load_sweep_config, load_task
 from tests.conftest import CONFIGS, start_slow_plan

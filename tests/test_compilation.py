@@ -25,9 +25,7 @@ from typer.testing import CliRunner
 
 from fittsctl.cli import app
 from fittsctl.errors import ConfigError
-from fittsctl.ocp import compilation
-from fittsctl.ocp import problem as ocp
-from fittsctl.ocp import structure
+from fittsctl.ocp import compilation, problem as ocp, structure
 from fittsctl.ocp.formulations import FORMULATIONS
 from fittsctl.ocp.problem import ReachingProblem, plan_parameters
 from tests.conftest import CONFIGS, QUICK
@@ -157,9 +155,9 @@ def test_cache_info_says_what_each_library_is_for(arm, reach_task, cache):
     assert info.exit_code == 0, info.output
     entries = {entry["name"]: entry for entry in json.loads(info.stdout)["libraries"]}
     entry = entries[library.name]
-    model_hash = hashlib.sha256(reach_task.model.model_dump_json().encode()).hexdigest()[:12]
-    assert (entry["formulation"], entry["intervals"], entry["hessian"], entry["flags"], entry["model_sha256"]) == (
-        "open-loop", 6, "exact", ["-O0"], model_hash)
+    # the library serves every value of the model's parameters: its record names the model's kind, no values
+    assert (entry["formulation"], entry["intervals"], entry["hessian"], entry["flags"], entry["model"], entry["model_sha256"]) == (
+        "open-loop", 6, "exact", ["-O0"], "arm26", None)
     assert entry["sha256"] == hashlib.sha256(library.read_bytes()).hexdigest() and entry["bytes"] == library.stat().st_size
     assert entry["created"].endswith("+00:00")
     assert entries["plan-open-loop-n6-0123456789abcdef01234567.so"]["about"] == compilation.UNKNOWN_LIBRARY
@@ -167,8 +165,8 @@ def test_cache_info_says_what_each_library_is_for(arm, reach_task, cache):
     assert plain.exit_code == 0
     lines = plain.stdout.splitlines()
     described = lines[lines.index(f"  {library.name}  {library.stat().st_size / 1e6:.1f} MB") + 1]
-    assert described.startswith(f"      open-loop (noise linearization {reach_task.noise_linearization}), N = 6, model {model_hash} (")
-    assert described.endswith(f"), exact Hessian, -O0, created {entry['created'][:16].replace('T', ' ')} UTC")
+    assert described == (f"      open-loop (noise linearization {reach_task.noise_linearization}), N = 6, model arm26, exact Hessian, "
+                         f"-O0, created {entry['created'][:16].replace('T', ' ')} UTC")
     assert f"      {compilation.UNKNOWN_LIBRARY}" in lines
 
 
@@ -492,7 +490,7 @@ def test_compiled_open_loop_plan_equals_the_virtual_machines(arm, reach_task, tm
     from fittsctl.runs.storage import write_plan_group
 
     with h5py.File(tmp_path / "result.h5", "w") as result:
-        write_plan_group(result, problem, plan)
+        write_plan_group(result, arm, problem, plan)
     with h5py.File(tmp_path / "result.h5") as result:
         attributes = result["solver"].attrs
         assert attributes["evaluation"] == "compiled" and attributes["compiled_library"].endswith(".so")

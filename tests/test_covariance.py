@@ -51,7 +51,7 @@ def test_trapezoid_recursion_converges_to_the_continuous_lyapunov_solution(arm):
     errors = []
     for intervals in (250, 1000):
         state, activation = _path(np.linspace(0, duration, intervals + 1), duration)
-        final = propagation.propagate(state, activation, duration, P0, SIGMA)[-1]
+        final = propagation.propagate(state, activation, duration, P0, SIGMA, arm.parameters)[-1]
         errors.append(np.linalg.norm(final - reference) / np.linalg.norm(reference))
     assert errors[1] < 2e-4
     # second order: four times finer steps, about sixteen times smaller error
@@ -61,12 +61,12 @@ def test_trapezoid_recursion_converges_to_the_continuous_lyapunov_solution(arm):
 def test_propagated_covariances_are_symmetric_positive_definite(arm):
     duration = 0.3
     state, activation = _path(np.linspace(0, duration, 41), duration)
-    covariances = CovariancePropagation.build(arm).propagate(state, activation, duration, P0, SIGMA)
+    covariances = CovariancePropagation.build(arm).propagate(state, activation, duration, P0, SIGMA, arm.parameters)
     np.testing.assert_allclose(covariances, covariances.transpose(0, 2, 1), rtol=1e-12, atol=1e-18)
     assert np.all(np.linalg.eigvalsh(covariances) > 0)
 
 
-def test_monte_carlo_of_the_noisy_simulator_matches_the_propagation(problem, reach_task):
+def test_monte_carlo_of_the_noisy_simulator_matches_the_propagation(arm, problem, reach_task):
     """Open-loop rollouts of the planned activations, with P0-distributed starts and per-interval noise
     held over each interval, have the covariance the propagation predicts (first intervals of a plan)."""
     parameters = plan_parameters(reach_task)
@@ -77,7 +77,7 @@ def test_monte_carlo_of_the_noisy_simulator_matches_the_propagation(problem, rea
     rng = np.random.default_rng(20261212)
     starts = rng.multivariate_normal(plan.state[0], P0, size=samples)
     noise = sample_motor_noise(rng, SIGMA, dt, (samples, points - 1))
-    states = ArmSimulator(problem.model).rollout(starts, plan.activation[:points], noise, dt)
+    states = ArmSimulator(arm).rollout(starts, plan.activation[:points], noise, dt)
     empirical = np.cov(states[:, -1].T)
     predicted = plan.covariance[points - 1]
     # variance estimates from 4000 samples have a relative standard error of about 2.2 %
@@ -86,7 +86,7 @@ def test_monte_carlo_of_the_noisy_simulator_matches_the_propagation(problem, rea
     assert empirical[0, 1] / np.sqrt(empirical[0, 0] * empirical[1, 1]) == pytest.approx(correlation, abs=0.05)
 
 
-def test_monte_carlo_over_the_whole_plan_matches_the_propagated_hand_covariance(problem, reach_task):
+def test_monte_carlo_over_the_whole_plan_matches_the_propagated_hand_covariance(arm, problem, reach_task):
     """Open-loop executions of a whole plan: the hand's end-point std (where the accuracy bound is active)
     and the mid-movement std agree with H P H^T of the propagation."""
     from fittsctl.models.arm import HandTrajectory
@@ -97,8 +97,8 @@ def test_monte_carlo_over_the_whole_plan_matches_the_propagated_hand_covariance(
     rng = np.random.default_rng(7)
     starts = rng.multivariate_normal(plan.state[0], P0, size=samples)
     noise = sample_motor_noise(rng, SIGMA, dt, (samples, reach_task.intervals))
-    states = ArmSimulator(problem.model).rollout(starts, plan.activation, noise, dt)
-    predicted = HandTrajectory.of(problem.model, plan.state, plan.covariance).position_covariance
+    states = ArmSimulator(arm).rollout(starts, plan.activation, noise, dt)
+    predicted = HandTrajectory.of(arm, plan.state, plan.covariance).position_covariance
     for point in (reach_task.intervals // 2, reach_task.intervals):
-        hands = np.array(problem.model.hand_position.map(samples)(states[:, point].T)).T
+        hands = arm.hand_positions(states[:, point])
         np.testing.assert_allclose(hands.std(axis=0), np.sqrt(np.diag(predicted[point])), rtol=0.08)

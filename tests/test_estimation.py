@@ -202,7 +202,7 @@ OPEN_LOOP_NODES = (0, 20, 40)
 
 
 @pytest.fixture(scope="module")
-def open_loop_filtering(problem, delayed_task):
+def open_loop_filtering(arm, problem, delayed_task):
     """NEES at OPEN_LOOP_NODES of OPEN_LOOP_SAMPLES noisy executions of the first plan from x_0 ~ N(x_start, P_0),
     each filtered from (x_start, P_0) with its measurements delivered 0.05 s late: the filter's exact assumptions.
     The delayed estimate at node k is computed here as the undelayed filter at the last node whose measurement
@@ -215,7 +215,7 @@ def open_loop_filtering(problem, delayed_task):
     rng = np.random.default_rng(2024)
     starts = rng.multivariate_normal(parameters.start_state, parameters.initial_covariance, size=OPEN_LOOP_SAMPLES)
     motor_noise = sample_motor_noise(rng, delayed_task.motor_noise_std, dt, (OPEN_LOOP_SAMPLES, intervals))
-    states = ArmSimulator(problem.model).rollout(starts, plan.activation, motor_noise, dt)
+    states = ArmSimulator(arm).rollout(starts, plan.activation, motor_noise, dt)
     sensing = delayed_task.sensing
     sensory_noise = sample_sensory_noise(rng, sensing.position_std, sensing.velocity_std, dt, (OPEN_LOOP_SAMPLES, intervals))
     measured = _sensed_by_hand(delayed_task, states[:, 1:]) + sensory_noise
@@ -271,7 +271,7 @@ def test_predict_is_the_noise_free_simulator_step_and_the_covariance_step(arm, r
     expected = simulator.step(state, activation, next_activation, np.zeros(6), dt)
     np.testing.assert_allclose(predicted, expected, rtol=0, atol=1e-10)
     expected_covariance = np.array(CovariancePropagation.build(arm).step(
-        state, activation, expected, next_activation, covariance, dt, sigma))
+        state, activation, expected, next_activation, covariance, dt, sigma, arm.parameters))
     np.testing.assert_allclose(predicted_covariance, expected_covariance, rtol=1e-10, atol=1e-10 * np.abs(covariance).max())
     # and by central differences of the simulator's step: P_next = F P F^T + G (sigma^2 / dt) G^T
     step = 1e-6

@@ -15,8 +15,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from fittsctl.cli import commands as cli
-from fittsctl.cli import app
+from fittsctl.cli import app, commands as cli
 from fittsctl.analysis.fitting import (
     ACTIVE_USAGE,
     FIT_ID_FORMULAS,

@@ -38,20 +38,20 @@ def noisy_run(tmp_path_factory):
     return run_mpc(_task("mpc.repeats=3", "mpc.seed=7"), tmp_path_factory.mktemp("mpc") / "run")
 
 
-def test_noise_free_mpc_needs_at_most_a_couple_of_replans(problem):
+def test_noise_free_mpc_needs_at_most_a_couple_of_replans(arm, problem):
     task = _task("motor_noise_std=0")
     execution = ModelPredictiveController(problem, task).execute(np.random.default_rng(0))
     assert execution.reached and execution.replans <= 2
     assert np.all(execution.noise == 0)
-    assert _inside_stop_region(problem.model, task, execution.state[-1])
+    assert _inside_stop_region(arm, task, execution.state[-1])
 
 
-def test_noisy_reaches_end_in_the_stop_region_and_only_there(noisy_run, problem):
+def test_noisy_reaches_end_in_the_stop_region_and_only_there(arm, noisy_run, problem):
     task = _task()
     for execution in noisy_run.executions:
         assert execution.reached and execution.status.startswith("reached")
-        assert _inside_stop_region(problem.model, task, execution.state[-1])
-        assert not any(_inside_stop_region(problem.model, task, state) for state in execution.state[:-1])
+        assert _inside_stop_region(arm, task, execution.state[-1])
+        assert not any(_inside_stop_region(arm, task, state) for state in execution.state[:-1])
         assert all(record.solution.success for record in execution.plans)
         assert execution.duration == pytest.approx(execution.time[-1])
 
@@ -93,8 +93,8 @@ def test_repeat_folder_config_reproduces_that_repeat(noisy_run, tmp_path: Path):
     assert np.array_equal(alone.executions[0].state, noisy_run.executions[1].state)
 
 
-def test_reintegrating_the_stored_controls_and_noise_reproduces_the_stored_states(noisy_run, problem):
-    simulator = ArmSimulator(problem.model)
+def test_reintegrating_the_stored_controls_and_noise_reproduces_the_stored_states(arm, noisy_run, problem):
+    simulator = ArmSimulator(arm)
     with h5py.File(noisy_run.out_dir / "repeat-002" / "result.h5") as result:
         time, state = result["time"][:], result["state"][:]
         activation, noise = result["activation"][:], result["noise"][:]

@@ -19,8 +19,7 @@ from fittsctl.control.simulation import ArmSimulator, FeedbackSimulator, sample_
 from fittsctl.errors import InputError, RunFormatError
 from fittsctl.kinematics import N_HAND_AXES, N_STATES
 from fittsctl.models.arm import ArmModel
-from fittsctl.runs.stages import run_mpc
-from fittsctl.runs.stages import run_plan
+from fittsctl.runs.stages import run_mpc, run_plan
 from fittsctl.runs.storage import read_run
 from tests.conftest import CONFIGS
 
@@ -118,7 +117,7 @@ def _statistics_of_the_draws(run_folder: Path, samples: int, seed: int, chunk: i
         noise = sample_motor_noise(rng, run.config.motor_noise_std, dt, (count, points - 1))
         states.append(ArmSimulator(model).rollout(starts, trajectory.activation, noise, dt))
     states = np.concatenate(states)
-    hands = np.array(model.hand_position.map(samples * points)(states.reshape(-1, N_STATES).T)).T.reshape(samples, points, N_HAND_AXES)
+    hands = model.hand_positions(states.reshape(-1, N_STATES)).reshape(samples, points, N_HAND_AXES)
 
     def covariance(values):
         centred = values - values.mean(axis=0)
@@ -268,7 +267,7 @@ def test_clipped_commands_counted_by_hand_on_gains_scaled_up(feedback_plan: Path
     motor = sample_motor_noise(rng, run.config.motor_noise_std, dt, (samples, points - 1))
     sensory = sample_sensory_noise(rng, run.config.sensing.position_std, run.config.sensing.velocity_std, dt, (samples, points - 1))
     states, _ = FeedbackSimulator(model).rollout(starts, activation, law, motor, sensory, dt)
-    hands = np.array(model.hand_position.map(samples)(states[:, -1].T)).T
+    hands = model.hand_positions(states[:, -1])
     np.testing.assert_array_equal(check.end_points, hands)
 
     sensed = _sensed(run.config.model, states)  # (S, K, 4)

@@ -11,8 +11,7 @@ from fittsctl.config import SolverSettings
 from fittsctl.control.simulation import ArmSimulator
 from fittsctl.ocp.covariance import CovariancePropagation
 from fittsctl.ocp.formulations import OpenLoopFormulation
-from fittsctl.ocp.problem import ReachingProblem
-from fittsctl.ocp.problem import plan_parameters
+from fittsctl.ocp.problem import ReachingProblem, plan_parameters, problem_for
 from fittsctl.ocp.transcription import ACTIVATION_MAX, ACTIVATION_MIN
 
 
@@ -22,11 +21,11 @@ def paper_plan(problem, reach_task):
     return parameters, problem.solve(parameters, problem.initial_guess(parameters, reach_task.initial_guess))
 
 
-def test_plan_converges_to_a_feasible_reach(paper_plan, problem):
+def test_plan_converges_to_a_feasible_reach(arm, paper_plan, problem):
     parameters, plan = paper_plan
     assert plan.success and plan.return_status == "Solve_Succeeded"
     assert 0.1 < plan.duration < 0.6
-    arm = problem.model
+    arm = arm
     final = plan.state[-1]
     np.testing.assert_allclose(np.array(arm.hand_position(final)).ravel(), parameters.target, atol=1e-6)
     np.testing.assert_allclose(np.array(arm.hand_velocity(final)).ravel(), 0.0, atol=1e-6)
@@ -38,14 +37,15 @@ def test_plan_converges_to_a_feasible_reach(paper_plan, problem):
     np.testing.assert_allclose(plan.time, np.linspace(0, plan.duration, len(plan.time)))
 
 
-def test_end_point_variance_bounds_hold_for_the_independently_propagated_covariance(paper_plan, problem):
+def test_end_point_variance_bounds_hold_for_the_independently_propagated_covariance(arm, paper_plan, problem):
     parameters, plan = paper_plan
     propagated = problem.formulation.propagation.propagate(
-        plan.state, plan.activation, plan.duration, parameters.initial_covariance, parameters.motor_noise_std
+        plan.state, plan.activation, plan.duration, parameters.initial_covariance, parameters.motor_noise_std,
+        parameters.model_parameters,
     )
     # the NLP's covariance variables satisfy the explicit recursion
     np.testing.assert_allclose(plan.covariance, propagated, rtol=1e-4, atol=1e-12)
-    arm, final = problem.model, plan.state[-1]
+    arm, final = arm, plan.state[-1]
     position_jacobian = np.array(arm.hand_position_jacobian(final))
     velocity_jacobian = np.array(arm.hand_velocity_jacobian(final))
     position_variance = np.diag(position_jacobian @ propagated[-1] @ position_jacobian.T)
@@ -57,9 +57,9 @@ def test_end_point_variance_bounds_hold_for_the_independently_propagated_covaria
                velocity_variance.max() / (parameters.velocity_accuracy / 2) ** 2) > 0.999
 
 
-def test_planned_states_are_the_noise_free_trapezoid_integration(paper_plan, problem):
+def test_planned_states_are_the_noise_free_trapezoid_integration(arm, paper_plan, problem):
     _, plan = paper_plan
-    simulator = ArmSimulator(problem.model)
+    simulator = ArmSimulator(arm)
     dt = plan.duration / problem.intervals
     state = plan.state[0]
     for i in range(problem.intervals):
@@ -103,7 +103,22 @@ def test_the_paper_code_noise_linearization_is_consistent_and_different(arm, rea
     parameters = plan_parameters(reach_task)
     plan = problem.solve(parameters, problem.initial_guess(parameters, reach_task.initial_guess))
     assert plan.success
-    arguments = (plan.state, plan.activation, plan.duration, parameters.initial_covariance, parameters.motor_noise_std)
+    arguments = (plan.state, plan.activation, plan.duration, parameters.initial_covariance, parameters.motor_noise_std,
+                 parameters.model_parameters)
     np.testing.assert_allclose(plan.covariance, problem.formulation.propagation.propagate(*arguments), rtol=1e-4, atol=1e-12)
     at_zero = CovariancePropagation.build(arm, "zero").propagate(*arguments)
     assert np.max(np.abs(at_zero[-1] - plan.covariance[-1]) / np.abs(plan.covariance[-1]).max()) > 1e-3
+
+
+def test_one_nlp_serves_every_value_of_the_model_and_a_new_zero_is_another(reach_task):
+    """The model's non-zero numbers are NLP parameters: a changed mass or muscle force is the same problem; its
+    zeros are structure (the muscles that do not cross a joint): one made non-zero is another problem."""
+    problem = problem_for(reach_task)
+    heavier = reach_task.with_changes(**{"model.skeleton.m2": 1.1, "model.muscles.max_isometric_force": [600, 500, 800, 800, 400, 550]})
+    assert problem_for(heavier) is problem
+    rows = [list(row) for row in reach_task.model.muscles.moment_arm.rows]
+    assert rows[0][0] == 0.0  # the brachialis does not cross the shoulder
+    rows[0][0] = 0.01
+    crossing = reach_task.with_changes(**{"model.muscles.moment_arm.rows": rows})
+    assert problem_for(crossing, expected_solves=1) is not problem  # built on the virtual machine: no compile here
+    assert problem.transcription.parameter_vector(plan_parameters(heavier))[1] == 1.1  # skeleton.m2, after m1

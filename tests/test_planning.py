@@ -16,11 +16,11 @@ from fittsctl.cli import app
 from fittsctl.config import PlanningSettings, TaskConfig, load_sweep_config
 from fittsctl.control.simulation import ArmSimulator
 from fittsctl.kinematics import inverse_kinematics
+from fittsctl.models.arm import ArmModel
 from fittsctl.ocp.multi_start import NO_START, distinct_optima, random_guess, select_start, start_generator
 from fittsctl.ocp.problem import RANDOM_GUESS, plan_parameters, problem_for, solve_first_plan
 from fittsctl.ocp.transcription import ACTIVATION_MAX, ACTIVATION_MIN
-from fittsctl.runs.stages import run_mpc
-from fittsctl.runs.stages import run_plan
+from fittsctl.runs.stages import run_mpc, run_plan
 from fittsctl.runs.storage import read_run
 from fittsctl.runs.trials import enumerate_trials, trial_seed
 from tests.conftest import CONFIGS, QUICK
@@ -112,7 +112,8 @@ def test_every_converged_start_passes_the_physics_checks_of_a_plan(multi_start_r
     run = read_run(multi_start_run, with_starts=True)
     problem = problem_for(multi_start_task)
     parameters = plan_parameters(multi_start_task)
-    simulator = ArmSimulator(problem.model)
+    model = ArmModel.build(multi_start_task.model)
+    simulator = ArmSimulator(model)
     for index in np.flatnonzero(run.starts.success):
         plan = run.starts.plans[index]
         duration = run.starts.duration[index]
@@ -123,9 +124,10 @@ def test_every_converged_start_passes_the_physics_checks_of_a_plan(multi_start_r
             step = simulator.step(plan.state[i], plan.activation[i], plan.activation[i + 1], np.zeros(6), dt)
             np.testing.assert_allclose(step, plan.state[i + 1], atol=1e-6)
         propagated = problem.formulation.propagation.propagate(
-            plan.state, plan.activation, duration, parameters.initial_covariance, parameters.motor_noise_std)
+            plan.state, plan.activation, duration, parameters.initial_covariance, parameters.motor_noise_std,
+            parameters.model_parameters)
         np.testing.assert_allclose(plan.covariance, propagated, rtol=1e-4, atol=1e-12)
-        jacobian = np.array(problem.model.hand_position_jacobian(plan.state[-1]))
+        jacobian = np.array(model.hand_position_jacobian(plan.state[-1]))
         assert np.all(np.diag(jacobian @ propagated[-1] @ jacobian.T) <= (multi_start_task.radius / 2) ** 2 * (1 + 1e-4))
         assert ACTIVATION_MIN - 1e-8 <= plan.activation.min() and plan.activation.max() <= ACTIVATION_MAX + 1e-8
         np.testing.assert_allclose(plan.hand_position[-1], multi_start_task.target, atol=1e-6)

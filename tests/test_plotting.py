@@ -25,17 +25,14 @@ from typer.testing import CliRunner
 
 from fittsctl.analysis.fitting import FitOptions, fit_records, read_records
 from fittsctl.analysis.noise_check import check_noise, store_noise_check
-from fittsctl.cli import commands as cli
-from fittsctl.cli import app
+from fittsctl.cli import app, commands as cli
 from fittsctl.config import load_task
 from fittsctl.errors import ConfigError
 from fittsctl.kinematics import forward_kinematics
-from fittsctl.report import plot_style
-from fittsctl.report import plotting
+from fittsctl.report import plot_style, plotting
 from fittsctl.report.plot_style import ROLE_COLOURS, FigureStyle, parse_figsize
 from fittsctl.report.plotting import fit_label, fitts_figure, task_label
-from fittsctl.runs.stages import run_mpc
-from fittsctl.runs.stages import run_plan
+from fittsctl.runs.stages import run_mpc, run_plan
 from fittsctl.runs.storage import read_run
 from tests.conftest import CONFIGS, PLANNING_STARTS
 

@@ -31,8 +31,7 @@ from fittsctl.analysis.noise_check import check_noise, store_noise_check
 from fittsctl.cli import app
 from fittsctl.config import load_sweep_config, load_task
 from fittsctl.errors import ConfigError, RunFormatError
-from fittsctl.runs.stages import run_mpc
-from fittsctl.runs.stages import run_plan
+from fittsctl.runs.stages import run_mpc, run_plan
 from fittsctl.runs.storage import RunData, read_run
 from tests.conftest import CONFIGS, QUICK
 

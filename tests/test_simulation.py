@@ -17,19 +17,19 @@ def plan(problem, reach_task):
 
 
 @pytest.mark.parametrize("integrator, tolerance", [("trapezoid", 1e-6), ("rk4", 5e-3)])
-def test_noise_free_open_loop_execution_reproduces_the_plan(problem, plan, integrator, tolerance):
+def test_noise_free_open_loop_execution_reproduces_the_plan(arm, problem, plan, integrator, tolerance):
     """The trapezoid is the plan's own discretization (exact to solver tolerance); RK4 with substeps
     integrates the same activations more finely, so it differs by the plan's discretization error."""
-    simulator = ArmSimulator(problem.model, integrator)
+    simulator = ArmSimulator(arm, integrator)
     dt = plan.duration / problem.intervals
     states = simulator.rollout(plan.state[:1], plan.activation, np.zeros((1, problem.intervals, 6)), dt)[0]
     assert np.max(np.abs(states[:, :2] - plan.state[:, :2])) < tolerance
-    final_hand = np.array(problem.model.hand_position(states[-1])).ravel()
-    assert np.linalg.norm(final_hand - np.array(problem.model.hand_position(plan.state[-1])).ravel()) < tolerance
+    final_hand = np.array(arm.hand_position(states[-1])).ravel()
+    assert np.linalg.norm(final_hand - np.array(arm.hand_position(plan.state[-1])).ravel()) < tolerance
 
 
-def test_rollout_matches_single_steps(problem, plan):
-    simulator = ArmSimulator(problem.model)
+def test_rollout_matches_single_steps(arm, problem, plan):
+    simulator = ArmSimulator(arm)
     dt = plan.duration / problem.intervals
     rng = np.random.default_rng(3)
     noise = sample_motor_noise(rng, 0.036, dt, (2, 5))
@@ -58,7 +58,7 @@ def test_sensory_noise_has_the_discrete_variance_and_zero_stds_give_zeros():
     assert silent.shape == (3, 5, 4) and np.all(silent == 0)
 
 
-def test_closed_loop_without_gains_and_sensory_noise_is_the_open_loop_rollout(problem, plan):
+def test_closed_loop_without_gains_and_sensory_noise_is_the_open_loop_rollout(arm, problem, plan):
     """K = 0: the commands are the planned activations (inside [0, 1]), whatever the sensed mean."""
     dt = plan.duration / problem.intervals
     rng = np.random.default_rng(5)
@@ -66,16 +66,16 @@ def test_closed_loop_without_gains_and_sensory_noise_is_the_open_loop_rollout(pr
     motor = sample_motor_noise(rng, 0.036, dt, (3, points - 1))
     starts = plan.state[0] + rng.normal(0, 1e-2, size=(3, 4))
     law = FeedbackLaw(gain=np.zeros((points, 6, 4)), sensed_mean=rng.normal(size=(points, 4)), command_std=np.zeros((points, 6)))
-    closed, clipped = FeedbackSimulator(problem.model).rollout(starts, plan.activation, law, motor, np.zeros((3, points - 1, 4)), dt)
-    np.testing.assert_array_equal(closed, ArmSimulator(problem.model).rollout(starts, plan.activation, motor, dt))
+    closed, clipped = FeedbackSimulator(arm).rollout(starts, plan.activation, law, motor, np.zeros((3, points - 1, 4)), dt)
+    np.testing.assert_array_equal(closed, ArmSimulator(arm).rollout(starts, plan.activation, motor, dt))
     assert clipped == 0
 
 
-def test_closed_loop_step_solves_the_trapezoid_with_clipped_commands(problem, plan):
+def test_closed_loop_step_solves_the_trapezoid_with_clipped_commands(arm, problem, plan):
     """One interval under a gain that clips: the end state solves the implicit trapezoid with the commands
     clip(u + K (s(x) + nu - s_bar), 0, 1) at both ends (computed here with numpy), and the count is by hand."""
     dt = plan.duration / problem.intervals
-    model = problem.model
+    model = arm
     start = plan.state[10]
     gain = np.zeros((2, 6, 4))
     gain[:, 0, 2], gain[:, 1, 2] = 40.0, -40.0  # muscles 0 and 1 on the hand's x velocity, opposite ways

@@ -19,8 +19,7 @@ from fittsctl.config import load_task
 from fittsctl.errors import ConfigError, RunFormatError
 from fittsctl.runs import storage
 from fittsctl.runs.outputs import write_text_atomic
-from fittsctl.runs.stages import run_mpc
-from fittsctl.runs.stages import run_plan
+from fittsctl.runs.stages import run_mpc, run_plan
 from fittsctl.runs.storage import (
     DuplicateRunsError,
     find_results,

@@ -664,3 +664,41 @@ def test_a_trial_whose_hand_starts_inside_its_target_is_a_recorded_error_and_the
     assert CliRunner().invoke(app, ["show", str(out)]).exit_code == 0  # the stored sweep stays readable
     fitted = CliRunner().invoke(app, ["fit", str(out), "--json"])
     assert {mode: fit["n_trials"] for mode, fit in json.loads(fitted.stdout)["fits"].items()} == {"plan": 1, "mpc": 1}  # errors not fitted
+
+
+def test_a_sweep_over_a_model_parameter_solves_one_nlp_and_equals_plans_with_the_value_in_the_model_file(tmp_path: Path):
+    """The model's numbers are NLP parameters: a grid over ``model.skeleton.m2`` runs on one compiled library, and
+    each trial is the plan of a model file holding that value, solved by a fresh process that compiles nothing."""
+    values = [0.9, 1.0, 1.1]
+    base = {"start": {"hand": [0.0, 0.30]}, "target": [0.0, 0.45], "radius": 0.03, "nodes": 10, "solver": {"compile": "always"}}
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump({"name": "m2", "model": str(CONFIGS / "model.yaml"), "modes": ["plan"], "base": base,
+                                    "grid": {"model.skeleton.m2": values}}))
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, "-m", "fittsctl", "sweep", str(path), "--out", str(out), "--workers", "1"],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    rows = _index(out)
+    assert [float(row["model.skeleton.m2"]) for row in rows] == values
+    libraries = set()
+    for row, value in zip(rows, values):
+        with h5py.File(out / row["path"] / "result.h5") as result:
+            solver = result["solver"].attrs
+            assert solver["evaluation"] == "compiled" and bool(result.attrs["success"])
+            libraries.add(solver["compiled_library"])
+            duration, objective = float(result.attrs["duration"]), float(solver["objective"])
+        model = yaml.safe_load((CONFIGS / "model.yaml").read_text())
+        model["skeleton"]["m2"] = value
+        (tmp_path / f"model-{value}.yaml").write_text(yaml.safe_dump(model))
+        task = {**base, "name": f"m2-{value}", "model": f"model-{value}.yaml"}
+        (tmp_path / f"task-{value}.yaml").write_text(yaml.safe_dump(task))
+        plan = subprocess.run([sys.executable, "-m", "fittsctl", "plan", str(tmp_path / f"task-{value}.yaml"),
+                               "--out", str(tmp_path / f"plan-{value}"), "-q"], capture_output=True, text=True, timeout=600)
+        assert plan.returncode == 0, plan.stderr
+        with h5py.File(tmp_path / f"plan-{value}" / "result.h5") as result:
+            assert bool(result["solver"].attrs["compiled_cached"]), "a changed model value compiled again"
+            libraries.add(result["solver"].attrs["compiled_library"])
+            assert float(result.attrs["duration"]) == pytest.approx(duration, rel=1e-9)
+            assert float(result["solver"].attrs["objective"]) == pytest.approx(objective, rel=1e-9)
+    assert len(libraries) == 1 and "" not in libraries
+    assert len({float(row["duration_s"]) for row in rows}) == 3  # the value changed the plan

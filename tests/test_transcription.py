@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import yaml
 
+from fittsctl.models.arm import parameter_names
 from fittsctl.ocp.problem import ReachingProblem, plan_parameters
 from fittsctl.ocp.transcription import Formulation, TrapezoidalTranscription
+from tests.conftest import CONFIGS
 
 
 def test_layout_is_trajectory_then_formulation_then_duration(problem):
@@ -26,11 +29,19 @@ def test_parameters_are_packed_by_name(problem, reach_task):
     vector = problem.transcription.parameter_vector(parameters)
     covariance = parameters.initial_covariance
     expected = np.concatenate([
-        parameters.target, [parameters.radius, parameters.velocity_accuracy, parameters.motor_noise_std],
+        parameters.model_parameters, parameters.target,
+        [parameters.radius, parameters.velocity_accuracy, parameters.motor_noise_std],
         covariance[np.triu_indices(4)], [parameters.k_u, parameters.k_t],
     ])
     np.testing.assert_array_equal(vector, expected)
     assert vector.size == problem.transcription.nlp["p"].numel()
+    # the model's parameters are the numbers of the model YAML, named by their keys
+    model_file = yaml.safe_load((CONFIGS / "model.yaml").read_text())
+    names = parameter_names(reach_task.model)
+    assert vector[names.index("skeleton.m2")] == model_file["skeleton"]["m2"]
+    assert vector[names.index("muscles.moment_arm.rows.3.1")] == model_file["muscles"]["moment_arm"]["rows"][3][1]
+    assert vector[names.index("muscles.passive_force_length.kpe")] == model_file["muscles"]["passive_force_length"]["kpe"]
+    assert len(names) == len(parameters.model_parameters) == 84
 
 
 def test_pack_and_unpack_are_inverse_with_the_covariance_scaling(problem):

@@ -14,8 +14,7 @@ import pytest
 
 from fittsctl.analysis.noise_check import check_noise, store_noise_check
 from fittsctl.config import load_task
-from fittsctl.runs.stages import run_mpc
-from fittsctl.runs.stages import run_plan
+from fittsctl.runs.stages import run_mpc, run_plan
 from tests.conftest import CONFIGS, REPO
 
 xr = pytest.importorskip("xarray")

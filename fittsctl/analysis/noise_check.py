@@ -227,8 +227,7 @@ def check_noise(run_folder: Path, samples: int = 1000, seed: int = 0) -> NoiseCh
             sensory_noise = sample_sensory_noise(rng, sensing.position_std, sensing.velocity_std, dt, (count, points - 1))
             states, clipped = simulator.rollout(starts, trajectory.activation, feedback, noise, sensory_noise, dt)
             clipped_commands += clipped
-        hand_of_all = model.hand_position.map(count * points)
-        hands = np.array(hand_of_all(states.reshape(-1, N_STATES).T)).T.reshape(count, points, N_HAND_AXES)
+        hands = model.hand_positions(states.reshape(-1, N_STATES)).reshape(count, points, N_HAND_AXES)
         state_moments.add(states)
         hand_moments.add(hands)
         end_points[first:first + count] = hands[:, -1]

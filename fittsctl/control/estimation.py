@@ -52,7 +52,7 @@ class ExtendedKalmanFilter:
         u, u_next, dt, sigma = ca.SX.sym("u", N_MUSCLES), ca.SX.sym("u_next", N_MUSCLES), ca.SX.sym("dt"), ca.SX.sym("sigma_m")
         next_state = _trapezoid_mean_step(model, x, u, u_next, dt)
         next_covariance = CovariancePropagation.build(model, noise_linearization).step(
-            x, u, next_state, u_next, covariance, dt, sigma)
+            x, u, next_state, u_next, covariance, dt, sigma, model.parameters)
         self._predict = ca.Function(
             "ekf_predict", [x, covariance, u, u_next, dt, sigma], [next_state, (next_covariance + next_covariance.T) / 2],
             ["x", "P", "u", "u_next", "dt", "sigma_m"], ["x_next", "P_next"],

@@ -44,9 +44,11 @@ class ModelPredictiveController:
 
     def __init__(self, problem: ReachingProblem, task: TaskConfig):
         self.problem, self.task, self.settings = problem, task, task.mpc
-        self.simulator = ArmSimulator(problem.model, task.mpc.integrator)
+        self.model = ArmModel.build(task.model)
+        """The task's arm at its parameters (the problem's NLP takes them as parameters)."""
+        self.simulator = ArmSimulator(self.model, task.mpc.integrator)
         self.kalman_filter = (
-            ExtendedKalmanFilter(problem.model, task.motor_noise_std, task.noise_linearization)
+            ExtendedKalmanFilter(self.model, task.motor_noise_std, task.noise_linearization)
             if task.mpc.estimator == "ekf" else None
         )
         self._starts: MultiStartPlan | None = None
@@ -66,8 +68,7 @@ class ModelPredictiveController:
         return bool(np.all(np.abs(self._hand(state)[0] - self.task.target) < self.task.radius))
 
     def _hand(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        model = self.problem.model
-        return np.array(model.hand_position(state)).ravel(), np.array(model.hand_velocity(state)).ravel()
+        return np.array(self.model.hand_position(state)).ravel(), np.array(self.model.hand_velocity(state)).ravel()
 
     def execute(self, rng: np.random.Generator, repeat: int = 0, sensing_rng: np.random.Generator | None = None) -> Execution:
         """One noisy reach with the motor noise of ``rng``; ``repeat`` selects its first plan (:meth:`first_plans`).
@@ -403,7 +404,7 @@ def execute_repeats(task: TaskConfig, problem: ReachingProblem, write: RepeatWri
         if write is not None:
             write(repeat, execution, time.perf_counter() - started)
         executions.append(execution)
-        repeats.append(MpcRepeat.of(problem.model, repeat, execution, time.perf_counter() - started))
+        repeats.append(MpcRepeat.of(controller.model, repeat, execution, time.perf_counter() - started))
     return executions, repeats
 
 

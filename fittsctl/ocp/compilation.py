@@ -882,8 +882,9 @@ UNKNOWN_LIBRARY = "unknown (no record of it: never loaded, and left by cache cle
 
 def library_info(library: Path) -> dict:
     """One library as ``fittsctl cache info`` shows it: ``name``, ``bytes`` and, from its record, what it is
-    for (``formulation``, ``intervals`` N, ``model`` description and ``model_sha256`` (12 hex digits of its
-    parameters), ``hessian``, ``flags``, ``created`` (UTC), ``sha256``), and ``about``: those in one line, or
+    for (``formulation``, ``intervals`` N, ``model``: the model's kind, whose every parameter value the library
+    serves (a library of an earlier version also has ``model_sha256``, 12 hex digits of the parameters it was built
+    for), ``hessian``, ``flags``, ``created`` (UTC), ``sha256``), and ``about``: those in one line, or
     :data:`UNKNOWN_LIBRARY` for a library without a record."""
     info = {"name": library.name, "bytes": _size(library)}
     record = library_record(library)
@@ -899,6 +900,8 @@ def library_info(library: Path) -> dict:
         parts.append(f"N = {record['intervals']}")
     if record.get("model_sha256"):
         parts.append(f"model {record['model_sha256']}" + (f" ({record['model']})" if record.get("model") else ""))
+    elif record.get("model"):
+        parts.append(f"model {record['model']}")
     if record.get("hessian"):
         parts.append(f"{record['hessian']} Hessian")
     if record.get("flags"):

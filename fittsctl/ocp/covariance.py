@@ -87,7 +87,8 @@ class CovariancePropagation:
     """The covariance recursion of one arm, as CasADi functions built once."""
 
     step: ca.Function
-    """``(x, u, x_next, u_next, P, dt, sigma_m) -> P_next`` (explicit form, Jacobians at the build's linearization)."""
+    """``(x, u, x_next, u_next, P, dt, sigma_m, p) -> P_next`` (explicit form, Jacobians at the build's linearization;
+    ``p`` the arm's parameters)."""
     defect: ca.Function
     """``(A, C, A_next, C_next, P, P_next, dt, sigma_m) -> DG_DZ P_next DG_DZ^T - (...)``, zero when ``P_next``
     follows from ``P``; takes the point Jacobians so that a caller computes each point's only once."""
@@ -101,6 +102,8 @@ class CovariancePropagation:
         covariance = ca.SX.sym("P", N_STATES, N_STATES)
         covariance_next = ca.SX.sym("P_next", N_STATES, N_STATES)
         dt, sigma = ca.SX.sym("dt"), ca.SX.sym("sigma_m")
+        parameters = ca.SX.sym("p", model.functions.parameter_count)
+        arm = model.at(parameters)
 
         dg_dz, spread = interval_terms(a_start, c_start, a_end, c_end, covariance, dt, sigma**2 / dt)
         defect = ca.Function(
@@ -112,15 +115,15 @@ class CovariancePropagation:
         )
 
         noise = linearization_noise(linearization, sigma, dt)
-        jacobians_start = model.dynamics_jacobians(x, u, noise)
-        jacobians_end = model.dynamics_jacobians(x_next, u_next, noise)
+        jacobians_start = arm.dynamics_jacobians(x, u, noise)
+        jacobians_end = arm.dynamics_jacobians(x_next, u_next, noise)
         dg_dz, spread = interval_terms(*jacobians_start, *jacobians_end, covariance, dt, sigma**2 / dt)
         step_map = ca.solve(dg_dz, ca.DM.eye(N_STATES))
         step = ca.Function(
             "covariance_step",
-            [x, u, x_next, u_next, covariance, dt, sigma],
+            [x, u, x_next, u_next, covariance, dt, sigma, parameters],
             [step_map @ spread @ step_map.T],
-            ["x", "u", "x_next", "u_next", "P", "dt", "sigma_m"],
+            ["x", "u", "x_next", "u_next", "P", "dt", "sigma_m", "p"],
             ["P_next"],
         )
         return cls(step=step, defect=defect)
@@ -132,14 +135,17 @@ class CovariancePropagation:
         duration_s: float,
         initial_covariance: np.ndarray,
         motor_noise_std: float,
+        model_parameters: np.ndarray,
     ) -> np.ndarray:
-        """Covariances (K, 4, 4) along a trajectory of K points (``state`` (K, 4), ``activation`` (K, 6))."""
+        """Covariances (K, 4, 4) along a trajectory of K points (``state`` (K, 4), ``activation`` (K, 6)) of the
+        arm with parameters ``model_parameters``."""
         points = state.shape[0]
         dt = duration_s / (points - 1)
         covariances = np.empty((points, N_STATES, N_STATES))
         covariances[0] = initial_covariance
         for i in range(points - 1):
             covariances[i + 1] = np.array(
-                self.step(state[i], activation[i], state[i + 1], activation[i + 1], covariances[i], dt, motor_noise_std)
+                self.step(state[i], activation[i], state[i + 1], activation[i + 1], covariances[i], dt, motor_noise_std,
+                          model_parameters)
             )
         return covariances

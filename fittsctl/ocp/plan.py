@@ -120,7 +120,7 @@ def plan_starts(task: TaskConfig, problem: ReachingProblem, hint: bool) -> tuple
 def plan_result(task: TaskConfig, problem: ReachingProblem, starts: MultiStartPlan, hint: RadiusHint | None,
             started: float) -> PlanResult:
     solution = starts.plan
-    fields = SolvedPlan.fields_of(problem.model, solution)
+    fields = SolvedPlan.fields_of(ArmModel.build(task.model), solution)
     fields["success"] = starts.success
     return PlanResult(
         **fields,

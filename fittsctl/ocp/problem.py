@@ -22,7 +22,7 @@ import numpy as np
 
 from fittsctl.config import InitialGuess, PlanningSettings, SolverSettings, TaskConfig
 from fittsctl.errors import ConfigError
-from fittsctl.models.arm import ArmModel
+from fittsctl.models.arm import ArmModel, model_structure, parameter_values
 from fittsctl.ocp.compilation import COMPILE_FIRST, compile_choice, compiler_flags, compiler_missing
 from fittsctl.ocp.formulations import FORMULATIONS, OpenLoopFormulation
 from fittsctl.ocp.structure import derivative_functions
@@ -58,7 +58,7 @@ class ReachingProblem:
     def __init__(self, model: ArmModel, intervals: int, solver: SolverSettings, formulation: Formulation,
                  expected_solves: float = math.inf):
         started = time.perf_counter()
-        self.model, self.intervals, self.settings, self.formulation = model, intervals, solver, formulation
+        self.intervals, self.settings, self.formulation = intervals, solver, formulation
         self.transcription = TrapezoidalTranscription(model, intervals, self.formulation)
         self.n_variables, self.n_constraints = self.transcription.n_variables, self.transcription.n_constraints
         self.evaluation = derivative_functions(self.transcription, solver, expected_solves, formulation.compile_break_even_solves)
@@ -373,7 +373,8 @@ _problems: dict[str, ReachingProblem] = {}
 
 
 def _problem_key(task: TaskConfig) -> str:
-    return "|".join((task.model.model_dump_json(), str(task.intervals), FORMULATIONS[task.formulation].task_key(task),
+    # the model's structure, never its values: they are the NLP's parameters
+    return "|".join((model_structure(task.model), str(task.intervals), FORMULATIONS[task.formulation].task_key(task),
                      task.solver.model_dump_json()))
 
 
@@ -461,6 +462,8 @@ def plan_parameters(task: TaskConfig) -> PlanParameters:
         initial_covariance=np.diag(task.initial_covariance),
         k_u=task.k_u,
         k_t=task.k_t,
+        model_parameters=parameter_values(task.model),
+        segment_lengths_m=(task.model.skeleton.l1, task.model.skeleton.l2),
         sensory_noise_std=(task.sensing.position_std, task.sensing.velocity_std),
         excitation_margin=task.feedback.excitation_margin,
     )

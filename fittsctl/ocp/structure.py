@@ -16,7 +16,6 @@ are what :mod:`fittsctl.ocp.compilation` compiles to C.
 
 from __future__ import annotations
 
-import hashlib
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from fittsctl.config import SolverSettings
+from fittsctl.models.arm import MODEL_KIND
 from fittsctl.ocp.compilation import cache_folder, compile_for_setting, compiler_missing
 from fittsctl.ocp.transcription import TrapezoidalTranscription
 
@@ -377,31 +377,18 @@ def derivative_functions(transcription: TrapezoidalTranscription, settings: Solv
 
 def library_about(transcription: TrapezoidalTranscription, settings: SolverSettings) -> dict:
     """What a plan's compiled library is for, recorded beside it (``fittsctl cache info``): the formulation
-    and its NLP-changing setting, N, the model (its description and 12 hex digits of the sha256 of its
-    parameters) and the Hessian."""
+    and its NLP-changing setting, N, the model's kind (its parameter values are the NLP's parameters: one library
+    serves them all) and the Hessian."""
     formulation = transcription.formulation
     detail = ""
     if hasattr(formulation, "noise_linearization"):
         detail = f"noise linearization {formulation.noise_linearization}"
     elif hasattr(formulation, "free_gains"):
         detail = f"gains {'free' if formulation.free_gains else 'zero'}"
-    config = transcription.model.config
     return {
         "formulation": formulation.name,
         "formulation_detail": detail,
         "intervals": transcription.intervals,
-        "model": _shortened(config.description),
-        "model_sha256": hashlib.sha256(config.model_dump_json().encode()).hexdigest()[:12],
+        "model": MODEL_KIND,
         "hessian": settings.hessian,
     }
-
-
-def _shortened(text: str, limit: int = 40) -> str:
-    """``text`` on one line, cut after the last whole word within ``limit`` characters (``...`` marks a cut)."""
-    words = text.split()
-    kept = ""
-    for word in words:
-        if len(kept) + len(word) + 1 > limit:
-            return f"{kept.rstrip(',;:')}..."
-        kept = f"{kept} {word}".strip()
-    return kept

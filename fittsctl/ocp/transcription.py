@@ -69,6 +69,10 @@ class PlanParameters:
     """Effort weight."""
     k_t: float
     """Duration weight (1/s)."""
+    model_parameters: np.ndarray
+    """The arm's parameter vector p (:func:`fittsctl.models.arm.parameter_values`): the model config's numbers."""
+    segment_lengths_m: tuple[float, float]
+    """The arm's segment lengths ``(l1, l2)`` (m), for the first guess's target posture."""
     sensory_noise_std: tuple[float, float] = (0.0, 0.0)
     """Continuous-time stds ``(sigma_p, sigma_v)`` of the sensed hand position (m) and velocity (m/s):
     the feedback plan's sensory noise (docs/MODEL.md, "Sensing")."""
@@ -269,21 +273,23 @@ class TrapezoidalTranscription:
     """
 
     def __init__(self, model: ArmModel, intervals: int, formulation: Formulation):
-        self.model, self.intervals, self.formulation = model, intervals, formulation
+        self.intervals, self.formulation = intervals, formulation
         self.points = intervals + 1
-        self.states = ca.SX.sym("x", N_STATES, self.points)
-        self.activations = ca.SX.sym("u", N_MUSCLES, self.points)
-        self.duration = ca.SX.sym("T")
-        self.dt = self.duration / intervals
-        zero_noise = ca.DM.zeros(N_MUSCLES)
-        self.rates = [model.dynamics(self.states[:, i], self.activations[:, i], zero_noise) for i in range(self.points)]
-        """``f(x_i, u_i, 0)`` at every point."""
-
         self._parameters: list[_Parameter] = []
         self._formulation_variables: list[_VariableBlock] = []
         self._path_constraints: list[_ConstraintBlock] = []
         self._terminal_constraints: list[_ConstraintBlock] = []
         self._effort_terms: list[ca.SX] = []
+
+        self.model = model.at(self.parameter("model", model.functions.parameter_count, lambda p: p.model_parameters))
+        """The arm at the NLP's parameter ``model`` (its p): one NLP for every value of the model's parameters."""
+        self.states = ca.SX.sym("x", N_STATES, self.points)
+        self.activations = ca.SX.sym("u", N_MUSCLES, self.points)
+        self.duration = ca.SX.sym("T")
+        self.dt = self.duration / intervals
+        zero_noise = ca.DM.zeros(N_MUSCLES)
+        self.rates = [self.model.dynamics(self.states[:, i], self.activations[:, i], zero_noise) for i in range(self.points)]
+        """``f(x_i, u_i, 0)`` at every point."""
 
         target = self.parameter("target", N_HAND_AXES, lambda p: p.target)
         formulation.declare(self)
@@ -485,8 +491,7 @@ class TrapezoidalTranscription:
         """A first guess: the state path of ``guess.state``, constant activations and ``T = guess.duration_s``."""
         state = np.tile(parameters.start_state, (self.points, 1))
         if guess.state == "interpolate":
-            skeleton = self.model.config.skeleton
-            target_joints = np.array(inverse_kinematics(skeleton.l1, skeleton.l2, parameters.target))
+            target_joints = np.array(inverse_kinematics(*parameters.segment_lengths_m, parameters.target))
             progress = np.linspace(0.0, 1.0, self.points)[:, None]
             travel = target_joints - parameters.start_state[:N_JOINTS]
             state[:, :N_JOINTS] += (3 * progress**2 - 2 * progress**3) * travel

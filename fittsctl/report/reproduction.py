@@ -49,8 +49,7 @@ from fittsctl.report.planning import PlanningExperiment, render_planning, run_pl
 from fittsctl.report.plotting import plot_runs, select_extremes
 from fittsctl.report.sensing import SensingExperiment, render_sensing, run_sensing_experiment, sensing_conditions
 from fittsctl.runs.outputs import make_folder, write_text_atomic
-from fittsctl.runs.stages import run_mpc
-from fittsctl.runs.stages import run_plan
+from fittsctl.runs.stages import run_mpc, run_plan
 from fittsctl.runs.storage import repeat_folder_name
 from fittsctl.runs.sweep import run_sweep
 from fittsctl.runs.trials import enumerate_trials

@@ -29,7 +29,7 @@ from fittsctl.config import MAX_CONFIG_BYTES, STORED, TaskConfig
 from fittsctl.control.execution import EstimationRecord, Execution
 from fittsctl.errors import RunFormatError
 from fittsctl.kinematics import HAND_AXES, N_HAND_AXES, N_MUSCLES, N_STATES, STATE_NAMES, STATE_UNITS
-from fittsctl.models.arm import HandTrajectory
+from fittsctl.models.arm import ArmModel, HandTrajectory
 from fittsctl.ocp.multi_start import MultiStartPlan
 from fittsctl.ocp.problem import RadiusHint, ReachingProblem, plan_parameters
 from fittsctl.ocp.structure import Evaluation
@@ -233,15 +233,15 @@ BOUND_MULTIPLIER_ATTRIBUTES = {
 holds: 0 when that end-point accuracy bound is inactive, positive when active (docs/FORMAT.md)."""
 
 
-def write_plan_group(group: h5py.Group, problem: ReachingProblem, solution: PlanSolution, time_offset_s: float = 0.0,
+def write_plan_group(group: h5py.Group, model: ArmModel, problem: ReachingProblem, solution: PlanSolution, time_offset_s: float = 0.0,
                      time_name: str = "time", time_description: str = "point times from 0 to the duration T") -> None:
     """One plan in the FORMAT.md plan layout, with its ``/solver`` attributes, into ``group``; its time
     dimension is ``time_name`` (``plan_time`` for a plan whose points are not its ancestors' ``time``: the plans
     of an MPC repeat and the starts of multi-start planning)."""
-    hand = HandTrajectory.of(problem.model, solution.state, solution.covariance)
+    hand = HandTrajectory.of(model, solution.state, solution.covariance)
     write_trajectory(
         group, solution.time + time_offset_s, solution.state, solution.activation, hand.position, hand.velocity,
-        problem.model.config.muscles.names, solution.covariance, hand.position_covariance, time_name, time_description,
+        model.config.muscles.names, solution.covariance, hand.position_covariance, time_name, time_description,
     )
     solver = group.create_group("solver")
     solver.attrs.update(
@@ -301,7 +301,7 @@ def write_feedback_group(group: h5py.Group, feedback: FeedbackLaw, time_name: st
                   "std of each muscle's command from feedback, sqrt(diag(K (S P S^T + Sigma_s) K^T))")
 
 
-def write_starts_group(result: h5py.File, problem: ReachingProblem, starts: MultiStartPlan) -> None:
+def write_starts_group(result: h5py.File, model: ArmModel, problem: ReachingProblem, starts: MultiStartPlan) -> None:
     """``/starts``: per start of multi-start planning its outcome (datasets over the ``start`` dimension) and,
     in ``/starts/NNN``, its plan in the plan layout; attribute ``selected`` (-1: none converged)."""
     group = result.create_group(STARTS_GROUP)
@@ -324,7 +324,7 @@ def write_starts_group(result: h5py.File, problem: ReachingProblem, starts: Mult
         dataset.dims[0].attach_scale(scale)
     group.attrs.update({"selected": starts.selected, "optima": starts.optima})
     for index, solution in enumerate(solutions):
-        write_plan_group(group.create_group(f"{index:03d}"), problem, solution, 0.0, PLAN_TIME,
+        write_plan_group(group.create_group(f"{index:03d}"), model, problem, solution, 0.0, PLAN_TIME,
                          "the start's point times, from 0 to its duration T")
 
 
@@ -344,11 +344,13 @@ def write_plan_run(folder: Path, task: TaskConfig, problem: ReachingProblem, sta
     if hint is not None:
         attributes.update(hint=hint.text, open_loop_feasible_radius=hint.feasible_radius_m)
 
+    model = ArmModel.build(task.model)
+
     def fill(result: h5py.File) -> None:
         write_task_group(result, task)
-        write_plan_group(result, problem, solution)
+        write_plan_group(result, model, problem, solution)
         if starts.random:
-            write_starts_group(result, problem, starts)
+            write_starts_group(result, model, problem, starts)
 
     write_run_folder(folder, task.to_yaml(), attributes, fill)
 
@@ -356,6 +358,7 @@ def write_plan_run(folder: Path, task: TaskConfig, problem: ReachingProblem, sta
 def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, execution: Execution, repeat: int,
                     wall_time_s: float) -> None:
     """One MPC repeat's run folder: the executed reach at the root, its noise, and every plan under ``/plans``."""
+    model = ArmModel.build(task.model)
     attributes = {
         "wall_time_s": wall_time_s,
         "mode": "mpc",
@@ -374,10 +377,10 @@ def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, ex
 
     def fill(result: h5py.File) -> None:
         write_task_group(result, task)
-        hand = HandTrajectory.of(problem.model, execution.state)
+        hand = HandTrajectory.of(model, execution.state)
         write_trajectory(
             result, execution.time, execution.state, execution.activation, hand.position, hand.velocity,
-            problem.model.config.muscles.names, time_description="executed point times from 0 to the stop",
+            model.config.muscles.names, time_description="executed point times from 0 to the stop",
         )
         interval = dimension_scale(result, "interval", execution.time[:-1], "s", "start time of each executed interval")
         write_dataset(
@@ -390,11 +393,11 @@ def write_execution(folder: Path, task: TaskConfig, problem: ReachingProblem, ex
             result.create_group("sensing").attrs.update(task.sensing.model_dump())
             write_estimation(result, execution.estimation)
         if execution.starts is not None:
-            write_starts_group(result, problem, execution.starts)
+            write_starts_group(result, model, problem, execution.starts)
         plans = result.create_group("plans")
         for index, record in enumerate(execution.plans):
             group = plans.create_group(f"{index:03d}")
-            write_plan_group(group, problem, record.solution, record.start_time_s, PLAN_TIME,
+            write_plan_group(group, model, problem, record.solution, record.start_time_s, PLAN_TIME,
                              "plan point times in simulation time, from the plan's start_time")
             group.attrs.update(
                 {

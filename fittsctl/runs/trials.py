@@ -80,14 +80,16 @@ def enumerate_trials(sweep: SweepConfig, sweep_path: Path) -> list[Trial]:
     if count > MAX_TRIALS:
         raise ConfigError(sweep_path, f"{count} trials ({len(sweep.modes)} modes x the grid); at most {MAX_TRIALS}", key="grid")
     combinations = [dict(zip(keys, values)) for values in itertools.product(*(sweep.grid[key] for key in keys))]
+    # the validated model is shared by every trial, unless the grid varies one of its numbers
+    model = sweep.model.model_dump(mode="json") if any(key.split(".")[0] == "model" for key in keys) else sweep.model
     trials = []
     for mode in sweep.modes:
         for values in combinations:
             index = len(trials)
             name = trial_id(mode, index, values)
             data = copy.deepcopy(sweep.base)
-            # the validated model is shared by every trial, not copied
-            data.update(name=name, model=sweep.model, mpc=sweep.mpc.model_copy(update={"seed": trial_seed(sweep.mpc.seed, index)}))
+            data.update(name=name, model=copy.deepcopy(model) if isinstance(model, dict) else model,
+                        mpc=sweep.mpc.model_copy(update={"seed": trial_seed(sweep.mpc.seed, index)}))
             apply_overrides(data, [(tuple(key.split(".")), copy.deepcopy(value)) for key, value in values.items()])
             trials.append(Trial(index, name, mode, values, _with_planning_seed(validate_trial(sweep_path, data, name, keys), index)))
     _refuse_equal_values(trials, keys, sweep_path)

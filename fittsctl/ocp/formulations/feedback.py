@@ -102,8 +102,11 @@ class FeedbackFormulation(Formulation):
 
     @staticmethod
     def _point_function(model: ArmModel) -> ca.Function:
-        """``(x, u, K entries, P, dt, (sigma_p, sigma_v)) -> (A_cl, C_cl, command variance (6), s(x))``."""
+        """``(x, u, K entries, P, dt, (sigma_p, sigma_v), p) -> (A_cl, C_cl, command variance (6), s(x))``, ``p``
+        the arm's parameters."""
         x, u = ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_MUSCLES)
+        parameters = ca.SX.sym("p", model.functions.parameter_count)
+        model = model.at(parameters)
         gains, covariance = ca.SX.sym("K", N_GAINS), ca.SX.sym("P", N_STATES, N_STATES)
         dt, sensory_std = ca.SX.sym("dt"), ca.SX.sym("sensory_noise_std", 2)
         zero = ca.DM.zeros(N_MUSCLES)
@@ -116,32 +119,33 @@ class FeedbackFormulation(Formulation):
         command_variance = ca.sum2((gain @ sensed_covariance) * gain)
         return ca.Function(
             "closed_loop_point",
-            [x, u, gains, covariance, dt, sensory_std],
+            [x, u, gains, covariance, dt, sensory_std, parameters],
             [state_jacobian + feedback_effect @ sensed_jacobian, ca.horzcat(noise_jacobian, feedback_effect),
              command_variance, ca.vertcat(model.hand_position(x), model.hand_velocity(x))],
-            ["x", "u", "K", "P", "dt", "sensory_noise_std"],
+            ["x", "u", "K", "P", "dt", "sensory_noise_std", "p"],
             ["A_cl", "C_cl", "command_variance", "sensed"],
         )
 
-    def _interval(self, start, end, covariance, dt, motor_noise_std, sensory_noise_std):
+    def _interval(self, start, end, covariance, dt, motor_noise_std, sensory_noise_std, model_parameters):
         """``(DG_DZ, spread)`` of the closed-loop recursion over one interval; ``start`` and ``end`` are
         ``(x, u, K entries)`` of its two points, ``covariance`` the start's P."""
-        a_start, c_start, _, _ = self.point_terms(*start, covariance, dt, sensory_noise_std)
-        a_end, c_end, _, _ = self.point_terms(*end, covariance, dt, sensory_noise_std)
+        a_start, c_start, _, _ = self.point_terms(*start, covariance, dt, sensory_noise_std, model_parameters)
+        a_end, c_end, _, _ = self.point_terms(*end, covariance, dt, sensory_noise_std, model_parameters)
         noise_variance = ca.vertcat(motor_noise_std**2 / dt * ca.DM.ones(N_MUSCLES), sensing_variance(sensory_noise_std, dt))
         return interval_terms(a_start, c_start, a_end, c_end, covariance, dt, noise_variance)
 
     def _step_function(self, model: ArmModel) -> ca.Function:
-        """The closed-loop recursion forward: ``(x, u, K, x_next, u_next, K_next, P, dt, sigma_m, (sigma_p, sigma_v)) -> P_next``."""
+        """The closed-loop recursion forward: ``(x, u, K, x_next, u_next, K_next, P, dt, sigma_m, (sigma_p, sigma_v), p) -> P_next``."""
         start = (ca.SX.sym("x", N_STATES), ca.SX.sym("u", N_MUSCLES), ca.SX.sym("K", N_GAINS))
         end = (ca.SX.sym("x_next", N_STATES), ca.SX.sym("u_next", N_MUSCLES), ca.SX.sym("K_next", N_GAINS))
         covariance, dt = ca.SX.sym("P", N_STATES, N_STATES), ca.SX.sym("dt")
         motor_std, sensory_std = ca.SX.sym("sigma_m"), ca.SX.sym("sensory_noise_std", 2)
-        dg_dz, spread = self._interval(start, end, covariance, dt, motor_std, sensory_std)
+        parameters = ca.SX.sym("p", model.functions.parameter_count)
+        dg_dz, spread = self._interval(start, end, covariance, dt, motor_std, sensory_std, parameters)
         step_map = ca.solve(dg_dz, ca.DM.eye(N_STATES))
         return ca.Function(
             "closed_loop_covariance_step",
-            [*start, *end, covariance, dt, motor_std, sensory_std],
+            [*start, *end, covariance, dt, motor_std, sensory_std, parameters],
             [step_map @ spread @ step_map.T],
         )
 
@@ -154,7 +158,7 @@ class FeedbackFormulation(Formulation):
         for i in range(points - 1):
             covariances[i + 1] = np.array(self.step(
                 state[i], activation[i], gains[i], state[i + 1], activation[i + 1], gains[i + 1], covariances[i], dt,
-                parameters.motor_noise_std, parameters.sensory_noise_std,
+                parameters.motor_noise_std, parameters.sensory_noise_std, parameters.model_parameters,
             ))
         return covariances
 
@@ -180,7 +184,8 @@ class FeedbackFormulation(Formulation):
         inverse_scale = ca.DM(np.diag(1 / self.covariance_scale))
         noise_variance = ca.vertcat(noise.motor_noise_std**2 / nlp.dt * ca.DM.ones(N_MUSCLES),
                                     sensing_variance(sensory_std, nlp.dt))
-        closed_loop = [self.point_terms(*point, covariance, nlp.dt, sensory_std) for point, covariance in zip(points, covariances)]
+        closed_loop = [self.point_terms(*point, covariance, nlp.dt, sensory_std, nlp.model.parameters)
+                       for point, covariance in zip(points, covariances)]
         defects = []
         for i in range(nlp.intervals):
             a_start, c_start, _, _ = closed_loop[i]
@@ -225,7 +230,7 @@ class FeedbackFormulation(Formulation):
         covariance_side_by_side = np.hstack(list(covariance))
         _, _, command_variance, sensed = mapped(
             values["state"].T, values["activation"].T, values["gain"].T, covariance_side_by_side, dt,
-            parameters.sensory_noise_std,
+            parameters.sensory_noise_std, parameters.model_parameters,
         )
         gain = values["gain"].reshape(nlp.points, N_SENSED, N_MUSCLES).transpose(0, 2, 1)
         return FeedbackLaw(gain=gain, sensed_mean=np.array(sensed).T,

@@ -73,7 +73,7 @@ class OpenLoopFormulation(Formulation):
     def guess(self, nlp: TrapezoidalTranscription, trajectory: TrajectoryGuess, parameters: PlanParameters) -> dict[str, np.ndarray]:
         covariance = self.propagation.propagate(
             trajectory.state, trajectory.activation, trajectory.duration,
-            parameters.initial_covariance, parameters.motor_noise_std,
+            parameters.initial_covariance, parameters.motor_noise_std, parameters.model_parameters,
         )
         return {"covariance": upper_entries(covariance[1:])}
 

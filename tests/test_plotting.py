@@ -4,6 +4,7 @@ role in every figure, the two styles and the figure size; the Fitts legend carri
 from __future__ import annotations
 
 import copy
+import dataclasses
 import io
 import json
 import math
@@ -283,7 +284,8 @@ def test_parse_figsize():
         (["--kind", "spectrum"], "'--kind': 'spectrum' is not one of"),
         (["--format", "bmp"], "'--format': 'bmp' is not one of 'png', 'pdf', 'svg'"),
         (["--id-formula", "euler"], "'--id-formula': 'euler' is not one of"),
-        (["--color-by", "size"], "'--color-by': 'size' is not one of 'distance', 'radius', 'mode'"),
+        (["--color-by", "size"], "--color-by: 'size' is not distance, radius, mode or a numeric setting of the tasks"),
+        (["--color-by", "k_tt"], "--color-by: 'k_tt' is not distance, radius, mode or a numeric setting of the tasks (did you mean 'k_t'?)"),
     ],
 )
 def test_bad_options_are_one_line_and_exit_2(runs: Path, tmp_path: Path, monkeypatch, capsys, arguments, expected):
@@ -450,6 +452,29 @@ def test_fitts_colours_by_radius_or_by_mode(sweep_report):
         assert same_color(colour, ROLE_COLOURS[mode])
     with pytest.raises(ConfigError, match="--color-by"):
         fitts_figure(sweep_report, color_by="size")
+
+
+def test_points_are_coloured_by_a_task_setting_as_by_the_distance(runs: Path, drawn, tmp_path: Path):
+    """``--color-by`` a task key (a grid key such as ``model.skeleton.m2``): a colour per value with its key, the
+    radius by marker size; here the quick sweep's trials with two forearm masses."""
+    records = read_records([runs / "sweep"])
+    masses = [0.9 if index % 2 else 1.1 for index in range(len(records))]
+    varied = [dataclasses.replace(record, settings={**record.settings, "model.skeleton.m2": mass})
+              for record, mass in zip(records, masses)]
+    report = fit_records(varied, FitOptions())
+    figure = fitts_figure(plotting._with_setting(report, varied, "model.skeleton.m2"), color_by="model.skeleton.m2")
+    labels = _legend_texts(figure)
+    assert "model.skeleton.m2 = 0.9" in labels and "model.skeleton.m2 = 1.1" in labels
+    assert any(label.startswith("r = ") for label in labels)
+    colour_of = {}
+    for x, y, colour, _, _ in _points(figure.axes[0]):
+        row = _row_at([row for row in report.rows if row["used"] and row["mode"] == "plan"], "id_bits", x, y)
+        colour_of.setdefault(masses[report.rows.index(row)], set()).add(colour)
+    assert len(colour_of) == 2 and all(len(colours) == 1 for colours in colour_of.values())
+    assert colour_of[0.9] != colour_of[1.1]
+    # through plot_runs: a setting all the trials share is one colour, named in the key
+    plotting.plot_runs([runs / "sweep"], ["fitts"], tmp_path, color_by="k_t")
+    assert "k_t = 100" in _legend_texts(drawn["fitts.png"])
 
 
 def test_two_part_lines_are_the_model_fit_reports(runs: Path, sweep_report):

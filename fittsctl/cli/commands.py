@@ -310,6 +310,11 @@ def choice_value(option: str, value: str, choices: tuple[str, ...]) -> str:
     return value
 
 
+def _color_by_choices(incomplete: str) -> list[str]:
+    """Shell completion of ``--color-by``: its named choices (a task key is the user's to type)."""
+    return [choice for choice in get_args(ColorByChoice) if choice.startswith(incomplete)]
+
+
 def _id_formulas(incomplete: str) -> list[str]:
     return [name for name in get_args(IdFormulaChoice) if name.startswith(incomplete)]
 
@@ -737,8 +742,11 @@ def plot(
     max_duration: MaxDurationOption = None,
     allow_duplicates: AllowDuplicatesOption = False,
     color_by: Annotated[
-        ColorByChoice,
-        typer.Option("--color-by", help="Colour of the fitts figure's points: distance (marker by radius) or radius, one panel per mode; mode: all modes in one panel."),
+        str,
+        typer.Option("--color-by", metavar="distance|radius|mode|KEY", autocompletion=_color_by_choices,
+                     help="Colour of the fitts figure's points: distance (marker by radius) or radius, one panel per mode; "
+                          "mode: all modes in one panel; or a numeric task key such as a grid key (model.skeleton.m2), "
+                          "coloured as the distance."),
     ] = "distance",
 ) -> None:
     """Draw the paper's figures from run folders (headless); prints the files written, one per line.

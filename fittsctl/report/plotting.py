@@ -9,6 +9,8 @@ a path, and every role has the colour of :data:`~fittsctl.report.plot_style.ROLE
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -139,7 +141,9 @@ def run_task_label(run: RunData) -> str:
 
 COLOR_BY = ("distance", "radius", "mode")
 """What colours the points of the fitts figure: the distance A (markers by radius), the target radius (markers by
-mode), or the mode (all modes in one panel, the fitted lines side by side)."""
+mode), or the mode (all modes in one panel, the fitted lines side by side). Any numeric setting of the runs' tasks
+(a grid key such as ``model.skeleton.m2`` or ``solver.max_iter``, :func:`fittsctl.analysis.fitting.task_settings`)
+colours them too, as the distance does (markers by radius)."""
 MAX_KEY_ENTRIES = 6
 """More colour levels than this are coloured by value and get a colour bar of their real values beside the panels
 instead of legend entries."""
@@ -191,7 +195,7 @@ class _Encoding:
     def colour(self, row: dict) -> str:
         if self.colour_by == "mode":
             return ROLE_COLOURS[row["mode"]]
-        return self.colours[level_key(row["distance_m" if self.colour_by == "distance" else "radius_m"])]
+        return self.colours[level_key(row[_colour_column(self.colour_by)])]
 
     def marker(self, row: dict) -> str:
         return self.markers[level_key(row["radius_m"])] if self.markers else MODE_MARKERS[row["mode"]]
@@ -209,6 +213,28 @@ def _level_colours(values, palette: tuple[str, ...] = ()) -> dict[float, str]:
     return value_colours(values)
 
 
+def _colour_column(colour_by: str) -> str:
+    """The row key a colour level is read from: the geometry columns for ``distance`` and ``radius``, else the setting
+    (added to the rows by :func:`_with_setting`)."""
+    return {"distance": "distance_m", "radius": "radius_m"}.get(colour_by, colour_by)
+
+
+def _with_setting(report: FitReport, records: list[TrialRecord], key: str) -> FitReport:
+    """``report`` with each row holding the numeric setting ``key`` of its record, for colouring by it; a
+    :class:`ConfigError` naming ``--color-by`` when a used trial has no such number."""
+    rows = []
+    for record, row in zip(records, report.rows):
+        value = record.settings.get(key)
+        if row["used"] and (isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value)):
+            numeric = sorted(name for name, item in record.settings.items()
+                             if isinstance(item, (int, float)) and not isinstance(item, bool))
+            hint = difflib.get_close_matches(key, numeric, n=1)
+            raise ConfigError("--color-by", f"{key!r} is not {', '.join(COLOR_BY)} or a numeric setting of the tasks"
+                              + (f" (did you mean {hint[0]!r}?)" if hint else f" ({record.path}: {value!r})"))
+        rows.append({**row, key: value})
+    return dataclasses.replace(report, rows=rows)
+
+
 def _encoding(rows: list[dict], colour_by: str, radius_by: str = "size") -> _Encoding:
     """The look of ``rows`` coloured by ``colour_by``; unless the colour is the radius, the radius is shown by marker
     size (``radius_by`` ``size``, the mode's marker shape) or by marker shape (``marker``)."""
@@ -217,8 +243,10 @@ def _encoding(rows: list[dict], colour_by: str, radius_by: str = "size") -> _Enc
         return _Encoding(colour_by, _level_colours(radii), {})
     by_radius = {"markers": level_markers(radii)} if radius_by == "marker" else {
         "markers": {}, "sizes": level_sizes(radii) if len({level_key(radius) for radius in radii}) > 1 else {}}
-    colours = _level_colours((row["distance_m"] for row in rows), DISTANCE_PALETTE) if colour_by == "distance" else {}
-    return _Encoding(colour_by, colours, **by_radius)
+    if colour_by == "mode":
+        return _Encoding(colour_by, {}, **by_radius)
+    palette = DISTANCE_PALETTE if colour_by == "distance" else ()
+    return _Encoding(colour_by, _level_colours((row[_colour_column(colour_by)] for row in rows), palette), **by_radius)
 
 
 def _draw_points(axes, rows: list[dict], encoding: _Encoding, x_key: str, x_scale: float = 1.0) -> bool:
@@ -247,12 +275,13 @@ def _level_key(figure: Figure, panels, encoding: _Encoding) -> list[tuple[list, 
     or marker sizes. Call it inside the figure's style."""
     colours, radii = ([], []), ([], [])
     if encoding.colour_by != "mode":
-        distance = encoding.colour_by == "distance"
         if len(encoding.colours) <= MAX_KEY_ENTRIES:
             colours[0].extend(Patch(facecolor=colour, edgecolor="none") for colour in encoding.colours.values())
-            colours[1].extend(f"A = {_distance_cm(value)} cm" if distance else f"r = {_radius_cm(value)} cm" for value in encoding.colours)
+            colours[1].extend(_level_label(encoding.colour_by, value) for value in encoding.colours)
         else:
-            _colour_bar(figure, panels, encoding.colours, "distance A (cm)" if distance else "target radius r (cm)")
+            geometry = {"distance": "distance A (cm)", "radius": "target radius r (cm)"}
+            _colour_bar(figure, panels, encoding.colours, geometry.get(encoding.colour_by, encoding.colour_by),
+                        100.0 if encoding.colour_by in geometry else 1.0)
     grey = ROLE_COLOURS["target"]
     for value, marker in encoding.markers.items():
         radii[0].append(Line2D([], [], marker=marker, linestyle="none", color=grey))
@@ -282,10 +311,19 @@ def _faces(fill: str) -> dict:
     return {"markerfacecolor": "none"} if fill == "none" else {"fillstyle": fill, "markerfacecoloralt": "none"}
 
 
-def _colour_bar(figure: Figure, panels, colours: dict[float, str], label: str) -> None:
-    """A colour bar beside ``panels`` of levels (m) coloured by value (:func:`value_colours`): its axis is their real
-    values in cm, round values labelled and a short tick at every level."""
-    levels = np.array(list(colours)) * 100
+def _level_label(colour_by: str, value: float) -> str:
+    """A colour level in the key: ``A = 15 cm``, ``r = 3 cm``, or ``model.skeleton.m2 = 1.1``."""
+    if colour_by == "distance":
+        return f"A = {_distance_cm(value)} cm"
+    if colour_by == "radius":
+        return f"r = {_radius_cm(value)} cm"
+    return f"{colour_by} = {value:.4g}"
+
+
+def _colour_bar(figure: Figure, panels, colours: dict[float, str], label: str, scale: float = 100.0) -> None:
+    """A colour bar beside ``panels`` of levels coloured by value (:func:`value_colours`): its axis is their real
+    values times ``scale`` (m to cm for the geometry), round values labelled and a short tick at every level."""
+    levels = np.array(list(colours)) * scale
     low, high = float(levels.min()), float(levels.max())
     bar = figure.colorbar(ScalarMappable(Normalize(low, high), sequential_map()), ax=list(panels), aspect=30, pad=0.02)
     ticks = MaxNLocator(nbins=6, steps=[1, 2, 2.5, 5, 10]).tick_values(low, high)
@@ -336,15 +374,16 @@ def fitts_figure(report: FitReport, style: FigureStyle = FigureStyle(), title: s
     band of slopes through each panel's centroid. ``color_by`` (:data:`COLOR_BY`): ``distance`` colours points
     by A (a legend of the distances, or a colour bar of their values when there are many) and sizes them by r,
     ``radius`` colours them by r; both draw one panel per mode (the paper's Figs. 6-7). ``mode`` draws every mode
-    in one panel, one colour and marker each, sized by r. Hollow markers: the accuracy bound is inactive
+    in one panel, one colour and marker each, sized by r. Any other ``color_by`` is a column of the rows (a task
+    setting added by :func:`plot_runs`), coloured as the distance is. Hollow markers: the accuracy bound is inactive
     (:data:`BOUND_FACES`).
 
     ``verdicts`` (mode -> text, or an object with a ``text``) is drawn as a caption under each mode's panel (wrapped
     to the panel's width); by default it is ``report.verdicts`` when the report has one (:func:`verdict_texts`),
     and ``{}`` draws none."""
-    if color_by not in COLOR_BY:
-        raise ConfigError("--color-by", f"{color_by!r} is not one of {', '.join(COLOR_BY)}")
     used = [row for row in report.rows if row["used"]]
+    if color_by not in COLOR_BY and any(color_by not in row for row in used):
+        raise ConfigError("--color-by", f"{color_by!r} is not one of {', '.join(COLOR_BY)}, nor a column of the rows")
     if not any(line is not None for line in report.fits.values()):
         raise InputError("kind 'fitts' needs at least two usable trials with different IDs in one mode")
     modes = [mode for mode in MODES if mode in report.fits]
@@ -1042,7 +1081,7 @@ def plot_runs(
 ) -> list[Path]:
     """Render ``kinds`` (or ``["all"]``) from the runs under ``paths`` into ``out_dir/KIND.FORMAT``;
     the fitts and two-part figures fit with ``fit_options``, as ``fittsctl fit`` with the same options would,
-    and the fitts figure colours its points by ``color_by`` (:data:`COLOR_BY`). ``title`` replaces every
+    and the fitts figure colours its points by ``color_by`` (:data:`COLOR_BY`, or a numeric setting of the tasks). ``title`` replaces every
     figure's title; the same run found twice is refused unless ``allow_duplicates``.
 
     ``all`` is every kind that applies: for one task velocity, activations, trajectory and states (and
@@ -1050,14 +1089,13 @@ def plot_runs(
     for several tasks fitts, two-part (when a mode has a two-part fit) and velocity;
     and starts when a run holds ``/starts``. Raises :class:`InputError` for a kind that does not apply.
     """
-    if color_by not in COLOR_BY:
-        raise ConfigError("--color-by", f"{color_by!r} is not one of {', '.join(COLOR_BY)}")
     paths, out_dir = [Path(path) for path in paths], Path(out_dir)
     records = read_records(paths, allow_duplicates=allow_duplicates)
     if not records:
         raise InputError(f"no runs found under {', '.join(map(str, paths))}")
     single = len(records) == 1
     report = fit_records(records, fit_options)
+    coloured = report if color_by in COLOR_BY else _with_setting(report, records, color_by)
     task_starts = _task_starts(records, report, paths, allow_duplicates) if {"all", "starts"} & set(kinds) else []
     if "all" in kinds:
         kinds = ["velocity", "activations", "trajectory", "states"] if single else ["fitts", "two-part", "velocity"]
@@ -1089,7 +1127,7 @@ def plot_runs(
     written = []
     for kind in dict.fromkeys(kinds):
         if kind == "fitts":
-            figure = fitts_figure(report, style, title, color_by)
+            figure = fitts_figure(coloured, style, title, color_by)
         elif kind == "two-part":
             figure = two_part_figure(report, style, title)
         elif kind == "velocity":

@@ -1,9 +1,11 @@
 """The 2-joint, 6-muscle planar arm of docs/MODEL.md as CasADi functions.
 
 State ``x = [q_s, q_e, dq_s, dq_e]`` (rad, rad/s), activations ``u`` (6, dimensionless, in the muscle
-order of docs/MODEL.md) and relative motor noise ``w`` (6): the muscles receive ``u + u * w``.
-Every function is built once, as SX, when an :class:`ArmModel` is made; calling one with SX arguments
-inlines it, so the optimal control problem and the simulator share the same expressions.
+order of docs/MODEL.md) and relative motor noise ``w`` (6): the muscles receive ``u + u * w``. The model
+file's numbers are the functions' last input, the parameter vector ``p`` (:func:`parameter_values`), so that
+one NLP and one compiled library serve every value of them. The functions are built once per process, as SX,
+for each :func:`model_structure`; calling one with SX arguments inlines it, so the optimal control problem and
+the simulator share the same expressions.
 """
 
 from __future__ import annotations

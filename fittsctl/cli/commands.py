@@ -743,7 +743,7 @@ def plot(
     allow_duplicates: AllowDuplicatesOption = False,
     color_by: Annotated[
         str,
-        typer.Option("--color-by", metavar="distance|radius|mode|KEY", autocompletion=_color_by_choices,
+        typer.Option("--color-by", metavar="distance | radius | mode | KEY", autocompletion=_color_by_choices,
                      help="Colour of the fitts figure's points: distance (marker by radius) or radius, one panel per mode; "
                           "mode: all modes in one panel; or a numeric task key such as a grid key (model.skeleton.m2), "
                           "coloured as the distance."),

@@ -29,30 +29,37 @@ MODEL_KIND = "arm26"
 
 def parameter_values(config: ArmModelConfig) -> np.ndarray:
     """Every number of the model config, in the order of :func:`parameter_names`: the arm's parameter vector p."""
-    return np.array([value for _, value in _numeric_leaves(config.model_dump(exclude={"description"}))], dtype=float)
+    return np.array([value for _, value in _numeric_leaves(config)], dtype=float)
 
 
 def parameter_names(config: ArmModelConfig) -> tuple[str, ...]:
     """The dotted model keys of p's entries, a list's entries by index (``muscles.max_isometric_force.2``)."""
-    return tuple(name for name, _ in _numeric_leaves(config.model_dump(exclude={"description"})))
+    return tuple(name for name, _ in _numeric_leaves(config))
 
 
-def _numeric_leaves(data, prefix: str = ""):
-    if isinstance(data, dict):
-        for key, value in data.items():
-            yield from _numeric_leaves(value, f"{prefix}{key}.")
-    elif isinstance(data, (list, tuple)):
-        for index, value in enumerate(data):
-            yield from _numeric_leaves(value, f"{prefix}{index}.")
-    elif isinstance(data, (int, float)) and not isinstance(data, bool):
-        yield prefix[:-1], float(data)
+def _numeric_leaves(config: ArmModelConfig) -> list[tuple[str, float]]:
+    """(dotted key, number) of every number of ``config``, in schema order."""
+    leaves: list[tuple[str, float]] = []
+
+    def walk(data, prefix: str) -> None:
+        if isinstance(data, dict):
+            for key, value in data.items():
+                walk(value, f"{prefix}{key}.")
+        elif isinstance(data, (list, tuple)):
+            for index, value in enumerate(data):
+                walk(value, f"{prefix}{index}.")
+        elif isinstance(data, (int, float)) and not isinstance(data, bool):
+            leaves.append((prefix[:-1], float(data)))
+
+    walk(config.model_dump(exclude={"description"}), "")
+    return leaves
 
 
 def structural_zeros(config: ArmModelConfig) -> tuple[str, ...]:
     """The model keys whose number is 0: structure, not a parameter (a muscle that does not cross a joint, a
     moment arm that does not vary with the angle). They stay 0 in the NLP, so that the terms they cancel cost
     nothing; a model with other zeros is another NLP."""
-    return tuple(name for name, value in zip(parameter_names(config), parameter_values(config)) if value == 0.0)
+    return tuple(name for name, value in _numeric_leaves(config) if value == 0.0)
 
 
 def model_structure(config: ArmModelConfig) -> str:
@@ -75,8 +82,8 @@ def _symbolic(data, symbols: ca.SX, offset: list[int]):
 
 @dataclass(frozen=True)
 class ArmFunctions:
-    """The arm's CasADi functions with its parameter vector p as their last input, built once per process:
-    one NLP and one compiled library serve every value of p."""
+    """The arm's CasADi functions with its parameter vector p as their last input, built once per process and
+    model structure: one NLP and one compiled library serve every value of p."""
 
     parameter_count: int
     dynamics: ca.Function

@@ -1,8 +1,9 @@
 """Benchmark of every built-in model on the paper's 32 plan tasks: convergence, iterations and solve time.
 
 Tasks: those of plan_benchmark.py (start hand (0, 0.30) m; targets (0, y) and (0.1, y), y in 0.35 .. 0.60; radius
-0.03 and 0.04), planned open loop with each model's example reach (configs/reach.yaml, reach-activation.yaml,
-reach-arm3.yaml), side by side in one run, each NLP built once and re-solved per task. All on CasADi's virtual
+0.03 and 0.04), planned with each model's example reach (configs/reach.yaml, reach-activation.yaml, reach-arm3.yaml), side by
+side in one run, each NLP built once and re-solved per task, from the first guess `fittsctl plan` uses (open loop: the
+task's initial_guess; any other formulation: the open-loop optimum, whose solve is not counted in the time). All on CasADi's virtual
 machine (`solver.compile=never`), so that no model's time holds a compile and the ratio compares like with like.
 Targets: every task converges; each model's median solve at most 10 times arm26's.
 Run: `python benchmarks/models_benchmark.py [--models=arm26,arm3] [KEY=VALUE ...]` (the models, arm26 always among
@@ -21,7 +22,7 @@ import numpy as np
 from benchmark_report import BenchmarkReport  # beside this script
 
 from fittsctl.config import load_task
-from fittsctl.ocp.problem import plan_parameters, problem_for
+from fittsctl.ocp.problem import plan_parameters, problem_for, solve_first_plan
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 MODELS = {"arm26": "reach.yaml", "arm26-activation": "reach-activation.yaml", "arm3": "reach-arm3.yaml"}
@@ -50,7 +51,7 @@ def main() -> int:
                 for radius in (0.03, 0.04):
                     target = np.array([x, y])
                     parameters = dataclasses.replace(base, target=target, radius=radius)
-                    plan = problem.solve(parameters, problem.initial_guess(parameters, task.initial_guess))
+                    plan = solve_first_plan(task, problem, parameters)
                     iterations.append(plan.iterations)
                     times.append(plan.solve_time_s)
                     converged += plan.success

@@ -75,6 +75,8 @@ Point = tuple[FiniteFloat, FiniteFloat]
 
 MAX_HDF5_INT = 2**63 - 1
 """Largest integer an HDF5 int64 attribute holds: every integer MPC setting and seed is stored as one."""
+YAML_11_EXPONENT = re.compile(r"[-+]?[0-9]+[eE][-+]?[0-9]+")
+"""A number such as ``1e-4``: YAML 1.1 (PyYAML) reads it as a string, as it wants a decimal point (``1.0e-4``)."""
 IPOPT_OPTION_NAME = re.compile(r"[a-z][a-z0-9]*(_[a-z0-9]+)*")
 """The form of IPOPT's option names (``mu_strategy``, ``bound_push``)."""
 IPOPT_FILE_OPTIONS = {"output_file", "option_file_name"}
@@ -460,9 +462,10 @@ class SolverSettings(_Settings):
     """IPOPT's linear solver; CasADi bundles MUMPS, the HSL solvers need a separate licence."""
     hessian: Literal["exact", "limited-memory"] = "exact"
     """Exact Hessian of the Lagrangian (fast here) or IPOPT's L-BFGS approximation."""
-    constr_mult_init_max: NonNegativeFloat = 0.0
-    """IPOPT's bound on least-squares initial constraint multipliers; 0 starts them at zero, which
-    avoids ~50 heavily regularized first iterations on this problem."""
+    constr_mult_init_max: NonNegativeFloat | None = None
+    """IPOPT's bound on least-squares initial constraint multipliers; 0 starts them at zero. Unset: the
+    formulation's choice, 0 for the open-loop plan (avoids ~50 heavily regularized first iterations) and
+    1000 for the feedback plan (least-squares multipliers, for a start from the open-loop optimum)."""
     covariance_scale: tuple[PositiveFloat, ...] = (1e-2, 1e-2, 1e-1, 1e-1)
     """Scale D of the covariance variables, P = D S D (rad, rad, rad/s, rad/s), one per state; a model's default
     (arm26: the one shown; 1e-2 rad per joint, 1e-1 rad/s per velocity, 1e-2 per internal state). It changes only the NLP's
@@ -485,7 +488,11 @@ class SolverSettings(_Settings):
     def _ipopt_names_and_values(cls, options: Any) -> Any:
         """An option name IPOPT could have (lowercase words and digits joined by ``_``; CasADi ignores some
         other names without a word, ``../x`` among them) with a number or a string, never a boolean (IPOPT's
-        yes/no options take the strings ``"yes"`` and ``"no"``)."""
+        yes/no options take the strings ``"yes"`` and ``"no"``). A string that is a number in exponent form without
+        a decimal point (``1e-4``, which YAML 1.1 reads as a string) is that number."""
+        if isinstance(options, dict):
+            options = {name: float(value) if isinstance(value, str) and YAML_11_EXPONENT.fullmatch(value) else value
+                       for name, value in options.items()}
         for name, value in options.items() if isinstance(options, dict) else ():
             if not isinstance(name, str) or not IPOPT_OPTION_NAME.fullmatch(name):
                 raise _KeyedError(("solver", "ipopt", str(name)), f"{_shown(name)} is not an IPOPT option name (lowercase words joined by _)")

@@ -408,6 +408,12 @@ def test_a_task_name_is_a_trial_id_like_name(tmp_path: Path, name: str, accepted
         assert "task.yaml:5: name: " in _one_error(path) and "is not a plain name" in _one_error(path)
 
 
+def test_an_ipopt_number_in_exponent_form_without_a_point_is_a_number_not_yaml_11s_string():
+    task = load_task(CONFIGS / "reach.yaml", overrides=["solver.ipopt.mu_init=1e-4", "solver.ipopt.mu_strategy=adaptive"])
+    assert task.solver.ipopt == {"mu_init": 1e-4, "mu_strategy": "adaptive"}
+    assert isinstance(task.solver.ipopt["mu_init"], float)
+
+
 @pytest.mark.parametrize("option", ["output_file", "option_file_name"])
 def test_ipopt_may_not_read_or_write_files_of_its_own(option: str):
     with pytest.raises(ConfigError, match=rf"--set: solver.ipopt.{option}: IPOPT may not read or write files"):

@@ -156,3 +156,21 @@ def test_a_sweep_cannot_run_feedback_plans_by_mpc(tmp_path: Path):
     result = runner.invoke(app, ["sweep", str(sweep), "--out", str(tmp_path / "out")])
     assert result.exit_code == 2, result.output
     assert "grid.formulation: MPC replans open-loop plans" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_the_feedback_plan_starts_from_least_squares_multipliers_unless_the_task_says_otherwise(reach_task: TaskConfig):
+    from fittsctl.ocp.formulations.feedback import FeedbackFormulation
+    from fittsctl.ocp.formulations.open_loop import OpenLoopFormulation
+    from fittsctl.ocp.problem import ipopt_options
+
+    def initial_multiplier_bound(task: TaskConfig, formulation) -> float:
+        return ipopt_options(task.solver, formulation)["ipopt"]["constr_mult_init_max"]
+
+    assert reach_task.solver.constr_mult_init_max is None
+    assert initial_multiplier_bound(reach_task, OpenLoopFormulation) == 0.0
+    assert initial_multiplier_bound(reach_task, FeedbackFormulation) == 1000.0
+    for setting in (0.0, 50.0):
+        chosen = reach_task.with_changes(solver={"constr_mult_init_max": setting})
+        assert initial_multiplier_bound(chosen, OpenLoopFormulation) == initial_multiplier_bound(chosen, FeedbackFormulation) == setting
+    by_ipopt = reach_task.with_changes(solver={"constr_mult_init_max": 50.0, "ipopt": {"constr_mult_init_max": 7.0}})
+    assert initial_multiplier_bound(by_ipopt, FeedbackFormulation) == 7.0

@@ -41,6 +41,7 @@ def test_a_plan_run_shows_its_task_outcome_and_bound_usage(tmp_path: Path, quick
         assert document["kind"] == "run" and document["mode"] == "plan" and document["repeat"] is None
         assert document["task"]["name"] == task["name"] == quick_sweep.plan_folders[0].name
         assert document["task"]["nodes"] == task["nodes"] == 40
+        assert document["task"]["states"] == result["state"].shape[1] == 4
         assert document["task"]["target_m"] == list(task["target"]) and document["task"]["radius_m"] == task["radius"]
         assert document["task"]["formulation"] == solver["formulation"]
         assert document["task"]["start_hand_m"] == pytest.approx(result["hand/position"][0].tolist())
@@ -235,4 +236,4 @@ def test_an_ekf_mpc_run_shows_its_true_success_and_end_error(ekf_run):
     assert ["true success fraction", f"{len(truly) / summary['repeats']:.4g}"] in rows
     assert ["end error (mm), reached", f"{mean_mm:.4g} ± {std_mm:.4g} (n = {len(reached)})"] in rows
     nees = [entry["end_nees"] for entry in summary["per_repeat"]]
-    assert ["end NEES (4 dof)", f"{np.mean(nees):.4g} ± {np.std(nees, ddof=1):.4g} (n = 2)"] in rows
+    assert ["end NEES (dof: the model's states)", f"{np.mean(nees):.4g} ± {np.std(nees, ddof=1):.4g} (n = 2)"] in rows

@@ -102,6 +102,7 @@ def run_overview(path: Path) -> dict:
             "velocity_accuracy_m_s": config.velocity_accuracy,
             "formulation": config.formulation,
             "nodes": config.intervals,
+            "states": config.model.layout.n_states,
         },
         **scalars,
         "repeat": _plain(row["repeat"].values) if run.mode == "mpc" else None,
@@ -247,7 +248,7 @@ def _render_run(document: dict) -> list[RenderableType]:
                           [sensing["position_std"], sensing["velocity_std"], sensing["delay_s"]]))
         pairs += [("true end inside", document["true_end_inside"]), ("end error (mm)", _millimetres(document["end_error_m"]))]
         if sensing is not None:
-            pairs.append(("end NEES (4 dof)", document["end_nees"]))
+            pairs.append((f"end NEES ({document['task']['states']} dof)", document["end_nees"]))
     tables: list[RenderableType] = [_pairs(title, pairs)]
     planning = document["planning"]
     if planning is not None:
@@ -296,7 +297,7 @@ def _render_mpc(document: dict) -> list[RenderableType]:
         ("end error (mm), reached", _statistic(document["end_error"], 1000.0)),
     ]
     if document["estimator"] == "ekf":
-        pairs.append(("end NEES (4 dof)", _statistic(document["end_nees"])))
+        pairs.append(("end NEES (dof: the model's states)", _statistic(document["end_nees"])))
     repeats = Table(title="repeats", title_justify="left")
     for column in ("repeat", "reached", "status", "replans", "failed", "duration (s)", "V_max (m/s)", "T_max"):
         repeats.add_column(column)

@@ -177,11 +177,12 @@ def ipopt_options(settings: SolverSettings, formulation: Formulation | None = No
         "print_level": settings.print_level,
         "linear_solver": settings.linear_solver,
         "hessian_approximation": settings.hessian,
-        "constr_mult_init_max": settings.constr_mult_init_max,
         "sb": "yes",
     }
     if formulation is not None:
         ipopt.update(formulation.ipopt_defaults)
+    if settings.constr_mult_init_max is not None:
+        ipopt["constr_mult_init_max"] = settings.constr_mult_init_max
     ipopt.update(settings.ipopt)
     return {"ipopt": ipopt, "print_time": False, "error_on_fail": False, "oracle_options": {"cse": True}}
 

@@ -180,8 +180,10 @@ class Formulation(ABC):
     """Short name: the task key ``formulation`` that selects it, recorded with every plan."""
     activation_bounds: tuple[float, float] = (ACTIVATION_MIN, ACTIVATION_MAX)
     """Bounds of the mean commands u; a formulation whose constraints imply them relaxes them."""
-    ipopt_defaults: dict[str, float] = {}
-    """IPOPT options this formulation needs, applied before the task's own ``solver.ipopt``."""
+    ipopt_defaults: dict[str, float] = {"constr_mult_init_max": 0.0}
+    """IPOPT options this formulation needs, applied before the task's own ``solver.constr_mult_init_max`` and
+    ``solver.ipopt``. The multipliers start at zero, which avoids ~50 heavily regularized first iterations of a
+    plan from the task's first guess."""
     compile_break_even_solves: int = 50
     """Solves of this formulation's NLP in one run from which compiling its derivatives first (and then
     solving compiled) ends the run sooner than solving on CasADi's virtual machine while it compiles in the

@@ -18,8 +18,10 @@ positive semidefinite cone and drives the expected effort negative); the margin 
 above, not its degenerate square; IPOPT's ``bound_push`` and ``bound_frac`` are 1e-8, so that a first
 guess with commands at their lower bound stays feasible. And since that first guess is the open-loop
 optimum, IPOPT's barrier starts small (``mu_init`` 1e-6; at the default 0.1 it pushes the iterates far
-from it: 217 iterations on the example reach, 82 at 1e-4, 44 at 1e-6). With ``K = 0`` this is the
-open-loop plan.
+from it: 217 iterations on the example reach, 82 at 1e-4, 44 at 1e-6), and its first constraint
+multipliers are least-squares estimates (``constr_mult_init_max`` 1000: on the 32 plan tasks a median of 41
+iterations instead of 47 with zero multipliers; the activation model's reach at N = 20 converges only with
+them). With ``K = 0`` this is the open-loop plan.
 """
 
 from __future__ import annotations
@@ -82,7 +84,7 @@ class FeedbackFormulation(Formulation):
     """Measured on the reach at N = 40 on 2 cores: the -O1 compile takes 45 s, a solve (44 iterations) 4.2 s
     uncompiled and 0.95 s compiled, the uncompiled build 4.7 s more than loading the library."""
     activation_bounds = (-np.inf, np.inf)
-    ipopt_defaults = {"bound_push": 1e-8, "bound_frac": 1e-8, "mu_init": 1e-6}
+    ipopt_defaults = {"bound_push": 1e-8, "bound_frac": 1e-8, "mu_init": 1e-6, "constr_mult_init_max": 1000.0}
 
     def __init__(self, model: ArmModel, free_gains: bool, covariance_scale: tuple[float, ...]):
         self.free_gains = free_gains

@@ -75,8 +75,6 @@ Point = tuple[FiniteFloat, FiniteFloat]
 
 MAX_HDF5_INT = 2**63 - 1
 """Largest integer an HDF5 int64 attribute holds: every integer MPC setting and seed is stored as one."""
-YAML_11_EXPONENT = re.compile(r"[-+]?[0-9]+[eE][-+]?[0-9]+")
-"""A number such as ``1e-4``: YAML 1.1 (PyYAML) reads it as a string, as it wants a decimal point (``1.0e-4``)."""
 IPOPT_OPTION_NAME = re.compile(r"[a-z][a-z0-9]*(_[a-z0-9]+)*")
 """The form of IPOPT's option names (``mu_strategy``, ``bound_push``)."""
 IPOPT_FILE_OPTIONS = {"output_file", "option_file_name"}
@@ -488,11 +486,7 @@ class SolverSettings(_Settings):
     def _ipopt_names_and_values(cls, options: Any) -> Any:
         """An option name IPOPT could have (lowercase words and digits joined by ``_``; CasADi ignores some
         other names without a word, ``../x`` among them) with a number or a string, never a boolean (IPOPT's
-        yes/no options take the strings ``"yes"`` and ``"no"``). A string that is a number in exponent form without
-        a decimal point (``1e-4``, which YAML 1.1 reads as a string) is that number."""
-        if isinstance(options, dict):
-            options = {name: float(value) if isinstance(value, str) and YAML_11_EXPONENT.fullmatch(value) else value
-                       for name, value in options.items()}
+        yes/no options take the strings ``"yes"`` and ``"no"``)."""
         for name, value in options.items() if isinstance(options, dict) else ():
             if not isinstance(name, str) or not IPOPT_OPTION_NAME.fullmatch(name):
                 raise _KeyedError(("solver", "ipopt", str(name)), f"{_shown(name)} is not an IPOPT option name (lowercase words joined by _)")
@@ -939,7 +933,9 @@ class _RefusedYaml(yaml.MarkedYAMLError):
 
 class _ConfigLoader(yaml.SafeLoader):
     """PyYAML's safe loader, but a key given twice in a mapping is an error (not: the last one wins),
-    the nesting is bounded (the composer recurses) and a scalar its constructor fails on is a YAML error."""
+    the nesting is bounded (the composer recurses), a scalar its constructor fails on is a YAML error, and a
+    number in exponent form without a decimal point (``1e-4``) is a float, as in YAML 1.2 (YAML 1.1 wants
+    ``1.0e-4`` and reads ``1e-4`` as a string, which an untyped value such as an IPOPT option keeps)."""
 
     def __init__(self, text: str):
         super().__init__(text)
@@ -987,6 +983,9 @@ class _ConfigLoader(yaml.SafeLoader):
                     raise _RefusedYaml(f"duplicate key {_shown(key)} (first at line {first_lines[key]})", key_node.start_mark)
                 first_lines[key] = key_node.start_mark.line + 1
         super().flatten_mapping(node)
+
+
+_ConfigLoader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?[0-9]+[eE][-+]?[0-9]+$"), list("-+0123456789"))
 
 
 def _parse_yaml(text: str) -> tuple[Any, dict[tuple, int]]:

@@ -14,7 +14,10 @@ from typer.testing import CliRunner
 from fittsctl.cli import app
 from fittsctl.config import TaskConfig
 from fittsctl.models.arm import ArmModel
+from fittsctl.ocp.formulations.feedback import FeedbackFormulation
+from fittsctl.ocp.formulations.open_loop import OpenLoopFormulation
 from fittsctl.ocp.plan import solve_plan
+from fittsctl.ocp.problem import ipopt_options
 from fittsctl.runs.stages import run_plan
 from fittsctl.runs.storage import read_run
 from tests.conftest import CONFIGS
@@ -159,10 +162,6 @@ def test_a_sweep_cannot_run_feedback_plans_by_mpc(tmp_path: Path):
 
 
 def test_the_feedback_plan_starts_from_least_squares_multipliers_unless_the_task_says_otherwise(reach_task: TaskConfig):
-    from fittsctl.ocp.formulations.feedback import FeedbackFormulation
-    from fittsctl.ocp.formulations.open_loop import OpenLoopFormulation
-    from fittsctl.ocp.problem import ipopt_options
-
     def initial_multiplier_bound(task: TaskConfig, formulation) -> float:
         return ipopt_options(task.solver, formulation)["ipopt"]["constr_mult_init_max"]
 

@@ -7,8 +7,11 @@ import os
 import re
 import socket
 import subprocess
+import threading
 import time
 from pathlib import Path
+
+import pytest
 
 from fittsctl.runs.claims import (
     OWNER_FILE,
@@ -88,3 +91,18 @@ def test_the_claims_of_stopped_workers_are_released_and_no_others(tmp_path: Path
         living.wait()
     assert released == ["plan-0000", "plan-0001"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plan-0002", "plan-0003", "plan-0004", f"run.here.{dead}"]
+
+
+def test_an_interrupt_before_the_heartbeat_starts_still_releases_the_claim(tmp_path: Path, monkeypatch):
+    """A SIGTERM or Ctrl-C between creating the heartbeat thread and its start (seen in CI: "cannot join thread
+    before it is started" in place of exit 143) leaves no claim and no error from the release."""
+    def interrupted_start(thread):
+        raise KeyboardInterrupt
+
+    claim = TrialClaim(tmp_path, "trial-001")
+    with monkeypatch.context() as patched:
+        patched.setattr(threading.Thread, "start", interrupted_start)
+        with pytest.raises(KeyboardInterrupt):
+            claim.acquire()
+    claim.release()
+    assert list(tmp_path.iterdir()) == []

@@ -107,15 +107,16 @@ class Claim:
         self._heartbeat.start()
 
     def release(self) -> None:
-        """Remove the claim (the folder first, so that an interrupt in the heartbeat's join leaves none)."""
+        """Remove the claim (the folder first, so that an interrupt in the heartbeat's join leaves none). A
+        heartbeat that an interrupt kept from starting is not joined: once it runs, it sees the stop and ends."""
         if not self._held:
             return
         self._held = False
         self._stop.set()
         shutil.rmtree(self.path, ignore_errors=True)
-        if self._heartbeat is not None:
+        if self._heartbeat is not None and self._heartbeat.is_alive():
             self._heartbeat.join()
-            self._heartbeat = None
+        self._heartbeat = None
 
 
 class TrialClaim(Claim):

@@ -3,8 +3,10 @@
 Tasks: start hand (0, 0.30) m; targets (0, y) and (0.1, y) for y in 0.35 .. 0.60; radius 0.03 and 0.04;
 one noisy reach per task (seed 0, repeat index = task index), t_iter 0.1 s. One NLP per process.
 Targets (2-core machine): warm-started replans median <= 0.3 s and <= 25 iterations; one full reach
-<= 3 s median; every task reached. Run: `python benchmarks/mpc_benchmark.py [--set KEY=VALUE ...]`.
-Writes benchmarks/results/mpc.json; exit code 0 when every target is met, 1 when one is missed.
+<= 3 s median; every task reached. Run: `python benchmarks/mpc_benchmark.py [--reach=FILE] [--set KEY=VALUE ...]`
+(FILE: the example reach in configs/ whose model and settings are used, by default reach.yaml; e.g.
+reach-activation.yaml, reach-arm3.yaml). Writes benchmarks/results/mpc.json (mpc-FILE.json for another reach);
+exit code 0 when every target is met, 1 when one is missed.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from fittsctl.config import load_task
 from fittsctl.control.mpc import ModelPredictiveController
 from fittsctl.ocp.problem import problem_for
 
-REACH = Path(__file__).resolve().parents[1] / "configs" / "reach.yaml"
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 TARGET_Y = (0.35, 0.36, 0.38, 0.40, 0.45, 0.50, 0.55, 0.60)
 HEADER = (f"{'x':>5} {'y':>5} {'radius':>6} {'reached':>7} {'plans':>5} {'first it':>8} {'first s':>7} "
           f"{'replan it':>18} {'reach s':>7} {'MD s':>6}")
@@ -30,9 +32,10 @@ ROW = ("{target_x:5.2f} {target_y:5.2f} {radius:6.3f} {reached!s:>7} {plans:5d} 
 
 
 def main() -> int:
-    overrides = [argument for argument in sys.argv[1:] if argument != "--set"]
-    base = load_task(REACH, overrides=overrides)
-    report = BenchmarkReport("mpc", HEADER, ROW)
+    reach = next((argument.removeprefix("--reach=") for argument in sys.argv[1:] if argument.startswith("--reach=")), "reach.yaml")
+    overrides = [argument for argument in sys.argv[1:] if argument != "--set" and not argument.startswith("--reach=")]
+    base = load_task(CONFIGS / reach, overrides=overrides)
+    report = BenchmarkReport("mpc" if reach == "reach.yaml" else f"mpc-{Path(reach).stem}", HEADER, ROW)
     started = time.perf_counter()
     problem = problem_for(base)
     build_s = time.perf_counter() - started

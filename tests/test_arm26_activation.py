@@ -88,14 +88,15 @@ def test_mpc_reaches_the_target(activation_task, tmp_path):
     assert executed.result.repeats[0].reached
 
 
-def test_feedback_plan_converges_and_its_closed_loop_monte_carlo_agrees(activation_task, tmp_path):
-    """At N = 20 the feedback plan converges from the open-loop optimum with least-squares first multipliers
-    (with zero multipliers it stops at 3000 iterations); its gains act on the excitations, and the closed loop
-    with the activation states, simulated, has the predicted end-point std."""
-    feedback = activation_task.with_changes(formulation="feedback", solver={"max_iter": 300})
+def test_feedback_plan_converges_and_its_closed_loop_monte_carlo_agrees(tmp_path):
+    """The example reach's feedback plan (N = 40) converges from the open-loop optimum within the first solve's
+    gain box (without it IPOPT runs 300-3000 iterations); its gains act on the excitations, and the closed
+    loop with the activation states, simulated, has the predicted end-point std."""
+    feedback = load_task(REACH_ACTIVATION, overrides=["formulation=feedback", "solver.compile=never", "solver.max_iter=300"])
     executed = run_plan(feedback, tmp_path / "feedback")
     assert executed.solution.success and executed.solution.iterations < 100
+    assert executed.solution.first_guess.source == "open-loop optimum"
     run = read_run(tmp_path / "feedback" / "result.h5")
-    assert run.feedback.gain.shape[1:] == (6, 4) and np.abs(run.feedback.gain).max() > 0.01
+    assert run.feedback.gain.shape[1:] == (6, 4) and 0.01 < np.abs(run.feedback.gain).max() < 1
     check = check_noise(tmp_path / "feedback", samples=2000, seed=3)
     assert np.all(np.abs(check.relative_error) < 0.05), check.relative_error

@@ -17,7 +17,8 @@ from fittsctl.models.arm import ArmModel
 from fittsctl.ocp.formulations.feedback import FeedbackFormulation
 from fittsctl.ocp.formulations.open_loop import OpenLoopFormulation
 from fittsctl.ocp.plan import solve_plan
-from fittsctl.ocp.problem import ipopt_options
+from fittsctl.ocp.problem import ipopt_options, plan_parameters, problem_for, solve_first_plan
+from fittsctl.ocp.transcription import TrapezoidalTranscription
 from fittsctl.runs.stages import run_plan
 from fittsctl.runs.storage import read_run
 from tests.conftest import CONFIGS
@@ -173,3 +174,30 @@ def test_the_feedback_plan_starts_from_least_squares_multipliers_unless_the_task
         assert initial_multiplier_bound(chosen, OpenLoopFormulation) == initial_multiplier_bound(chosen, FeedbackFormulation) == setting
     by_ipopt = reach_task.with_changes(solver={"constr_mult_init_max": 50.0, "ipopt": {"constr_mult_init_max": 7.0}})
     assert initial_multiplier_bound(by_ipopt, FeedbackFormulation) == 7.0
+
+
+def test_the_first_solve_box_bounds_only_the_gains_and_never_loosens_them(reach_task: TaskConfig, arm: ArmModel):
+    for gains, expected in (("free", 0.5), ("zero", 0.0)):
+        task = reach_task.with_changes(formulation="feedback", nodes=6, feedback={"gains": gains})
+        nlp = TrapezoidalTranscription(arm, task.nodes, FeedbackFormulation.for_task(arm, task))
+        parameters = plan_parameters(task)
+        free_bounds, boxed_bounds = nlp.bounds(parameters), nlp.bounds(parameters, {"gain": 0.5})
+        gain = nlp.variable_slices["gain"]
+        for free, boxed in zip(free_bounds[:2], boxed_bounds[:2]):
+            np.testing.assert_array_equal(np.delete(boxed, np.r_[gain]), np.delete(free, np.r_[gain]))
+        for free, boxed in zip(free_bounds[2:], boxed_bounds[2:]):
+            np.testing.assert_array_equal(boxed, free)
+        np.testing.assert_array_equal(boxed_bounds[0][gain], -expected)
+        np.testing.assert_array_equal(boxed_bounds[1][gain], expected)
+
+
+def test_an_optimum_that_reaches_the_first_solve_box_is_solved_again_without_it(reach_task: TaskConfig, monkeypatch):
+    """The example reach's gains reach 0.13; within |K| <= 0.02 the first solve ends at the box, and the plan
+    solved again from there is the unbounded optimum (the prototype's)."""
+    task = reach_task.with_changes(formulation="feedback")
+    problem = problem_for(task)
+    monkeypatch.setattr(problem.formulation, "first_solve_box", {"gain": 0.02})
+    plan = solve_first_plan(task, problem, plan_parameters(task))
+    assert plan.success and plan.first_guess.source == "feedback plan with bounded gain"
+    assert plan.first_guess.iterations > 0 and np.abs(plan.feedback.gain).max() > 0.05
+    assert plan.duration == pytest.approx(PROTOTYPE_DURATION_S, abs=1e-4)

@@ -136,17 +136,19 @@ def test_long_reach_replans_and_converges(tmp_path: Path):
 
 
 class _FailingReplans:
-    """A plan NLP whose warm-started replans report failure (as IPOPT would after max_iter)."""
+    """A plan NLP whose warm-started replans (with ``cold``, every solve after the first plan's) report failure,
+    as IPOPT would after max_iter."""
 
-    def __init__(self, problem, failures: int):
-        self._problem, self.failures = problem, failures
+    def __init__(self, problem, failures: int, cold: bool = False):
+        self._problem, self.failures, self.cold, self.solves = problem, failures, cold, []
 
     def __getattr__(self, name):
         return getattr(self._problem, name)
 
     def solve(self, parameters, start, warm=False, ipopt=None):
         solution = self._problem.solve(parameters, start, warm, ipopt)
-        if warm and self.failures > 0:
+        self.solves.append(warm)
+        if (warm or (self.cold and len(self.solves) > 1)) and self.failures > 0:
             self.failures -= 1
             return dataclasses.replace(solution, success=False, return_status="Maximum_Iterations_Exceeded")
         return solution
@@ -167,12 +169,31 @@ def test_no_usable_plan_left_fails_the_run(problem, monkeypatch):
     """Every replan fails and the stop region is never entered: the first plan runs to its end, then the
     run fails with the reason recorded."""
     task = _task("mpc.replan_interval=0.05")
-    controller = ModelPredictiveController(_FailingReplans(problem, failures=10**6), task)
+    controller = ModelPredictiveController(_FailingReplans(problem, failures=10**6, cold=True), task)
     monkeypatch.setattr(controller, "_in_stop_region", lambda state: False)
     execution = controller.execute(np.random.default_rng(1))
     assert not execution.reached and execution.status.startswith("no usable plan")
     assert execution.plans[0].executed_intervals == 40 and len(execution.time) == 41
     assert execution.failed_replans == execution.replans >= 2
+
+
+def test_a_replan_that_fails_when_the_plan_has_ended_is_solved_once_more_cold(problem, monkeypatch):
+    """Warm replans fail; mid-plan the plan goes on, and at its end the same guess is solved cold, recorded
+    beside the failed warm solve, and executed."""
+    task = _task("mpc.replan_interval=0.05", "mpc.max_replans=8")
+    failing = _FailingReplans(problem, failures=10**6)
+    controller = ModelPredictiveController(failing, task)
+    monkeypatch.setattr(controller, "_in_stop_region", lambda state: False)
+    execution = controller.execute(np.random.default_rng(1))
+    assert not execution.reached and execution.replans <= 8
+    assert execution.plans[0].executed_intervals == 40
+    cold = [index for index, warm in enumerate(failing.solves) if not warm][1:]
+    assert cold, failing.solves
+    for index in cold:
+        failed, retried = execution.plans[index - 1], execution.plans[index]
+        assert not failed.solution.success and retried.solution.success
+        assert failed.start_time_s == retried.start_time_s and retried.executed_intervals > 0
+    assert all(not plan.solution.success for index, plan in enumerate(execution.plans[1:], 1) if index not in cold)
 
 
 def test_not_reached_is_written_and_exits_3(tmp_path: Path):

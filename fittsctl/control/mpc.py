@@ -125,7 +125,13 @@ class ModelPredictiveController:
                 start_activation=current.activation[offset],
                 initial_covariance=covariances[settings.replan_covariance],
             )
-            solution = problem.solve(parameters, problem.shifted_start(current, offset * dt, parameters), warm=True)
+            start = problem.shifted_start(current, offset * dt, parameters)
+            solution = problem.solve(parameters, start, warm=True)
+            if not solution.success and offset >= intervals and len(records) < settings.max_replans:
+                # nothing of the previous plan is left to execute: the same guess once more, solved cold (without
+                # the previous plan's multipliers, docs/MODEL.md "Online MPC")
+                records.append([now, solution, 0])
+                solution = problem.solve(parameters, start)
             records.append([now, solution, 0])
             if solution.success:
                 current, in_use, offset = solution, len(records) - 1, 0

@@ -13,7 +13,7 @@ import math
 import signal
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -119,13 +119,15 @@ class ReachingProblem:
         primal = nlp.guess(nlp.shifted_guess(previous, elapsed_s, parameters), parameters)
         return WarmStart(primal, previous.warm_start.bound_multipliers, previous.warm_start.constraint_multipliers)
 
-    def solve(self, parameters: PlanParameters, start: WarmStart, warm: bool = False, ipopt: dict | None = None) -> PlanSolution:
+    def solve(self, parameters: PlanParameters, start: WarmStart, warm: bool = False, ipopt: dict | None = None,
+              box: Mapping[str, float] | None = None) -> PlanSolution:
         """Solve the plan for ``parameters`` from the primal values in ``start``; with ``warm``, from its
         primal and dual values through IPOPT's warm start (for replans from a previous solution). ``ipopt``:
         options over the task's for this solve (a random start's, :func:`random_start_options`), on the
-        same NLP and derivative functions."""
+        same NLP and derivative functions. ``box``: bounds on named variable blocks for this solve
+        (:meth:`TrapezoidalTranscription.bounds`)."""
         nlp = self.transcription
-        lbx, ubx, lbg, ubg = nlp.bounds(parameters)
+        lbx, ubx, lbg, ubg = nlp.bounds(parameters, box)
         solver = self._solver({**(WARM_START_OPTIONS if warm else {}), **(ipopt or {})})
         started = time.perf_counter()
         with _interruptible():
@@ -246,7 +248,8 @@ def solve_first_plan(task: TaskConfig, problem: ReachingProblem, parameters: Pla
     most :data:`OPEN_LOOP_GUESS_WIDENINGS` times); the formulation's plan at that radius, from the open-loop
     optimum there, then warm-starts the plan at the task's radius (9-27 iterations instead of 90-230 from
     the open-loop optimum, measured on the example reach at radii 0.002-0.01 m). If no radius tried is
-    feasible open loop, the plan starts from the guess itself.
+    feasible open loop, the plan starts from the guess itself. Each solve from the formulation's own first
+    guess (K = 0) is made within its first-solve box (:func:`_solve_within_box`).
     """
     source = RANDOM_GUESS if guess is not None else "initial_guess"
     options = random_start_options(task.planning) if guess is not None else None
@@ -258,21 +261,40 @@ def solve_first_plan(task: TaskConfig, problem: ReachingProblem, parameters: Pla
     open_loop = problem_for(task.with_changes(formulation=OpenLoopFormulation.name), task.planning.starts)
     widening, wider, optimum, spent = _feasible_open_loop(open_loop, parameters, guess, options)
     if widening is None:
-        record = FirstGuess(source, float("nan"), *_spent(spent))
-        solution = problem.solve(parameters, problem.cold_start(parameters, guess), ipopt=options)
-        return dataclasses.replace(solution, first_guess=record)
+        solution, source = _solve_within_box(problem, parameters, problem.cold_start(parameters, guess), spent, source, options)
+        return dataclasses.replace(solution, first_guess=FirstGuess(source, float("nan"), *_spent(spent)))
 
     start = problem.cold_start(wider, TrajectoryGuess(optimum.state, optimum.activation, optimum.duration))
     if widening == 0:
-        record = FirstGuess("open-loop optimum", wider.radius, *_spent(spent))
-        return dataclasses.replace(problem.solve(parameters, start), first_guess=record)
-    at_wider = problem.solve(wider, start)
+        solution, source = _solve_within_box(problem, parameters, start, spent, "open-loop optimum")
+        return dataclasses.replace(solution, first_guess=FirstGuess(source, wider.radius, *_spent(spent)))
+    at_wider, _ = _solve_within_box(problem, wider, start, spent, "open-loop optimum")
     spent.append(at_wider)
     if at_wider.success:
         record = FirstGuess(f"{problem.formulation.name} plan at a larger radius", wider.radius, *_spent(spent))
         return dataclasses.replace(problem.solve(parameters, at_wider.warm_start, warm=True), first_guess=record)
-    record = FirstGuess("open-loop optimum at a larger radius", wider.radius, *_spent(spent))
-    return dataclasses.replace(problem.solve(parameters, start), first_guess=record)
+    solution, source = _solve_within_box(problem, parameters, start, spent, "open-loop optimum at a larger radius")
+    return dataclasses.replace(solution, first_guess=FirstGuess(source, wider.radius, *_spent(spent)))
+
+
+def _solve_within_box(problem: ReachingProblem, parameters: PlanParameters, start: WarmStart, spent: list[PlanSolution],
+                      source: str, ipopt: dict | None = None) -> tuple[PlanSolution, str]:
+    """The formulation's plan from ``start`` (its own variables at their guess: K = 0 for the feedback plan),
+    solved first within the formulation's :attr:`~fittsctl.ocp.transcription.Formulation.first_solve_box`.
+    Where that optimum reaches the box, the plan is solved again without it, warm from there (from
+    ``start`` if the boxed solve failed), and the boxed solve goes to ``spent``. Returns the solution and
+    the first guess's ``source``: ``source``, or the boxed plan where the second solve started from it."""
+    box = problem.formulation.first_solve_box
+    if not box:
+        return problem.solve(parameters, start, ipopt=ipopt), source
+    boxed = problem.solve(parameters, start, ipopt=ipopt, box=box)
+    if boxed.success and not problem.transcription.reaches_box(boxed.warm_start.primal, box):
+        return boxed, source
+    spent.append(boxed)
+    if boxed.success:
+        bounded = ", ".join(box)
+        return problem.solve(parameters, boxed.warm_start, warm=True), f"{problem.formulation.name} plan with bounded {bounded}"
+    return problem.solve(parameters, start, ipopt=ipopt), source
 
 
 def _feasible_open_loop(open_loop: ReachingProblem, parameters: PlanParameters, guess: TrajectoryGuess,

@@ -20,7 +20,7 @@ equal chunk each, in order): :attr:`TrapezoidalTranscription.stages` lists them,
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -184,6 +184,10 @@ class Formulation(ABC):
     """IPOPT options this formulation needs, applied before the task's own ``solver.constr_mult_init_max`` and
     ``solver.ipopt``. The multipliers start at zero, which avoids ~50 heavily regularized first iterations of a
     plan from the task's first guess."""
+    first_solve_box: dict[str, float] = {}
+    """``|v| <= b`` on the named blocks of this formulation's variables for its first solve from the open-loop
+    optimum (:func:`fittsctl.ocp.problem.solve_first_plan`), which is solved again without them where one is
+    reached; none by default."""
     compile_break_even_solves: int = 50
     """Solves of this formulation's NLP in one run from which compiling its derivatives first (and then
     solving compiled) ends the run sooner than solving on CasADi's virtual machine while it compiles in the
@@ -442,11 +446,16 @@ class TrapezoidalTranscription:
             values.append(value)
         return np.concatenate(values)
 
-    def bounds(self, parameters: PlanParameters) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def bounds(self, parameters: PlanParameters, box: Mapping[str, float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(lbx, ubx, lbg, ubg)``: the joint angles and velocities of ``x_0`` fixed to the start state (the
         model's internal states held at rest by the start-at-rest constraint); for a replan all of ``x_0`` and
-        ``u_0`` fixed to the applied command, and the start-at-rest constraint released."""
+        ``u_0`` fixed to the applied command, and the start-at-rest constraint released. ``box``: ``|v| <= b``
+        (physical values) on the named variable blocks as well, for this solve."""
         lbx, ubx, lbg, ubg = self._lbx.copy(), self._ubx.copy(), self._lbg.copy(), self._ubg.copy()
+        for name, bound in (box or {}).items():
+            block, where = self._block(name), self.variable_slices[name]
+            scaled = bound / np.tile(block.scale, block.symbol.shape[1])
+            lbx[where], ubx[where] = np.maximum(lbx[where], -scaled), np.minimum(ubx[where], scaled)
         state_start = self.variable_slices["state"].start
         fixed = self.layout.n_mechanical if parameters.start_activation is None else self.layout.n_states
         lbx[state_start:state_start + fixed] = ubx[state_start:state_start + fixed] = parameters.start_state[:fixed]
@@ -457,6 +466,14 @@ class TrapezoidalTranscription:
             lbg[self.constraint_slices["start_rest"]] = -np.inf
             ubg[self.constraint_slices["start_rest"]] = np.inf
         return lbx, ubx, lbg, ubg
+
+    def reaches_box(self, decision: np.ndarray, box: Mapping[str, float]) -> bool:
+        """Whether a variable of a block named in ``box`` is at its bound ``b`` there (within 0.1 %)."""
+        values = self.unpack(decision)
+        return any(np.max(np.abs(values[name]), initial=0.0) >= (1 - 1e-3) * bound for name, bound in box.items())
+
+    def _block(self, name: str) -> _VariableBlock:
+        return next(block for block in self._variables if block.name == name)
 
     def pack(self, values: dict[str, np.ndarray]) -> np.ndarray:
         """A decision vector from physical values by block name, each shaped (columns, rows): one row per

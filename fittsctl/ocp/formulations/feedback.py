@@ -21,7 +21,8 @@ optimum, IPOPT's barrier starts small (``mu_init`` 1e-6; at the default 0.1 it p
 from it: 217 iterations on the example reach, 82 at 1e-4, 44 at 1e-6), and its first constraint
 multipliers are least-squares estimates (``constr_mult_init_max`` 1000: on the 32 plan tasks a median of 41
 iterations instead of 47 with zero multipliers; the activation model's reach at N = 20 converges only with
-them). With ``K = 0`` this is the open-loop plan.
+them). The first solve from K = 0 bounds the gains (:attr:`FeedbackFormulation.first_solve_box`). With
+``K = 0`` this is the open-loop plan.
 """
 
 from __future__ import annotations
@@ -85,6 +86,12 @@ class FeedbackFormulation(Formulation):
     uncompiled and 0.95 s compiled, the uncompiled build 4.7 s more than loading the library."""
     activation_bounds = (-np.inf, np.inf)
     ipopt_defaults = {"bound_push": 1e-8, "bound_frac": 1e-8, "mu_init": 1e-6, "constr_mult_init_max": 1000.0}
+    first_solve_box = {"gain": 1.0}
+    """``|K| <= 1`` (command per m, per m/s) for the first solve from the open-loop optimum. From K = 0 IPOPT's
+    first step can jump to gains of order 1-2 where the covariance recursion is far from feasible and
+    IPOPT does not come back (the activation model's reach at N = 40: 300-3000 iterations). The optima
+    measured lie well inside (largest gain 0.13 on arm26's example reach, 0.58 on the activation model's),
+    and an optimum that reaches the box is solved again without it."""
 
     def __init__(self, model: ArmModel, free_gains: bool, covariance_scale: tuple[float, ...]):
         self.free_gains = free_gains

@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DOCS_STAMP := $(VENV)/.installed-docs
 PIP := $(BIN)/python -m pip install --progress-bar off --disable-pip-version-check
 
-.PHONY: setup run test benchmark docs docs-check reproduce clean
+.PHONY: setup run test test-biorbd benchmark docs docs-check reproduce clean
 
 $(STAMP): pyproject.toml
 	@echo "set-up: the virtual environment $(VENV) (created if missing)"
@@ -35,6 +35,20 @@ run: setup
 
 test: setup
 	$(BIN)/python -m pytest
+
+# The .bioMod import (fittsctl model import-biomod) in a second environment with the biorbd extra, which pins casadi
+# exactly (3.8.1), so that the main environment keeps the casadi that `pip install .` gives.
+BIORBD_VENV := .venv-biorbd
+BIORBD_STAMP := $(BIORBD_VENV)/.installed
+$(BIORBD_STAMP): pyproject.toml
+	@echo "set-up: the biorbd environment $(BIORBD_VENV) (fittsctl with the biorbd extra: biorbd-casadi, casadi 3.8.1)"
+	test -x $(BIORBD_VENV)/bin/python || $(PYTHON) -m venv $(BIORBD_VENV)
+	$(BIORBD_VENV)/bin/python -m pip install --progress-bar off --disable-pip-version-check --upgrade pip
+	$(BIORBD_VENV)/bin/python -m pip install --progress-bar off --disable-pip-version-check -e ".[test,biorbd]"
+	touch $(BIORBD_STAMP)
+
+test-biorbd: $(BIORBD_STAMP)
+	$(BIORBD_VENV)/bin/python -m pytest tests/test_biomod.py tests/test_model_folder.py
 
 # Each benchmark checks its targets and writes benchmarks/results/NAME.json; all eight run, then it fails if one failed.
 # The compile benchmark runs first: it compiles the NLPs the others use (their build times are those of a warm cache).
@@ -65,4 +79,4 @@ reproduce: setup
 		--out runs/reproduce --report docs/REPRODUCTION.md
 
 clean:
-	rm -rf $(VENV) build site *.egg-info .pytest_cache
+	rm -rf $(VENV) $(BIORBD_VENV) build site *.egg-info .pytest_cache

@@ -11,6 +11,7 @@ theme:
 nav:
   - Home: index.md
   - The science: MODEL.md
+  - Your own models: MODELS.md
   - Reproduction report: REPRODUCTION.md
   - Using fittsctl: USAGE.md
   - Command line: CLI.md

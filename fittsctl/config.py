@@ -360,10 +360,171 @@ class Arm3ModelConfig(ArmModelConfig):
         return shoulder, elbow, ARM3_START_WRIST_RAD
 
 
-MODEL_CONFIGS: dict[str, type[ArmModelConfig]] = {
-    "arm26": ArmModelConfig, "arm26-activation": ActivationArmModelConfig, "arm3": Arm3ModelConfig,
+class SavedFunctionFiles(_Settings):
+    dynamics: str = "dynamics.casadi"
+    """``f(x, u, p) -> dx/dt`` (or ``f(x, u, w, p)`` with ``motor_noise: in-dynamics``), saved by
+    ``casadi.Function.save``; a file name in the model's folder."""
+    hand_position: str = "hand_position.casadi"
+    """``h(q, p)`` (2,): the hand position (m) in the shoulder frame."""
+    segment_points: str | None = None
+    """``s(q, p)`` (2 x (n_joints + 1)): the shoulder, every further joint and the hand (m), for drawing the
+    arm; without it no arm is drawn (animations are refused)."""
+
+
+class SavedJoints(_Settings):
+    names: tuple[str, ...]
+    """Joint names, in the order of q."""
+    lower_rad: tuple[FiniteFloat, ...]
+    """Lower end of each joint's range (rad)."""
+    upper_rad: tuple[FiniteFloat, ...]
+    """Upper end of each joint's range (rad)."""
+
+    @model_validator(mode="after")
+    def _one_range_per_joint(self) -> SavedJoints:
+        _plain_names(self.names, "joint")
+        for key, values in (("lower_rad", self.lower_rad), ("upper_rad", self.upper_rad)):
+            if len(values) != len(self.names):
+                raise _KeyedError(("model", "joints", key), f"{len(values)} values for the {len(self.names)} joints of joints.names")
+        for name, low, high in zip(self.names, self.lower_rad, self.upper_rad):
+            if not low < high:
+                raise _KeyedError(("model", "joints", "lower_rad"), f"joint {name}: the range ({low:g}, {high:g}) is empty")
+        return self
+
+
+class SavedMuscles(_Settings):
+    names: tuple[str, ...]
+    """Muscle names, in the order of the controls u."""
+
+
+class SavedInternalStates(_Settings):
+    names: tuple[str, ...] = ()
+    """Names of the states after q and dq, in the order of x."""
+    units: tuple[str, ...] = ()
+    """Their units, one per name (``1`` for a dimensionless one)."""
+
+
+class SavedModelSource(_Settings):
+    file: str = ""
+    """The file the functions were made from (e.g. ``arm2d.bioMod``)."""
+    sha256: str = ""
+    """Its content hash."""
+    tool: str = ""
+    """What made them (e.g. ``biorbd-casadi 1.12.4``)."""
+
+
+class SavedModelConfig(_Settings):
+    """A model given as a folder of saved CasADi functions (``kind: casadi``, docs/MODELS.md): the dynamics, the
+    hand position and optionally the segment points, with the names, ranges and parameters in this YAML."""
+
+    kind: Literal["casadi"] = "casadi"
+    """``casadi``."""
+    description: str = ""
+    """Free text: where the model comes from."""
+    folder: str = "."
+    """The folder of the function files, relative to this YAML (a run stores it resolved)."""
+    functions: SavedFunctionFiles = SavedFunctionFiles()
+    """The function files, by role."""
+    function_sha256: dict[str, str] = {}
+    """The files' content hashes by role, where the writer of the folder recorded them: a changed file is refused."""
+    joints: SavedJoints
+    """The joints: names and ranges."""
+    muscles: SavedMuscles
+    """The muscles, in the order of the controls."""
+    internal_states: SavedInternalStates = SavedInternalStates()
+    """The states after q and dq (names and units), e.g. activations when the controls are excitations."""
+    control: Literal["activation", "excitation"] = "activation"
+    """What the controls are: the muscles' activations, or the excitations of activation dynamics inside f."""
+    motor_noise: Literal["on-controls", "in-dynamics"] = "on-controls"
+    """Where the signal-dependent motor noise w enters: ``on-controls``, fittsctl evaluates f(x, u + u w, p);
+    ``in-dynamics``, f takes w itself as its third input, f(x, u, w, p)."""
+    parameters: dict[str, FiniteFloat] = {}
+    """The numbers of the functions, by name: each function takes the scalar inputs of these names it uses.
+    They are NLP parameters, so that changing or sweeping one (``model.parameters.NAME``) reuses the built and
+    compiled NLP."""
+    casadi_version: str = ""
+    """The CasADi version that saved the functions (a newer one than fittsctl runs may not load)."""
+    source: SavedModelSource = SavedModelSource()
+    """Where the functions come from."""
+
+    @model_validator(mode="after")
+    def _functions_fit_the_names(self) -> SavedModelConfig:
+        _plain_names(self.muscles.names, "muscle")
+        if len(self.internal_states.units) != len(self.internal_states.names):
+            raise _KeyedError(("model", "internal_states", "units"),
+                              f"{len(self.internal_states.units)} units for the {len(self.internal_states.names)} internal states")
+        for name in self.parameters:
+            if not PARAMETER_NAME.fullmatch(name):
+                raise _KeyedError(("model", "parameters", name), "not a plain name (a letter, then letters, digits or '_')")
+        self.saved_functions()
+        return self
+
+    def saved_functions(self):
+        """The loaded and checked functions (:func:`fittsctl.model_folder.load_folder`); a :class:`_KeyedError`
+        at ``model.functions.ROLE`` naming the file if one cannot be used."""
+        from fittsctl import model_folder  # CasADi, loaded only for a model of this kind
+
+        folder = Path(self.folder)
+        for role, digest in self.function_sha256.items():
+            name = getattr(self.functions, role, None)
+            if name is not None and (folder / name).is_file() and model_folder.file_sha256(folder / name) != digest:
+                raise _KeyedError(("model", "function_sha256", role),
+                                  f"{folder / name} has changed since the model was written (its sha256 differs)")
+        layout = self.layout
+        try:
+            return model_folder.load_folder(folder, self.functions.model_dump(), layout.n_states, layout.n_joints,
+                                            layout.n_muscles, tuple(self.parameters), self.motor_noise == "in-dynamics")
+        except model_folder.ModelFolderError as error:
+            raise _KeyedError(("model", "functions", error.role), str(error)) from None
+
+    @property
+    def layout(self) -> ModelLayout:
+        return ModelLayout(self.kind, self.joints.names, self.muscles.names, self.joints.lower_rad, self.joints.upper_rad,
+                           self.internal_states.names, self.internal_states.units, self.control)
+
+    def posture_for(self, hand_position_m: Sequence[float]) -> tuple[float, ...]:
+        """The joint angles (rad) that put the hand at ``hand_position_m``, closest to the middle of the joint
+        range; :class:`UnreachableError` if no posture inside the range reaches it."""
+        from fittsctl import model_folder
+
+        posture = model_folder.posture_for(self.saved_functions(), list(self.parameters.values()), hand_position_m,
+                                           self.joints.lower_rad, self.joints.upper_rad)
+        if posture is None:
+            x, y = hand_position_m
+            raise UnreachableError(f"({x:g}, {y:g}) m: no posture inside the joint range ({self.layout.joint_range_text()}) reaches it")
+        return posture
+
+    def hand_position_of(self, joints_rad: Sequence[float]) -> tuple[float, float]:
+        """The hand position (m) at joint angles ``joints_rad``, by the folder's hand function."""
+        import casadi as ca
+
+        functions = self.saved_functions()
+        position = functions.call(functions.hand_position, [ca.DM(joints_rad)], ca.DM(list(self.parameters.values())))
+        return tuple(float(value) for value in ca.vec(position).full().ravel())
+
+
+PARAMETER_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,63}")
+
+
+def _plain_names(names: Sequence[str], what: str) -> None:
+    """Raise a :class:`_KeyedError` at ``model.<what>s.names`` unless ``names`` are distinct plain names (at least one)."""
+    key = ("model", f"{what}s", "names")
+    if not names:
+        raise _KeyedError(key, f"needs at least one {what}")
+    for name in names:
+        if not MUSCLE_NAME.fullmatch(name):
+            raise _KeyedError(key, f"{_shown(name)} is not a plain name (a letter, then letters, digits or '_'; at most 64)")
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise _KeyedError(key, f"{', '.join(repeated)} named more than once")
+
+
+AnyModelConfig = Union[ArmModelConfig, SavedModelConfig]
+"""A model config of any kind: a Hill-type arm of the built-in models, or a folder of saved functions."""
+
+MODEL_CONFIGS: dict[str, type[AnyModelConfig]] = {
+    "arm26": ArmModelConfig, "arm26-activation": ActivationArmModelConfig, "arm3": Arm3ModelConfig, "casadi": SavedModelConfig,
 }
-"""The built-in models' configs, by ``kind``."""
+"""Every model kind's config class, by ``kind``: the built-in arms, and ``casadi``, a model folder."""
 
 
 def model_config_type(data: Any) -> type[ArmModelConfig]:
@@ -407,10 +568,10 @@ def model_defaults(layout: ModelLayout) -> dict[str, tuple[float, ...]]:
 
 ModelConfig = Annotated[
     Union[Annotated[ArmModelConfig, Tag("arm26")], Annotated[ActivationArmModelConfig, Tag("arm26-activation")],
-          Annotated[Arm3ModelConfig, Tag("arm3")]],
+          Annotated[Arm3ModelConfig, Tag("arm3")], Annotated[SavedModelConfig, Tag("casadi")]],
     Discriminator(_model_tag),
 ]
-"""A model config of any built-in kind, chosen by its ``kind`` key."""
+"""A model config of any kind, chosen by its ``kind`` key."""
 
 
 # --- the task and the solver -----------------------------------------------------------------
@@ -692,10 +853,10 @@ class TaskConfig(_Settings):
     @classmethod
     def _model_defaults(cls, data: Any) -> Any:
         """The per-state keys a task leaves out take its model's defaults (:func:`model_defaults`)."""
-        if not isinstance(data, dict) or not isinstance(data.get("model"), (dict, ArmModelConfig)):
+        if not isinstance(data, dict) or not isinstance(data.get("model"), (dict, ArmModelConfig, SavedModelConfig)):
             return data
         try:
-            model = data["model"] if isinstance(data["model"], ArmModelConfig) else model_config_type(data["model"]).model_validate(data["model"])
+            model = data["model"] if not isinstance(data["model"], dict) else model_config_type(data["model"]).model_validate(data["model"])
         except (ValueError, ValidationError):
             return data  # the field's own validation reports it
         defaults = model_defaults(model.layout)
@@ -1269,6 +1430,29 @@ def load_config(
     return _load(None, Path(path), model_path, overrides)
 
 
+def load_model(path: str | Path) -> AnyModelConfig:
+    """A model file on its own (``fittsctl model check``), validated as a task's ``model:`` is; a
+    :class:`ConfigError` naming the file, key and line otherwise. A folder means its ``model.yaml``."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "model.yaml"
+    if not path.exists():
+        raise ConfigError(_shown_path(path), "file not found")
+    model_file = _YamlFile(path, "model file")
+    model_file.check_kind(ArmModelConfig)
+    try:
+        schema = model_config_type(model_file.data)
+    except _KeyedError as error:
+        raise ConfigError(model_file.source, str(error), key="kind", line=model_file.line_of(["kind"])) from None
+    model_file.check_keys(schema)
+    try:
+        return schema.model_validate(_with_resolved_folder(model_file.data, path.parent))
+    except ValidationError as error:
+        key, message = _described(error, schema)
+        key = key[1:] if key[:1] == ("model",) else key
+        raise ConfigError(model_file.source, message, key=_dotted(key), line=model_file.line_of(key)) from None
+
+
 FILE_KINDS: dict[str, type[BaseModel]] = {"task file": TaskConfig, "sweep file": SweepConfig, "model file": ArmModelConfig}
 """The kinds of config file, by the schema each is validated against."""
 _USE_OF_KIND = {
@@ -1327,7 +1511,9 @@ def _load(schema: type[BaseModel] | None, path: Path, model_path: str | Path | N
         except _KeyedError as error:
             raise ConfigError(model_file.source, str(error), key="kind", line=model_file.line_of(["kind"])) from None
         model_file.check_keys(model_schema)
-        data["model"] = model_file.data
+        data["model"] = _with_resolved_folder(model_file.data, Path(model_path).parent)
+    elif isinstance(data.get("model"), dict):
+        data["model"] = _with_resolved_folder(data["model"], path.parent)
     apply_overrides(data, parsed_overrides)
     unstorable = _unstorable_text(data)
     if unstorable is not None:
@@ -1351,6 +1537,14 @@ def _load(schema: type[BaseModel] | None, path: Path, model_path: str | Path | N
         if key == ("name",) and named_by_file:
             message += "; the name defaults to the file's, so set 'name:' in the file"
         raise ConfigError(config_file.source, message, key=_dotted(key), line=config_file.line_of(key)) from None
+
+
+def _with_resolved_folder(model: dict, relative_to: Path) -> dict:
+    """A ``kind: casadi`` model mapping with its ``folder`` made absolute (relative to the file that gave it),
+    so that the resolved config a run stores finds the functions from anywhere; others unchanged."""
+    if _kind_of(model) != "casadi" or not isinstance(model.get("folder", "."), str):
+        return model
+    return {**model, "folder": str((relative_to / model.get("folder", ".")).resolve())}
 
 
 WITH_CHANGES_SOURCE = "with_changes"

@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from fittsctl.report import animation
 from fittsctl.report.animation import (
     Movement,
-    arm_pose,
+    ArmPoser,
     frame_of,
     frame_times,
     gif_durations_ms,
@@ -95,10 +95,10 @@ def test_a_frames_arm_ends_at_the_models_hand_position(tiny: Path, arm: ArmModel
     stored_hand = _stored(tiny / "plan" / "result.h5", "hand/position")
     stored_time = _stored(tiny / "plan" / "result.h5", "time")
     for point in (0, 5, len(stored_time) - 1):  # at a stored point: the hand written by the plan
-        frame = frame_of(movement, (skeleton.l1, skeleton.l2), float(stored_time[point]))
+        frame = frame_of(movement, ArmPoser(run.config.model, "run"), float(stored_time[point]))
         np.testing.assert_allclose(frame.arm.hand, stored_hand[point], atol=1e-12)
     for at in np.linspace(0, stored_time[-1], 13)[1:-1]:  # between points: the model's hand at the interpolated state
-        frame = frame_of(movement, (skeleton.l1, skeleton.l2), float(at))
+        frame = frame_of(movement, ArmPoser(run.config.model, "run"), float(at))
         state = np.array([np.interp(at, stored_time, column) for column in run.trajectory.state.T])
         np.testing.assert_allclose(frame.arm.hand, np.array(arm.hand_position(state)).ravel(), atol=1e-12)
         shoulder, elbow, hand = frame.arm.points
@@ -121,10 +121,10 @@ def test_an_mpc_frame_ghosts_the_plan_in_use(tiny: Path):
         executed = file["hand/position"][:]
     for number, start in enumerate(starts):
         at = min(start + 1e-4, float(movement.time[-1]))
-        frame = frame_of(movement, (skeleton.l1, skeleton.l2), at)
+        frame = frame_of(movement, ArmPoser(run.config.model, "run"), at)
         np.testing.assert_array_equal(frame.plan_path, paths[number])
         np.testing.assert_array_equal(plan_in_use(movement, at).hand_position, paths[number])
-    end = frame_of(movement, (skeleton.l1, skeleton.l2), float(movement.time[-1]))
+    end = frame_of(movement, ArmPoser(run.config.model, "run"), float(movement.time[-1]))
     np.testing.assert_allclose(end.arm.hand, executed[-1], atol=1e-12)
     assert movement.hand_position_covariance is None and end.plan_end is not None
 
@@ -204,8 +204,8 @@ def test_a_failing_frame_leaves_no_file(tiny: Path, tmp_path: Path, monkeypatch)
     assert list(tmp_path.iterdir()) == []
 
 
-def test_the_arm_pose_is_the_forward_kinematics():
-    pose = arm_pose((0.3, 0.33), (math.pi / 2, math.pi / 2))
+def test_the_arm_pose_is_the_forward_kinematics(reach_task):
+    pose = ArmPoser(reach_task.model, "run")((math.pi / 2, math.pi / 2))
     np.testing.assert_allclose(pose.elbow, [0.0, 0.3], atol=1e-15)
     np.testing.assert_allclose(pose.hand, [-0.33, 0.3], atol=1e-15)
 

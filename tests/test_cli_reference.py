@@ -33,8 +33,9 @@ def test_every_command_has_its_usage_docstring_and_every_option_with_value_and_d
     sections = _sections(cli_page())
     root = get_command(app)
     commands = [(f"fittsctl {name}", command) for name, command in root.commands.items()]
-    commands += [(f"fittsctl cache {name}", command) for name, command in root.commands["cache"].commands.items()]
-    assert {"fittsctl cache info", "fittsctl cache clear", "fittsctl config", "fittsctl plan"} <= {name for name, _ in commands}
+    for group in ("cache", "model"):
+        commands += [(f"fittsctl {group} {name}", command) for name, command in root.commands[group].commands.items()]
+    assert {"fittsctl cache info", "fittsctl cache clear", "fittsctl model check", "fittsctl config", "fittsctl plan"} <= {name for name, _ in commands}
     assert set(sections) == {"fittsctl"} | {name for name, _ in commands}
     for name, command in commands:
         section = sections[name]

@@ -126,7 +126,9 @@ def test_generated_tables_cover_every_section_and_the_covariance_scale():
         "## Model keys of `kind: arm26-activation` beyond arm26's (`configs/model-activation.yaml`)",
         "## Model keys of `kind: arm3` beyond arm26's (`configs/model-arm3.yaml`; its muscles' keys are arm26's, with a, b, c "
         "columns for the wrist too)",
+        "## Model keys of `kind: casadi` (a folder of saved CasADi functions, [MODELS.md](MODELS.md))",
     ]
+    assert "| `parameters` | mapping | {} |" in reference and "| `functions.segment_points` | text or null | `null` |" in reference
     assert "| `activation.smoothing` | number | 0.1 |" in reference and "| `skeleton.l3` | number | required | m |" in reference
     page = config_page()
     assert page.startswith("# Configuration\n") and page.endswith(reference)

@@ -71,11 +71,12 @@ def test_the_cycle_finder_finds_a_cycle():
     assert _cycle({"a": {"b"}, "b": set()}) is None
 
 
-ROOMS = ["errors", "kinematics", "metrics", "config", "models", "ocp", "control", "runs", "analysis", "report", "cli",
+ROOMS = ["errors", "kinematics", "metrics", "model_folder", "config", "models", "ocp", "control", "runs", "analysis", "report", "cli",
          "__main__"]
 """The package's rooms from the bottom up: a module may import its own room and the rooms below it. The
 modules at the top (errors, the arm's sizes and geometry that the config validates against, the Fitts
-measures, the config) are below every package."""
+measures, a model folder's saved functions that the config loads and checks, the config) are below every
+package."""
 
 MAX_TOP_LEVEL_MODULES = 8
 

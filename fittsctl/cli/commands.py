@@ -877,6 +877,7 @@ def models(json_output: JsonOption = False) -> None:
         typer.echo(f"    {len(model['muscles'])} muscles ({model['controls']} controls): {', '.join(model['muscles'])}")
         typer.echo(f"    {len(model['states'])} states: {', '.join(model['states'])}")
         typer.echo(f"    {model['parameters']} parameters (the model file's numbers; each sweepable as model.KEY)")
+    typer.echo("casadi: your own arm as a folder of saved CasADi functions (docs/MODELS.md); fittsctl model check DIR checks one")
 
 
 @app.command("check-noise")
@@ -1070,3 +1071,97 @@ def cache_clear() -> None:
         names = [name if name.isprintable() else ascii(name) for name in cleared.left]
         shown = ", ".join(names[:5]) + (" ..." if len(names) > 5 else "")
         typer.echo(f"left {len(names)} file{'s' if len(names) != 1 else ''} fittsctl did not write: {shown}")
+
+
+model_app = _Typer(
+    help="Check a model of your own: a folder of saved CasADi functions with its model.yaml (docs/MODELS.md).\n\n"
+         "Example: fittsctl model check my-arm/",
+    no_args_is_help=True,
+)
+app.add_typer(model_app, name="model")
+
+
+@model_app.command("check")
+@guarded
+def model_check(
+    model: Annotated[Path, typer.Argument(help="A model folder (its model.yaml) or a model YAML of any kind.", show_default=False)],
+    json_output: JsonOption = False,
+) -> None:
+    """Load a model and report its sizes and names, whether its dynamics are finite and hold the middle of its
+    joint range at rest with commands in [0.001, 1], what each muscle does there (the joint accelerations per
+    unit command), its hand at q = 0, and what will not work with it. A folder that cannot be used (a missing
+    function, wrong sizes, free symbols, a file this CasADi cannot read) exits 2 naming the file; a model that
+    loads but fails a check exits 3.
+
+    Example: fittsctl model check my-arm/
+    """
+    from fittsctl.analysis.model_check import inspect_model
+    from fittsctl.config import load_model
+
+    config = load_model(model)
+    report = inspect_model(config)
+    layout = config.layout
+    if json_output:
+        typer.echo(json.dumps({
+            "kind": layout.kind, **report.layout_text, "parameters": report.parameters, "posture_rad": list(report.posture_rad),
+            "finite": report.finite, "rest_solved": report.rest_solved, "rest_commands": list(report.rest_commands),
+            "acceleration_per_command": report.acceleration_per_command.tolist(), "hand_at_zero_m": list(report.hand_at_zero_m),
+            "limits": report.limits, "problems": report.problems,
+        }))
+    else:
+        typer.echo(f"{layout.kind} model: {report.parameters} parameters")
+        for key, text in report.layout_text.items():
+            typer.echo(f"  {key}: {text}")
+        posture = ", ".join(f"{angle:.4g}" for angle in report.posture_rad)
+        typer.echo(f"  at rest at the middle of the joint range ({posture} rad): f finite: {'yes' if report.finite else 'NO'}; "
+                   f"held at rest: {'yes' if report.rest_solved else 'NO'}")
+        typer.echo(f"  joint accelerations per unit command there (rad/s^2; {', '.join(layout.joint_names)}):")
+        for name, row in zip(layout.muscle_names, report.acceleration_per_command):
+            typer.echo(f"    {name}: " + ", ".join(f"{value:+.4g}" for value in row))
+        typer.echo(f"  hand at q = 0: ({report.hand_at_zero_m[0]:.4g}, {report.hand_at_zero_m[1]:.4g}) m")
+        for limit in report.limits:
+            typer.echo(f"  limit: {limit}")
+        for problem in report.problems:
+            typer.echo(f"  problem: {problem}")
+    if report.problems:
+        raise typer.Exit(3)
+
+
+@model_app.command("import-biomod")
+@guarded
+def model_import_biomod(
+    biomod: Annotated[Path, typer.Argument(help="A biorbd model file (.bioMod) of a planar arm with muscles.", show_default=False)],
+    hand_marker: Annotated[str, typer.Option("--hand-marker", help="The marker of the file that is the hand.", show_default=False)],
+    out: Annotated[Path, typer.Option("--out", help="The model folder to write (its model.yaml and functions).", show_default=False)],
+    control: Annotated[Literal["activation", "excitation"], typer.Option(
+        "--control", help="The controls: the muscles' activations, or excitations through biorbd's activation dynamics.")] = "activation",
+    joint_damping: Annotated[Optional[float], typer.Option("--joint-damping", help="Viscous joint damping (N m s/rad) added to the "
+                                                           "torques, a parameter of the folder; none by default.", show_default=False)] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing folder.")] = False,
+) -> None:
+    """Write a model folder (docs/MODELS.md) from a .bioMod: biorbd's own muscle torques and forward dynamics, the
+    hand at a marker, the joint ranges and muscle names of the file, expanded to SX and saved as CasADi functions
+    with their model.yaml, usable as --model DIR/model.yaml. Needs the biorbd extra (pip install "fittsctl[biorbd]");
+    without it, exit 2 saying so. Prints the model.yaml's path.
+
+    Example: fittsctl model import-biomod examples/models/arm2d.bioMod --hand-marker hand --out arm2d
+    """
+    import yaml
+
+    from fittsctl.config import load_model
+    from fittsctl.model_folder import ROLES, file_sha256
+    from fittsctl.models.biomod import import_biomod
+    from fittsctl.runs.outputs import write_folder_atomic
+
+    imported = import_biomod(biomod, hand_marker, control, joint_damping)
+
+    def write(folder: Path) -> None:
+        for name, function in imported.functions.items():
+            function.save(str(folder / name))
+        files = imported.model["functions"]
+        digests = {role: file_sha256(folder / files[role]) for role in ROLES if files.get(role)}
+        (folder / "model.yaml").write_text(yaml.safe_dump({**imported.model, "function_sha256": digests}, sort_keys=False), encoding="utf-8")
+
+    write_folder_atomic(out, write, force)
+    load_model(out)  # what fittsctl will read of it
+    typer.echo(str(out / "model.yaml"))

@@ -22,7 +22,7 @@ from typing import Annotated, Any, Literal, Union, get_args, get_origin
 from pydantic import BaseModel
 from pydantic_core import to_jsonable_python
 
-from fittsctl.config import ActivationArmModelConfig, Arm3ModelConfig, ArmModelConfig, SweepConfig, TaskConfig
+from fittsctl.config import ActivationArmModelConfig, Arm3ModelConfig, ArmModelConfig, SavedModelConfig, SweepConfig, TaskConfig
 
 CONFIG_PAGE = Path(__file__).resolve().parents[2] / "docs" / "CONFIG.md"
 """The generated page."""
@@ -60,6 +60,7 @@ def config_reference() -> str:
          _rows_beyond(ActivationArmModelConfig, ArmModelConfig)),
         ("Model keys of `kind: arm3` beyond arm26's (`configs/model-arm3.yaml`; its muscles' keys are arm26's, with a, b, c "
          "columns for the wrist too)", _rows_beyond(Arm3ModelConfig, ArmModelConfig)),
+        ("Model keys of `kind: casadi` (a folder of saved CasADi functions, [MODELS.md](MODELS.md))", config_rows(SavedModelConfig)),
     ]
     return "\n".join(f"## {heading}\n\n{_markdown_table(rows)}" for heading, rows in tables)
 
@@ -162,7 +163,7 @@ def _model_kinds(annotation: Any) -> list[type[BaseModel]]:
         return _model_kinds(get_args(annotation)[0])
     if get_origin(annotation) is Union or get_origin(annotation) is types.UnionType:
         members = [_section_type(member) for member in get_args(annotation)]
-        if members and all(isinstance(member, type) and issubclass(member, ArmModelConfig) for member in members):
+        if members and all(isinstance(member, type) and issubclass(member, (ArmModelConfig, SavedModelConfig)) for member in members):
             return members
     return []
 

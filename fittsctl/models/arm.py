@@ -18,27 +18,32 @@ from types import ModuleType
 import casadi as ca
 import numpy as np
 
-from fittsctl.config import ArmModelConfig
+from fittsctl.config import AnyModelConfig, SavedModelConfig
 from fittsctl.kinematics import N_HAND_AXES, ModelLayout
+from fittsctl import model_folder
 from fittsctl.models import arm3, arm26, arm26_activation
 
 MODEL_KINDS: dict[str, ModuleType] = {"arm26": arm26, "arm26-activation": arm26_activation, "arm3": arm3}
 """The built-in models by ``kind``: each module has ``state_derivative(values, x, u, w)`` and
-``joint_points(skeleton, q)``, ``values`` the model config with SX entries."""
+``joint_points(skeleton, q)``, ``values`` the model config with SX entries. A ``kind: casadi`` model brings
+its functions in its folder (:mod:`fittsctl.model_folder`)."""
 
 
-def parameter_values(config: ArmModelConfig) -> np.ndarray:
+def parameter_values(config: AnyModelConfig) -> np.ndarray:
     """Every number of the model config, in the order of :func:`parameter_names`: the arm's parameter vector p."""
     return np.array([value for _, value in _numeric_leaves(config)], dtype=float)
 
 
-def parameter_names(config: ArmModelConfig) -> tuple[str, ...]:
+def parameter_names(config: AnyModelConfig) -> tuple[str, ...]:
     """The dotted model keys of p's entries, a list's entries by index (``muscles.max_isometric_force.2``)."""
     return tuple(name for name, _ in _numeric_leaves(config))
 
 
-def _numeric_leaves(config: ArmModelConfig) -> list[tuple[str, float]]:
-    """(dotted key, number) of every number of ``config``, in schema order."""
+def _numeric_leaves(config: AnyModelConfig) -> list[tuple[str, float]]:
+    """(dotted key, number) of every number of ``config``, in schema order; of a ``kind: casadi`` model, its
+    ``parameters``."""
+    if isinstance(config, SavedModelConfig):
+        return [(f"parameters.{name}", float(value)) for name, value in config.parameters.items()]
     leaves: list[tuple[str, float]] = []
 
     def walk(data, prefix: str) -> None:
@@ -55,16 +60,23 @@ def _numeric_leaves(config: ArmModelConfig) -> list[tuple[str, float]]:
     return leaves
 
 
-def structural_zeros(config: ArmModelConfig) -> tuple[str, ...]:
+def structural_zeros(config: AnyModelConfig) -> tuple[str, ...]:
     """The model keys whose number is 0: structure, not a parameter (a muscle that does not cross a joint, a
     moment arm that does not vary with the angle). They stay 0 in the NLP, so that the terms they cancel cost
-    nothing; a model with other zeros is another NLP."""
+    nothing; a model with other zeros is another NLP. A ``kind: casadi`` model's parameters are inputs of its
+    functions: none is structural."""
+    if isinstance(config, SavedModelConfig):
+        return ()
     return tuple(name for name, value in _numeric_leaves(config) if value == 0.0)
 
 
-def model_structure(config: ArmModelConfig) -> str:
+def model_structure(config: AnyModelConfig) -> str:
     """What the arm's functions depend on besides the parameter values: its kind, its number of muscles and its
-    structural zeros."""
+    structural zeros; for a ``kind: casadi`` model, its sizes, its noise and its function files' contents."""
+    if isinstance(config, SavedModelConfig):
+        digests = ",".join(f"{role}={digest[:16]}" for role, digest in config.saved_functions().sha256.items())
+        layout = config.layout
+        return f"casadi:states={layout.n_states}:muscles={layout.n_muscles}:parameters={','.join(config.parameters)}:{config.motor_noise}:{digests}"
     return f"{config.kind}:muscles={len(config.muscles.names)}:zeros={','.join(structural_zeros(config))}"
 
 
@@ -106,7 +118,7 @@ class ArmFunctions:
     """``(x, p) -> points`` (2 x (n_joints + 1)), m: the shoulder, every further joint and the hand."""
 
     @classmethod
-    def build(cls, config: ArmModelConfig) -> ArmFunctions:
+    def build(cls, config: AnyModelConfig) -> ArmFunctions:
         """The functions of an arm with the layout and structural zeros of ``config`` (its other values are not
         used: they are the input p)."""
         layout = config.layout
@@ -116,10 +128,15 @@ class ArmFunctions:
         w = ca.SX.sym("w", layout.n_muscles)
         count = len(parameter_names(config))
         p = ca.SX.sym("p", count)
-        values = _symbolic(config.model_dump(exclude={"description"}), p, [0])
-        equations = MODEL_KINDS[config.kind]
-        xdot = equations.state_derivative(values, x, u, w)
-        points = equations.joint_points(values["skeleton"], x[0:joints])
+        if isinstance(config, SavedModelConfig):
+            functions = config.saved_functions()
+            xdot = model_folder.state_derivative(functions, x, u, w, p)
+            points = model_folder.joint_points(functions, x[0:joints], p)
+        else:
+            values = _symbolic(config.model_dump(exclude={"description"}), p, [0])
+            equations = MODEL_KINDS[config.kind]
+            xdot = equations.state_derivative(values, x, u, w)
+            points = equations.joint_points(values["skeleton"], x[0:joints])
         position = points[:, -1]
         velocity = ca.jtimes(position, x[0:joints], x[joints:2 * joints])
         state_inputs, state_names = [x, u, w, p], ["x", "u", "w", "p"]
@@ -142,7 +159,7 @@ _functions: dict[str, ArmFunctions] = {}
 """The process's :class:`ArmFunctions`, one per :func:`model_structure`."""
 
 
-def arm_functions(config: ArmModelConfig) -> ArmFunctions:
+def arm_functions(config: AnyModelConfig) -> ArmFunctions:
     """The functions of ``config``'s arm, built once per model structure in this process."""
     structure = model_structure(config)
     if structure not in _functions:
@@ -156,13 +173,13 @@ class ArmModel:
     parameter (:meth:`at`). Calling a function with SX arguments inlines it, so the optimal control problem
     and the simulator share the same expressions."""
 
-    config: ArmModelConfig
+    config: AnyModelConfig
     functions: ArmFunctions
     parameters: ca.DM | ca.SX
     """p: the values of :func:`parameter_values`, or the NLP's parameter symbol of the same size."""
 
     @classmethod
-    def build(cls, config: ArmModelConfig) -> ArmModel:
+    def build(cls, config: AnyModelConfig) -> ArmModel:
         """The arm of ``config``, with its parameter values."""
         return cls(config, arm_functions(config), ca.DM(parameter_values(config)))
 

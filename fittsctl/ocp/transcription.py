@@ -27,7 +27,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from fittsctl.config import ArmModelConfig, InitialGuess, TaskConfig
+from fittsctl.config import AnyModelConfig, InitialGuess, TaskConfig
 from fittsctl.ocp import trapezoid
 from fittsctl.kinematics import N_HAND_AXES
 from fittsctl.models.arm import ArmModel
@@ -64,7 +64,7 @@ class PlanParameters:
     """Duration weight (1/s)."""
     model_parameters: np.ndarray
     """The arm's parameter vector p (:func:`fittsctl.models.arm.parameter_values`): the model config's numbers."""
-    model_config: ArmModelConfig
+    model_config: AnyModelConfig
     """The model config the parameters are of: its posture for the target is the first guess's end posture."""
     sensory_noise_std: tuple[float, float] = (0.0, 0.0)
     """Continuous-time stds ``(sigma_p, sigma_v)`` of the sensed hand position (m) and velocity (m/s):

@@ -1,8 +1,8 @@
 """The ``animate`` stage: a run's movement as an animated stick figure of the arm (GIF, or MP4 with ffmpeg).
 
 The shoulder is at the origin; every segment of the model's planar chain (the upper arm and the forearm of
-arm26, and the hand of arm3) is drawn from the model's segment lengths (``segment_lengths_m`` of its config) and
-the joint angles by :func:`fittsctl.kinematics.joint_points`. Frames are
+arm26, and the hand of arm3) is drawn between the model's segment points at the joint angles
+(:class:`ArmPoser`; a ``kind: casadi`` model without segment points is refused). Frames are
 ``fps`` per second of playback, ``speed`` times as fast as the movement (1 is real time); each frame's
 joint angles and hand covariance are interpolated linearly between the stored points. A plan shows its
 95 % ellipses of the hand position; an MPC repeat shows the executed arm with the plan in use at that
@@ -17,7 +17,6 @@ import math
 import shutil
 import subprocess
 import time as clock
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,8 +28,9 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Ellipse
 from PIL import Image  # Pillow: a dependency of matplotlib
 
+from fittsctl.config import SavedModelConfig
 from fittsctl.errors import ConfigError, InputError, OutputError, RunFormatError
-from fittsctl.kinematics import joint_points
+from fittsctl.models.arm import ArmModel
 from fittsctl.runs.outputs import atomic_path, check_not_input
 from fittsctl.report.plot_style import (
     LEGEND_HANDLERS,
@@ -112,10 +112,19 @@ class ArmPose:
         return self.points[-1]
 
 
-def arm_pose(lengths_m: Sequence[float], joints_rad) -> ArmPose:
-    """The arm of segments ``lengths_m`` (shoulder to hand) at ``joints_rad`` (shoulder, elbow, ...): each segment
-    ends where the next begins, the last at the hand; by the model's planar kinematics."""
-    return ArmPose(np.array(joint_points(lengths_m, joints_rad)))
+class ArmPoser:
+    """The arm's pose at joint angles, from its model's segment points (:meth:`ArmModel.segment_points`)."""
+
+    def __init__(self, config, run: str):
+        if isinstance(config, SavedModelConfig) and config.functions.segment_points is None:
+            raise ConfigError(run, "its model has no segment points (model.functions.segment_points): the arm cannot be drawn")
+        self._model = ArmModel.build(config)
+
+    def __call__(self, joints_rad) -> ArmPose:
+        """The pose at ``joints_rad`` (shoulder, elbow, ...): each segment ends where the next begins, the last at the hand."""
+        state = np.zeros(self._model.layout.n_states)
+        state[: self._model.layout.n_joints] = joints_rad
+        return ArmPose(self._model.segment_points(state[None, :])[0])
 
 
 def _interpolated(time: np.ndarray, values: np.ndarray, at: float) -> np.ndarray:
@@ -153,13 +162,12 @@ class Frame:
     """(centre, covariance) of the plan in use at its end (MPC)."""
 
 
-def frame_of(movement: Movement, lengths_m: Sequence[float], at: float) -> Frame:
-    """Everything a frame at time ``at`` (s, clamped to the movement) shows of ``movement`` of an arm of segments
-    ``lengths_m``."""
+def frame_of(movement: Movement, pose: ArmPoser, at: float) -> Frame:
+    """Everything a frame at time ``at`` (s, clamped to the movement) shows of ``movement``, the arm posed by ``pose``."""
     at = min(max(at, float(movement.time[0])), float(movement.time[-1]))
-    arm = arm_pose(lengths_m, joints_at(movement, at))
+    arm = pose(joints_at(movement, at))
     passed = movement.time < at
-    path = np.array([*(arm_pose(lengths_m, joints).hand for joints in movement.joints[passed]), arm.hand])
+    path = np.array([*(pose(joints).hand for joints in movement.joints[passed]), arm.hand])
     ellipse = plan_path = plan_end = None
     if movement.hand_position_covariance is not None:
         ellipse = (arm.hand, _interpolated(movement.time, movement.hand_position_covariance, at))
@@ -277,7 +285,7 @@ def animate_run(run_path: Path, out: Path | None = None, speed: float = DEFAULT_
     check_not_input(out, [run_path], "--out")
     started = clock.perf_counter()
     movements, first = read_movements(run_path)
-    lengths = first.config.model.segment_lengths_m
+    pose = ArmPoser(first.config.model, str(run_path))
     duration = max(movement.duration for movement in movements)
     times = frame_times(duration, speed, fps)
     if len(times) > MAX_FRAMES:
@@ -287,7 +295,7 @@ def animate_run(run_path: Path, out: Path | None = None, speed: float = DEFAULT_
     durations = gif_durations_ms(len(times), fps)
     held = 0 if gif else round(HOLD_S * fps)
     with FigureStyle("paper").context():
-        figure, update, moving = _scene(movements, first, lengths, speed, fps)
+        figure, update, moving = _scene(movements, first, pose, speed, fps)
         canvas = FigureCanvasAgg(figure)
         figure.set_dpi(DPI)
         update(float(times[-1]))
@@ -317,8 +325,8 @@ def animate_run(run_path: Path, out: Path | None = None, speed: float = DEFAULT_
     return AnimationResult(out, len(times), duration, playback, clock.perf_counter() - started)
 
 
-def _scene(movements: list[Movement], first: RunData, lengths_m: Sequence[float], speed: float, fps: int):
-    """The figure with every artist made once (the arm of segments ``lengths_m``), the function that moves them to
+def _scene(movements: list[Movement], first: RunData, pose: ArmPoser, speed: float, fps: int):
+    """The figure with every artist made once (the arm posed by ``pose``), the function that moves them to
     a time, and the moving artists."""
     figure = Figure(figsize=FigureStyle("paper").size("animation"), layout="constrained")
     axes = figure.add_subplot()
@@ -343,9 +351,9 @@ def _scene(movements: list[Movement], first: RunData, lengths_m: Sequence[float]
         (arm,) = axes.plot([], [], "-o", color=colour, lw=2.6, markersize=4, solid_capstyle="round",
                            label=f"arm, {movement.label}" if movement.mode == "mpc" else "arm (planned mean)")
         artists.append((movement, path, arm, ellipse, plan_line, end_ellipse))
-    trail = _ellipse_trail(axes, movements[0], lengths_m) if movements[0].hand_position_covariance is not None else []
-    axes.set_xlim(*_limits(movements, lengths_m, target, radius, 0))
-    axes.set_ylim(*_limits(movements, lengths_m, target, radius, 1))
+    trail = _ellipse_trail(axes, movements[0], pose) if movements[0].hand_position_covariance is not None else []
+    axes.set_xlim(*_limits(movements, pose, target, radius, 0))
+    axes.set_ylim(*_limits(movements, pose, target, radius, 1))
     axes.set_aspect("equal", adjustable="box")
     axes.set_xlabel("x (m)")
     axes.set_ylabel("y (m)")
@@ -358,7 +366,7 @@ def _scene(movements: list[Movement], first: RunData, lengths_m: Sequence[float]
 
     def update(at: float) -> None:
         for movement, path, arm, ellipse, plan_line, end_ellipse in artists:
-            frame = frame_of(movement, lengths_m, at)
+            frame = frame_of(movement, pose, at)
             path.set_data(frame.path[:, 0], frame.path[:, 1])
             arm.set_data(frame.arm.points[:, 0], frame.arm.points[:, 1])
             _place(ellipse, frame.ellipse)
@@ -374,13 +382,13 @@ def _scene(movements: list[Movement], first: RunData, lengths_m: Sequence[float]
     return figure, update, moving
 
 
-def _ellipse_trail(axes, movement: Movement, lengths_m: Sequence[float]) -> list[tuple[float, Ellipse]]:
+def _ellipse_trail(axes, movement: Movement, pose: ArmPoser) -> list[tuple[float, Ellipse]]:
     """A plan's 95 % ellipses at :data:`ELLIPSE_POINTS` of its points, each shown once the hand has passed it."""
     points = np.unique(np.linspace(0, len(movement.time) - 1, ELLIPSE_POINTS).round().astype(int))
     trail = []
     for point in points:
         patch = axes.add_patch(Ellipse((0, 0), 0, 0, fill=False, edgecolor=ROLE_COLOURS["plan"], alpha=0.35, lw=0.6))
-        _place(patch, (arm_pose(lengths_m, movement.joints[point]).hand, movement.hand_position_covariance[point]))
+        _place(patch, (pose(movement.joints[point]).hand, movement.hand_position_covariance[point]))
         trail.append((float(movement.time[point]), patch))
     return trail
 
@@ -401,12 +409,12 @@ def _place(patch: Ellipse | None, where: tuple[np.ndarray, np.ndarray] | None) -
     patch.set_visible(True)
 
 
-def _limits(movements: list[Movement], lengths_m: Sequence[float], target: np.ndarray, radius: float, axis: int) -> tuple[float, float]:
+def _limits(movements: list[Movement], pose: ArmPoser, target: np.ndarray, radius: float, axis: int) -> tuple[float, float]:
     """Axis limits (m) holding the shoulder, every pose of every movement, its plans and the target."""
     values = [0.0, target[axis] - radius, target[axis] + radius]
     for movement in movements:
         for joints in movement.joints:
-            values.extend(arm_pose(lengths_m, joints).points[:, axis])
+            values.extend(pose(joints).points[:, axis])
         for plan in movement.plans:
             values.extend(plan.hand_position[:, axis])
     low, high = min(values), max(values)

@@ -30,7 +30,7 @@ import stat
 import sys
 import tempfile
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -45,14 +45,16 @@ _TEMPORARY = re.compile(r"^\.(?P<final>.+)\.(?P<host>[A-Za-z0-9-]+)\.(?P<pid>\d+
 _PLAIN_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
 
 
-def _file_mode() -> int:
-    """The mode an ordinary new file gets under this process's umask (mkstemp would make it 0600)."""
+def _mode(full: int) -> int:
+    """The mode an ordinary new file (``full`` 0o666) or folder (0o777) gets under this process's umask
+    (mkstemp and mkdtemp would make them private)."""
     umask = os.umask(0)
     os.umask(umask)
-    return 0o666 & ~umask
+    return full & ~umask
 
 
-FILE_MODE = _file_mode()
+FILE_MODE = _mode(0o666)
+FOLDER_MODE = _mode(0o777)
 
 
 def output_error(path: Path, error: OSError) -> OutputError:
@@ -411,3 +413,34 @@ def undone_if_nothing_written(folder: Path) -> Iterator[None]:
         except OSError:
             pass
         raise
+
+
+def write_folder_atomic(folder: Path, write: Callable[[Path], None], force: bool = False, option: str = "--out") -> None:
+    """Write a whole folder at once: ``write`` fills a temporary folder beside ``folder``, which then takes its
+    place, so that no half-written folder is ever seen. An existing ``folder`` is replaced only with ``force``."""
+    if folder.exists() and not force:
+        raise ConfigError(option, f"{folder} exists; use --force to replace it")
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(option, f"{folder} is not a folder")
+    make_folder(folder.parent, option)
+    try:
+        temporary = Path(tempfile.mkdtemp(prefix=f".{folder.name}.{_HOST}.{os.getpid()}.", suffix=".tmp", dir=folder.parent))
+    except OSError as error:
+        raise output_error(folder, error) from None
+    replaced = temporary.with_name(temporary.name.removesuffix(".tmp") + "_old.tmp")
+    moved = False
+    try:
+        temporary.chmod(FOLDER_MODE)
+        write(temporary)
+        if folder.exists():
+            os.replace(folder, replaced)
+            moved = True
+        os.replace(temporary, folder)
+    except OSError as error:
+        if moved and not folder.exists():
+            os.replace(replaced, folder)  # the old folder stays where it was
+        raise output_error(folder, error) from None
+    finally:
+        shutil.rmtree(temporary, ignore_errors=True)
+        if folder.exists():
+            shutil.rmtree(replaced, ignore_errors=True)

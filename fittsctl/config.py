@@ -447,7 +447,7 @@ class SavedModelConfig(_Settings):
     """Where the functions come from."""
 
     @model_validator(mode="after")
-    def _functions_fit_the_names(self) -> SavedModelConfig:
+    def _functions_fit_the_names(self, info: ValidationInfo) -> SavedModelConfig:
         _plain_names(self.muscles.names, "muscle")
         if len(self.internal_states.units) != len(self.internal_states.names):
             raise _KeyedError(("model", "internal_states", "units"),
@@ -455,12 +455,22 @@ class SavedModelConfig(_Settings):
         for name in self.parameters:
             if not PARAMETER_NAME.fullmatch(name):
                 raise _KeyedError(("model", "parameters", name), "not a plain name (a letter, then letters, digits or '_')")
-        self.saved_functions()
+        unknown = sorted(set(self.function_sha256) - set(SavedFunctionFiles.model_fields))
+        if unknown:
+            raise _KeyedError(("model", "function_sha256", unknown[0]), f"no function of that name; the functions are {', '.join(SavedFunctionFiles.model_fields)}")
+        if not (info.context or {}).get(STORED):  # a stored run stays readable without its model folder
+            self._load_functions()
         return self
 
     def saved_functions(self):
-        """The loaded and checked functions (:func:`fittsctl.model_folder.load_folder`); a :class:`_KeyedError`
-        at ``model.functions.ROLE`` naming the file if one cannot be used."""
+        """The loaded and checked functions (:func:`fittsctl.model_folder.load_folder`); a :class:`ConfigError`
+        naming the file and key if one cannot be used (a stored run's folder may have moved since)."""
+        try:
+            return self._load_functions()
+        except _KeyedError as error:
+            raise ConfigError("model", str(error), key=_dotted(error.key[1:])) from None
+
+    def _load_functions(self):
         from fittsctl import model_folder  # CasADi, loaded only for a model of this kind
 
         folder = Path(self.folder)
@@ -927,7 +937,9 @@ class TaskConfig(_Settings):
         return self
 
     @model_validator(mode="after")
-    def _postures_in_range(self) -> TaskConfig:
+    def _postures_in_range(self, info: ValidationInfo) -> TaskConfig:
+        if (info.context or {}).get(STORED) and isinstance(self.model, SavedModelConfig):
+            return self  # a stored run stays readable without its model folder; its stages check it
         if self.start.joints is not None:
             layout = self.model.layout
             if len(self.start.joints) == layout.n_joints and not layout.in_joint_range(self.start.joints):

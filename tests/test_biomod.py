@@ -141,3 +141,20 @@ def test_excitation_controls_and_joint_damping_are_biorbds_activation_dynamics_a
     rates = np.array(ca.evalf(arm.activationDot(states).to_mx())).ravel()
     np.testing.assert_allclose(saved, np.r_[qdot, acceleration, rates], rtol=1e-10, atol=1e-10)
     assert runner.invoke(app, ["model", "check", str(folder)]).exit_code == 0
+
+
+@needs_biorbd
+def test_force_replaces_a_model_folder_but_never_a_folder_of_other_files(imported: Path, tmp_path: Path):
+    kept = tmp_path / "mine"
+    kept.mkdir()
+    (kept / "notes.txt").write_text("mine")
+    arguments = ["model", "import-biomod", str(ARM2D), "--hand-marker", "hand", "--force", "--out"]
+    refused = runner.invoke(app, [*arguments, str(kept)])
+    assert refused.exit_code == 2 and "holds files an import does not write (notes.txt)" in refused.stderr
+    assert [entry.name for entry in kept.iterdir()] == ["notes.txt"]
+    replaced = tmp_path / "arm"
+    assert runner.invoke(app, [*arguments[:-2], "--out", str(replaced)]).exit_code == 0
+    (replaced / "dynamics.casadi").write_text("damaged")
+    assert runner.invoke(app, [*arguments, str(replaced)]).exit_code == 0
+    assert (replaced / "dynamics.casadi").read_bytes() == (imported / "dynamics.casadi").read_bytes()
+    assert sorted(entry.name for entry in tmp_path.iterdir()) == ["arm", "mine"]  # no temporary left

@@ -1151,9 +1151,14 @@ def model_import_biomod(
     from fittsctl.config import load_model
     from fittsctl.model_folder import ROLES, file_sha256
     from fittsctl.models.biomod import import_biomod
-    from fittsctl.runs.outputs import write_folder_atomic
+    from fittsctl.runs.outputs import check_not_input, write_folder_atomic
 
+    check_not_input(out, [biomod], "--out")
     imported = import_biomod(biomod, hand_marker, control, joint_damping)
+    written = {"model.yaml", *imported.functions}
+    if out.is_dir() and force and not {entry.name for entry in out.iterdir()} <= written:
+        others = sorted(entry.name for entry in out.iterdir() if entry.name not in written)
+        raise ConfigError("--out", f"{out} holds files an import does not write ({', '.join(others[:5])}); --force replaces only a model folder")
 
     def write(folder: Path) -> None:
         for name, function in imported.functions.items():
@@ -1161,7 +1166,7 @@ def model_import_biomod(
         files = imported.model["functions"]
         digests = {role: file_sha256(folder / files[role]) for role in ROLES if files.get(role)}
         (folder / "model.yaml").write_text(yaml.safe_dump({**imported.model, "function_sha256": digests}, sort_keys=False), encoding="utf-8")
+        load_model(folder)  # what fittsctl will read of it, before it replaces anything
 
     write_folder_atomic(out, write, force)
-    load_model(out)  # what fittsctl will read of it
     typer.echo(str(out / "model.yaml"))

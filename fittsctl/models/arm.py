@@ -72,11 +72,11 @@ def structural_zeros(config: AnyModelConfig) -> tuple[str, ...]:
 
 def model_structure(config: AnyModelConfig) -> str:
     """What the arm's functions depend on besides the parameter values: its kind, its number of muscles and its
-    structural zeros; for a ``kind: casadi`` model, its sizes, its noise and its function files' contents."""
+    structural zeros; for a ``kind: casadi`` model, its layout (names, ranges, controls), its parameter names, its
+    noise and its function files' contents."""
     if isinstance(config, SavedModelConfig):
         digests = ",".join(f"{role}={digest[:16]}" for role, digest in config.saved_functions().sha256.items())
-        layout = config.layout
-        return f"casadi:states={layout.n_states}:muscles={layout.n_muscles}:parameters={','.join(config.parameters)}:{config.motor_noise}:{digests}"
+        return f"casadi:{config.layout!r}:parameters={','.join(config.parameters)}:{config.motor_noise}:{digests}"
     return f"{config.kind}:muscles={len(config.muscles.names)}:zeros={','.join(structural_zeros(config))}"
 
 

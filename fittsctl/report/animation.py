@@ -124,7 +124,7 @@ class ArmPoser:
         """The pose at ``joints_rad`` (shoulder, elbow, ...): each segment ends where the next begins, the last at the hand."""
         state = np.zeros(self._model.layout.n_states)
         state[: self._model.layout.n_joints] = joints_rad
-        return ArmPose(self._model.segment_points(state[None, :])[0])
+        return ArmPose(np.array(self._model.functions.joint_points(state, self._model.parameters)).T)
 
 
 def _interpolated(time: np.ndarray, values: np.ndarray, at: float) -> np.ndarray:

@@ -343,7 +343,7 @@ def test_help_at_80_columns_names_values_in_plain_words_and_never_splits_a_choic
             long_name = max(option.opts, key=len)
             assert _value_column(text.splitlines(), long_name, option.metavar, option.help) == option.metavar, long_name
             checked += 1
-    assert checked == {("fit",): 4, ("plot",): 5, ("export",): 1}.get(path, 0)
+    assert checked == {("fit",): 4, ("plot",): 5, ("export",): 1, ("model", "import-biomod"): 1}.get(path, 0)
 
 
     from fittsctl.analysis.fitting import FIT_ID_FORMULAS, MODES

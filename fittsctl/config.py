@@ -431,7 +431,8 @@ class SavedModelConfig(_Settings):
     muscles: SavedMuscles
     """The muscles, in the order of the controls."""
     internal_states: SavedInternalStates = SavedInternalStates()
-    """The states after q and dq (names and units), e.g. activations when the controls are excitations."""
+    """The states after q and dq (names and units): activations, when the controls are excitations; the plan
+    bounds them to [0.001, 1] as it bounds the activations (docs/MODELS.md, "Limits")."""
     control: Literal["activation", "excitation"] = "activation"
     """What the controls are: the muscles' activations, or the excitations of activation dynamics inside f."""
     motor_noise: Literal["on-controls", "in-dynamics"] = "on-controls"

@@ -1452,12 +1452,7 @@ def load_model(path: str | Path) -> AnyModelConfig:
     if not path.exists():
         raise ConfigError(_shown_path(path), "file not found")
     model_file = _YamlFile(path, "model file")
-    model_file.check_kind(ArmModelConfig)
-    try:
-        schema = model_config_type(model_file.data)
-    except _KeyedError as error:
-        raise ConfigError(model_file.source, str(error), key="kind", line=model_file.line_of(["kind"])) from None
-    model_file.check_keys(schema)
+    schema = _model_file_schema(model_file)
     try:
         return schema.model_validate(_with_resolved_folder(model_file.data, path.parent))
     except ValidationError as error:
@@ -1518,12 +1513,7 @@ def _load(schema: type[BaseModel] | None, path: Path, model_path: str | Path | N
     elif "model" not in data:
         raise ConfigError(config_file.source, "required: a path to a model file, or pass --model", key="model")
     if model_file is not None:
-        model_file.check_kind(ArmModelConfig)
-        try:
-            model_schema = model_config_type(model_file.data)
-        except _KeyedError as error:
-            raise ConfigError(model_file.source, str(error), key="kind", line=model_file.line_of(["kind"])) from None
-        model_file.check_keys(model_schema)
+        _model_file_schema(model_file)
         data["model"] = _with_resolved_folder(model_file.data, Path(model_path).parent)
     elif isinstance(data.get("model"), dict):
         data["model"] = _with_resolved_folder(data["model"], path.parent)
@@ -1550,6 +1540,18 @@ def _load(schema: type[BaseModel] | None, path: Path, model_path: str | Path | N
         if key == ("name",) and named_by_file:
             message += "; the name defaults to the file's, so set 'name:' in the file"
         raise ConfigError(config_file.source, message, key=_dotted(key), line=config_file.line_of(key)) from None
+
+
+def _model_file_schema(model_file: _YamlFile) -> type[BaseModel]:
+    """The config class of a model file by its ``kind``, once the file is known to be a model file and to hold
+    only that kind's keys; a :class:`ConfigError` naming the file, key and line otherwise."""
+    model_file.check_kind(ArmModelConfig)
+    try:
+        schema = model_config_type(model_file.data)
+    except _KeyedError as error:
+        raise ConfigError(model_file.source, str(error), key="kind", line=model_file.line_of(["kind"])) from None
+    model_file.check_keys(schema)
+    return schema
 
 
 def _with_resolved_folder(model: dict, relative_to: Path) -> dict:
